@@ -1,0 +1,1 @@
+//! Test design: sensitivities, Fisher information, criteria and the constrained optimiser.

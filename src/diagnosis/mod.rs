@@ -1,0 +1,1 @@
+//! Diagnosis: Monte Carlo simulation, PCA, k-NN, assessment and the trained classifier.

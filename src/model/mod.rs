@@ -1,0 +1,427 @@
+//! What a plant is: design inputs, the target vector ξ with roles, outputs with noise, state
+//! bounds, fault scenarios and the test (method.md §1, Eqs. 1-8), and the built-in cases.
+//!
+//! A model implements [`Plant`]: its equations `dx/dt = f(x, u, ξ)` and `y = h(x, u, ξ)` (Eqs. 1-2)
+//! in `f64` and in [`Dual64`], usually by forwarding both to one generic function
+//! (see [`forward_equations!`](crate::forward_equations)), and a robust steady-state solve.
+
+pub mod cases;
+pub mod diesel;
+pub mod simulate;
+pub mod three_tank;
+
+use num_dual::Dual64;
+use serde::{Deserialize, Serialize};
+
+use crate::numerics::implicit::lift_steady_state;
+use crate::numerics::ode::OdeOptions;
+
+pub use simulate::{TestRun, run_test};
+
+/// A failure of a model evaluation: no steady state, a failed integration step, a singular
+/// Jacobian or a non-finite value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelError {
+    /// The steady-state solver did not converge (or converged to a point that is not a steady
+    /// state).
+    #[error("steady state not found: {reason} (residual {residual:.3e})")]
+    SteadyStateNotFound {
+        /// What went wrong.
+        reason: String,
+        /// Scaled residual norm at the last iterate.
+        residual: f64,
+    },
+    /// The ODE integrator could not take a step.
+    #[error("integration step failed at t = {time_s} s: {reason}")]
+    StepFailed {
+        /// Simulation time of the failure [s].
+        time_s: f64,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A Jacobian needed for a solve or a derivative is singular.
+    #[error("singular Jacobian: {context}")]
+    SingularJacobian {
+        /// Where it was needed.
+        context: String,
+    },
+    /// A model value is NaN or infinite.
+    #[error("non-finite value in {context}")]
+    NonFinite {
+        /// Which quantity.
+        context: String,
+    },
+    /// An argument has the wrong length or an inadmissible value.
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+}
+
+/// The role of an element of ξ (Eq. 7): a fault to diagnose or an uncertain (nuisance) parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// A fault parameter θf (diagnosed).
+    Fault,
+    /// An uncertain parameter θu or uncertain input uu (a nuisance).
+    Uncertain,
+}
+
+/// A designable input `up` (Eq. 10) with its admissible range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputSpec {
+    /// Name, e.g. `u1`.
+    pub name: String,
+    /// SI unit of the value, e.g. `m^3/s`.
+    pub unit: String,
+    /// What it is.
+    pub description: String,
+    /// Lower bound (SI).
+    pub lower: f64,
+    /// Upper bound (SI).
+    pub upper: f64,
+    /// Value in the nominal design (SI).
+    pub nominal: f64,
+}
+
+/// An element of the target vector ξ (Eq. 6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct XiSpec {
+    /// Name, e.g. `rf`.
+    pub name: String,
+    /// SI unit, e.g. `m` (the paper's tables give leak radii in mm).
+    pub unit: String,
+    /// What it is.
+    pub description: String,
+    /// Fault or uncertain.
+    pub role: Role,
+    /// Anticipated value ξ̃ (SI), where sensitivities are evaluated and by which they are
+    /// normalised.
+    pub anticipated: f64,
+}
+
+/// A measured output with its noise (Eq. 8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutputSpec {
+    /// Name, e.g. `h1`.
+    pub name: String,
+    /// SI unit.
+    pub unit: String,
+    /// What it is.
+    pub description: String,
+    /// Standard deviation σ of the zero-mean Gaussian measurement noise (SI).
+    pub noise_sd: f64,
+}
+
+/// A state with optional bounds `xL ≤ x ≤ xU` (Eqs. 11-12).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateSpec {
+    /// Name, e.g. `h1`.
+    pub name: String,
+    /// SI unit.
+    pub unit: String,
+    /// Lower bound, if any (SI).
+    pub lower: Option<f64>,
+    /// Upper bound, if any (SI).
+    pub upper: Option<f64>,
+}
+
+/// The distribution of one element of ξ in a scenario (method.md §1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Distribution {
+    /// A fixed value.
+    Fixed {
+        /// The value (SI).
+        value: f64,
+    },
+    /// A Gaussian `N(mean, variance)`; note the paper's tables give the variance, not σ.
+    Normal {
+        /// Mean (SI).
+        mean: f64,
+        /// Variance (SI², not the standard deviation).
+        variance: f64,
+    },
+}
+
+impl Distribution {
+    /// The mean (or the fixed value).
+    pub fn mean(&self) -> f64 {
+        match *self {
+            Self::Fixed { value } => value,
+            Self::Normal { mean, .. } => mean,
+        }
+    }
+
+    /// The standard deviation (0 for a fixed value).
+    pub fn sd(&self) -> f64 {
+        match *self {
+            Self::Fixed { .. } => 0.0,
+            Self::Normal { variance, .. } => variance.sqrt(),
+        }
+    }
+
+    /// The interval `mean ± width·σ` (a point for a fixed value).
+    pub fn interval(&self, width: f64) -> (f64, f64) {
+        (
+            self.mean() - width * self.sd(),
+            self.mean() + width * self.sd(),
+        )
+    }
+}
+
+/// A fault scenario `cj`: a distribution for every element of ξ. Scenario 0 is fault-free.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    /// Stable identifier, named by fault (e.g. `healthy`, `tank2_leak`).
+    pub id: String,
+    /// Human-readable name.
+    pub name: String,
+    /// One distribution per element of ξ, in ξ order.
+    pub xi: Vec<Distribution>,
+}
+
+/// The state at the start of a dynamic test's pre-test phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum InitialState {
+    /// The steady state at the nominal design for the drawn parameters (the pre-test phase then
+    /// leaves it unchanged).
+    SteadyAtNominal,
+    /// A given state (SI), e.g. empty tanks.
+    Given {
+        /// The state vector.
+        state: Vec<f64>,
+    },
+}
+
+/// A dynamic test: a pre-test phase at the nominal design from t = 0, then the design's inputs
+/// (piecewise constant, one step) and samples at given times.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DynamicTest {
+    /// End of the pre-test phase, when the inputs switch to the design [s].
+    pub switch_time_s: f64,
+    /// Sampling times, strictly increasing and after the switch [s].
+    pub sample_times_s: Vec<f64>,
+    /// The state at t = 0.
+    pub initial: InitialState,
+    /// Integrator settings for values (Monte Carlo).
+    pub ode: OdeOptions,
+    /// Integrator settings for sensitivities and design.
+    pub ode_design: OdeOptions,
+}
+
+/// The test whose measurements are used for diagnosis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum TestSpec {
+    /// Repeated samples of the outputs at the steady state.
+    Steady {
+        /// Number of samples of each output.
+        samples: usize,
+    },
+    /// Samples of a transient (see [`DynamicTest`]).
+    Dynamic(DynamicTest),
+}
+
+impl TestSpec {
+    /// Number of samples of each output (`Nsp`).
+    pub fn samples(&self) -> usize {
+        match self {
+            Self::Steady { samples } => *samples,
+            Self::Dynamic(d) => d.sample_times_s.len(),
+        }
+    }
+
+    /// `"steady"` or `"dynamic"`.
+    pub fn mode(&self) -> &'static str {
+        match self {
+            Self::Steady { .. } => "steady",
+            Self::Dynamic(_) => "dynamic",
+        }
+    }
+}
+
+/// Everything that defines a case, apart from its equations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantSpec {
+    /// Case identifier, e.g. `three-tank`.
+    pub id: String,
+    /// Human-readable title.
+    pub title: String,
+    /// Design inputs, in design-vector order.
+    pub inputs: Vec<InputSpec>,
+    /// Elements of ξ, faults first (Eq. 7).
+    pub xi: Vec<XiSpec>,
+    /// Outputs, in measurement order.
+    pub outputs: Vec<OutputSpec>,
+    /// States, with their bounds.
+    pub states: Vec<StateSpec>,
+    /// Scenarios; index 0 is fault-free.
+    pub scenarios: Vec<Scenario>,
+    /// The test.
+    pub test: TestSpec,
+}
+
+impl PlantSpec {
+    /// Number of fault elements `Nf` (they come first in ξ).
+    pub fn n_faults(&self) -> usize {
+        self.xi.iter().take_while(|x| x.role == Role::Fault).count()
+    }
+
+    /// The anticipated values ξ̃.
+    pub fn anticipated(&self) -> Vec<f64> {
+        self.xi.iter().map(|x| x.anticipated).collect()
+    }
+
+    /// The nominal design.
+    pub fn nominal_design(&self) -> Vec<f64> {
+        self.inputs.iter().map(|i| i.nominal).collect()
+    }
+
+    /// Number of measured values per test (`Nsp × Ny`).
+    pub fn measurement_len(&self) -> usize {
+        self.test.samples() * self.outputs.len()
+    }
+
+    /// Checks internal consistency (lengths, faults first, fault-free scenario first, bounds).
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidArgument`] naming the inconsistency.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::InvalidArgument(m));
+        let nf = self.n_faults();
+        if self.xi[nf..].iter().any(|x| x.role == Role::Fault) {
+            return bad("faults must come first in xi".into());
+        }
+        if self.scenarios.len() < 2 {
+            return bad("at least a fault-free and one fault scenario are needed".into());
+        }
+        for s in &self.scenarios {
+            if s.xi.len() != self.xi.len() {
+                return bad(format!("scenario {} has {} xi entries", s.id, s.xi.len()));
+            }
+        }
+        for i in &self.inputs {
+            if !(i.lower <= i.nominal && i.nominal <= i.upper) {
+                return bad(format!(
+                    "nominal {} of input {} outside its bounds",
+                    i.nominal, i.name
+                ));
+            }
+        }
+        if self.test.samples() == 0 {
+            return bad("the test takes no samples".into());
+        }
+        if let TestSpec::Dynamic(d) = &self.test {
+            let mut t = d.switch_time_s;
+            for &s in &d.sample_times_s {
+                if s <= t {
+                    return bad("sample times must increase and follow the switch".into());
+                }
+                t = s;
+            }
+            if let InitialState::Given { state } = &d.initial
+                && state.len() != self.states.len()
+            {
+                return bad("initial state has the wrong length".into());
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks that a design has one finite value per input, inside its bounds.
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidArgument`] naming the offending input.
+    pub fn check_design(&self, u: &[f64]) -> Result<(), ModelError> {
+        if u.len() != self.inputs.len() {
+            return Err(ModelError::InvalidArgument(format!(
+                "design has {} values, the case has {} inputs",
+                u.len(),
+                self.inputs.len()
+            )));
+        }
+        for (v, i) in u.iter().zip(&self.inputs) {
+            if !v.is_finite() || *v < i.lower || *v > i.upper {
+                return Err(ModelError::InvalidArgument(format!(
+                    "input {} = {v} {} is outside [{}, {}]",
+                    i.name, i.unit, i.lower, i.upper
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A plant model: equations, outputs and a robust steady state, in `f64` and [`Dual64`].
+///
+/// Implementations write the equations once, generic over [`Scalar`](crate::Scalar), and forward
+/// both scalar types to them with [`forward_equations!`](crate::forward_equations).
+pub trait Plant: Send + Sync {
+    /// The case definition.
+    fn spec(&self) -> &PlantSpec;
+
+    /// `dx = f(x, u, ξ)` (Eq. 1), values.
+    fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]);
+
+    /// `dx = f(x, u, ξ)` with one directional derivative.
+    fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]);
+
+    /// `y = h(x, u, ξ)` (Eq. 2), values.
+    fn outputs(&self, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]);
+
+    /// `y = h(x, u, ξ)` with one directional derivative.
+    fn outputs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], y: &mut [Dual64]);
+
+    /// The steady state `f(x, u, ξ) = 0` that the plant actually reaches (values).
+    ///
+    /// # Errors
+    /// [`ModelError`] when it cannot be found.
+    fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError>;
+
+    /// The steady state with one directional derivative along the derivative parts of `xi`.
+    ///
+    /// The default solves for the values, then lifts them by the implicit function theorem,
+    /// `dx* = −(∂f/∂x)⁻¹ (∂f/∂ξ) dξ`.
+    ///
+    /// # Errors
+    /// [`ModelError`] when the steady state is not found or `∂f/∂x` is singular there.
+    fn steady_state_dual(&self, u: &[f64], xi: &[Dual64]) -> Result<Vec<Dual64>, ModelError> {
+        let xi_values: Vec<f64> = xi.iter().map(|v| v.re).collect();
+        let x = self.steady_state(u, &xi_values)?;
+        lift_steady_state(self, u, xi, &x)
+    }
+}
+
+/// Implements the four equation methods of [`Plant`] by forwarding to the type's generic
+/// `rhs_generic` and `outputs_generic` methods.
+#[macro_export]
+macro_rules! forward_equations {
+    () => {
+        fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
+            self.rhs_generic(x, u, xi, dx)
+        }
+        fn rhs_dual(
+            &self,
+            x: &[::num_dual::Dual64],
+            u: &[f64],
+            xi: &[::num_dual::Dual64],
+            dx: &mut [::num_dual::Dual64],
+        ) {
+            self.rhs_generic(x, u, xi, dx)
+        }
+        fn outputs(&self, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
+            self.outputs_generic(x, u, xi, y)
+        }
+        fn outputs_dual(
+            &self,
+            x: &[::num_dual::Dual64],
+            u: &[f64],
+            xi: &[::num_dual::Dual64],
+            y: &mut [::num_dual::Dual64],
+        ) {
+            self.outputs_generic(x, u, xi, y)
+        }
+    };
+}

@@ -1,0 +1,125 @@
+//! Running a case's test at a design: the noise-free outputs at every sample, and the extremes of
+//! the states over the test (for the state bounds of Eqs. 11-12).
+
+use crate::Scalar;
+use crate::model::{InitialState, ModelError, Plant, TestSpec};
+use crate::numerics::ode::{OdeOptions, integrate};
+
+/// The noise-free result of one test.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestRun<D> {
+    /// Outputs, sample-major: `samples[s * Ny + i]` is output `i` at sample `s`.
+    pub samples: Vec<D>,
+    /// Smallest value of each state over the test (values).
+    pub state_min: Vec<f64>,
+    /// Largest value of each state over the test (values).
+    pub state_max: Vec<f64>,
+}
+
+/// Which integrator settings a dynamic test uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fidelity {
+    /// The case's Monte Carlo settings.
+    MonteCarlo,
+    /// The case's (tighter) design settings.
+    Design,
+}
+
+/// Runs the case's test at design `u` with parameters `ξ` (values or duals).
+///
+/// Steady test: the steady state, sampled `Nsp` times. Dynamic test: the pre-test phase at the
+/// nominal design from the case's initial state to the switch time, then the design's inputs,
+/// sampled at the sampling times.
+///
+/// # Errors
+/// [`ModelError`] from the steady-state solve or the integrator.
+pub fn run_test<D: Scalar, P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[D],
+    fidelity: Fidelity,
+) -> Result<TestRun<D>, ModelError> {
+    let spec = plant.spec();
+    let ny = spec.outputs.len();
+    match &spec.test {
+        TestSpec::Steady { samples } => {
+            let x = D::steady_state(plant, u, xi)?;
+            let mut y = vec![D::constant(0.0); ny];
+            D::outputs(plant, &x, u, xi, &mut y);
+            check_finite(&y)?;
+            let xv: Vec<f64> = x.iter().map(|v| v.value()).collect();
+            Ok(TestRun {
+                samples: y.iter().copied().cycle().take(samples * ny).collect(),
+                state_min: xv.clone(),
+                state_max: xv,
+            })
+        }
+        TestSpec::Dynamic(test) => {
+            let options: &OdeOptions = match fidelity {
+                Fidelity::MonteCarlo => &test.ode,
+                Fidelity::Design => &test.ode_design,
+            };
+            let nominal = spec.nominal_design();
+            let (x_switch, mut state_min, mut state_max) = match &test.initial {
+                InitialState::SteadyAtNominal => {
+                    let x = D::steady_state(plant, &nominal, xi)?;
+                    let xv: Vec<f64> = x.iter().map(|v| v.value()).collect();
+                    (x, xv.clone(), xv)
+                }
+                InitialState::Given { state } => {
+                    let x0: Vec<D> = state.iter().map(|&v| D::constant(v)).collect();
+                    let pre = integrate(
+                        plant,
+                        &nominal,
+                        xi,
+                        &x0,
+                        0.0,
+                        &[test.switch_time_s],
+                        options,
+                    )?;
+                    let x = pre.states.into_iter().next().ok_or_else(|| {
+                        ModelError::InvalidArgument("empty pre-test trajectory".into())
+                    })?;
+                    (x, pre.state_min, pre.state_max)
+                }
+            };
+            let run = integrate(
+                plant,
+                u,
+                xi,
+                &x_switch,
+                test.switch_time_s,
+                &test.sample_times_s,
+                options,
+            )?;
+            let mut samples = Vec::with_capacity(test.sample_times_s.len() * ny);
+            let mut y = vec![D::constant(0.0); ny];
+            for x in &run.states {
+                D::outputs(plant, x, u, xi, &mut y);
+                samples.extend_from_slice(&y);
+            }
+            check_finite(&samples)?;
+            for i in 0..state_min.len() {
+                state_min[i] = state_min[i].min(run.state_min[i]);
+                state_max[i] = state_max[i].max(run.state_max[i]);
+            }
+            Ok(TestRun {
+                samples,
+                state_min,
+                state_max,
+            })
+        }
+    }
+}
+
+fn check_finite<D: Scalar>(y: &[D]) -> Result<(), ModelError> {
+    if y.iter()
+        .all(|v| v.value().is_finite() && v.derivative().is_finite())
+    {
+        Ok(())
+    } else {
+        Err(ModelError::NonFinite {
+            context: "test outputs".into(),
+        })
+    }
+}

@@ -1,0 +1,114 @@
+//! Dense LU factorisation with partial pivoting, for the tiny systems (n ≤ ~10) of plant models.
+
+use crate::Scalar;
+
+/// An LU factorisation `P A = L U` of a square `f64` matrix.
+#[derive(Debug, Clone)]
+pub struct DenseLu {
+    n: usize,
+    lu: Vec<f64>,
+    perm: Vec<usize>,
+}
+
+impl DenseLu {
+    /// Factorises the row-major `n × n` matrix `a`.
+    ///
+    /// Returns `None` when a pivot is zero, non-finite or below `1e-14` times the largest entry
+    /// (numerically singular).
+    pub fn factor(a: &[f64], n: usize) -> Option<Self> {
+        debug_assert_eq!(a.len(), n * n);
+        let mut lu = a.to_vec();
+        let mut perm: Vec<usize> = (0..n).collect();
+        let scale = lu.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        if !scale.is_finite() || scale == 0.0 {
+            return None;
+        }
+        for k in 0..n {
+            let (p, pivot) = (k..n)
+                .map(|i| (i, lu[i * n + k].abs()))
+                .fold((k, -1.0), |best, c| if c.1 > best.1 { c } else { best });
+            if !pivot.is_finite() || pivot <= 1e-14 * scale {
+                return None;
+            }
+            if p != k {
+                for j in 0..n {
+                    lu.swap(k * n + j, p * n + j);
+                }
+                perm.swap(k, p);
+            }
+            let d = lu[k * n + k];
+            for i in k + 1..n {
+                let f = lu[i * n + k] / d;
+                lu[i * n + k] = f;
+                for j in k + 1..n {
+                    lu[i * n + j] -= f * lu[k * n + j];
+                }
+            }
+        }
+        Some(Self { n, lu, perm })
+    }
+
+    /// Solves `A x = b` in place; `b` may carry derivative parts (the matrix is constant).
+    pub fn solve<D: Scalar>(&self, b: &mut [D]) {
+        let n = self.n;
+        debug_assert_eq!(b.len(), n);
+        let mut y: Vec<D> = self.perm.iter().map(|&p| b[p]).collect();
+        for i in 0..n {
+            for j in 0..i {
+                let l = self.lu[i * n + j];
+                let yj = y[j];
+                y[i] -= yj * l;
+            }
+        }
+        for i in (0..n).rev() {
+            for j in i + 1..n {
+                let u = self.lu[i * n + j];
+                let yj = y[j];
+                y[i] -= yj * u;
+            }
+            y[i] /= self.lu[i * n + i];
+        }
+        b.copy_from_slice(&y);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use num_dual::Dual64;
+
+    #[test]
+    fn solves_a_pivoting_system() {
+        // needs a row swap: the (0,0) entry is zero
+        let a = [0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 2.0, 0.0, 3.0];
+        let lu = DenseLu::factor(&a, 3).expect("regular");
+        let x = [1.0, -2.0, 0.5];
+        let mut b: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|j| a[i * 3 + j] * x[j]).sum())
+            .collect();
+        lu.solve(&mut b);
+        for (bi, xi) in b.iter().zip(x) {
+            assert!((bi - xi).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn solves_dual_right_hand_sides_linearly() {
+        let a = [4.0, 1.0, 1.0, 3.0];
+        let lu = DenseLu::factor(&a, 2).expect("regular");
+        let mut b = [Dual64::new(1.0, 2.0), Dual64::new(2.0, -1.0)];
+        lu.solve(&mut b);
+        // A⁻¹ = 1/11 [3 −1; −1 4]
+        assert!((b[0].re - 1.0 / 11.0).abs() < 1e-15);
+        assert!((b[1].re - 7.0 / 11.0).abs() < 1e-15);
+        assert!((b[0].eps - 7.0 / 11.0).abs() < 1e-15);
+        assert!((b[1].eps + 6.0 / 11.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn rejects_singular_matrices() {
+        assert!(DenseLu::factor(&[1.0, 2.0, 2.0, 4.0], 2).is_none());
+        assert!(DenseLu::factor(&[0.0; 4], 2).is_none());
+        assert!(DenseLu::factor(&[f64::NAN, 0.0, 0.0, 1.0], 2).is_none());
+    }
+}

@@ -1,0 +1,12 @@
+//! Small numerical building blocks the models use: a dense LU for tiny systems, Jacobians by
+//! forward-mode AD, a safeguarded Newton solver for steady states, the implicit-function-theorem
+//! lift of a steady state to dual numbers, and an L-stable SDIRK integrator.
+//!
+//! Everything that integrates or solves is generic over [`Scalar`](crate::Scalar), so the same
+//! code yields values (`f64`) and exact directional derivatives (`Dual64`).
+
+pub mod implicit;
+pub mod jacobian;
+pub mod lu;
+pub mod newton;
+pub mod ode;

@@ -1,0 +1,116 @@
+//! A safeguarded (damped, backtracking) Newton solver for steady states `f(x, u, ξ) = 0`.
+
+use super::jacobian::state_jacobian;
+use super::lu::DenseLu;
+use crate::model::{ModelError, Plant};
+
+/// Settings of [`solve_steady_state`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewtonOptions {
+    /// Maximum Newton iterations.
+    pub max_iterations: usize,
+    /// Convergence when `max_i |f_i| / residual_scale_i` falls below this.
+    pub tolerance: f64,
+    /// Typical size of each component of `f` (its units per second), used to scale the residual.
+    pub residual_scale: Vec<f64>,
+    /// Optional box the iterates are kept in (component-wise lower, upper).
+    pub bounds: Option<(Vec<f64>, Vec<f64>)>,
+}
+
+impl NewtonOptions {
+    /// Defaults for an `n`-state system with unit residual scales.
+    pub fn new(n: usize) -> Self {
+        Self {
+            max_iterations: 60,
+            tolerance: 1e-12,
+            residual_scale: vec![1.0; n],
+            bounds: None,
+        }
+    }
+}
+
+fn scaled_norm(f: &[f64], scale: &[f64]) -> f64 {
+    f.iter()
+        .zip(scale)
+        .map(|(v, s)| (v / s).abs())
+        .fold(
+            0.0,
+            |m, v| if v.is_nan() { f64::INFINITY } else { m.max(v) },
+        )
+}
+
+/// Solves `f(x, u, ξ) = 0` from `x0` by Newton's method with a backtracking line search on the
+/// scaled residual; the result is always checked against the tolerance.
+///
+/// # Errors
+/// [`ModelError::SteadyStateNotFound`] when the iteration stalls, diverges or exhausts its budget,
+/// [`ModelError::SingularJacobian`] when a Newton matrix is singular.
+pub fn solve_steady_state<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+    x0: &[f64],
+    options: &NewtonOptions,
+) -> Result<Vec<f64>, ModelError> {
+    let n = x0.len();
+    let project = |x: &mut [f64]| {
+        if let Some((lo, hi)) = &options.bounds {
+            for i in 0..n {
+                x[i] = x[i].clamp(lo[i], hi[i]);
+            }
+        }
+    };
+    let mut x = x0.to_vec();
+    project(&mut x);
+    let mut f = vec![0.0; n];
+    plant.rhs(&x, u, xi, &mut f);
+    let mut norm = scaled_norm(&f, &options.residual_scale);
+    for _ in 0..options.max_iterations {
+        if norm <= options.tolerance {
+            return Ok(x);
+        }
+        let jac = state_jacobian(plant, &x, u, xi);
+        let lu = DenseLu::factor(&jac, n).ok_or_else(|| ModelError::SingularJacobian {
+            context: "Newton steady-state iteration".into(),
+        })?;
+        let mut step: Vec<f64> = f.iter().map(|v| -v).collect();
+        lu.solve(&mut step);
+        let mut lambda = 1.0;
+        let mut accepted = false;
+        let mut trial = vec![0.0; n];
+        let mut f_trial = vec![0.0; n];
+        for _ in 0..30 {
+            for i in 0..n {
+                trial[i] = x[i] + lambda * step[i];
+            }
+            project(&mut trial);
+            plant.rhs(&trial, u, xi, &mut f_trial);
+            let trial_norm = scaled_norm(&f_trial, &options.residual_scale);
+            if trial_norm < (1.0 - 1e-4 * lambda) * norm {
+                x.copy_from_slice(&trial);
+                f.copy_from_slice(&f_trial);
+                norm = trial_norm;
+                accepted = true;
+                break;
+            }
+            lambda *= 0.5;
+        }
+        if !accepted {
+            return Err(ModelError::SteadyStateNotFound {
+                reason: "Newton line search stalled".into(),
+                residual: norm,
+            });
+        }
+    }
+    if norm <= options.tolerance {
+        Ok(x)
+    } else {
+        Err(ModelError::SteadyStateNotFound {
+            reason: format!(
+                "no convergence in {} Newton iterations",
+                options.max_iterations
+            ),
+            residual: norm,
+        })
+    }
+}

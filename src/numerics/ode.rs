@@ -1,0 +1,353 @@
+//! An L-stable, stiffly accurate SDIRK method of order 4 with an embedded order-3 error estimate
+//! (Hairer & Wanner, *Solving ODEs II*, Table 6.5, γ = 1/4), with adaptive steps that land exactly
+//! on the requested output times.
+//!
+//! The integrator is generic over [`Scalar`]. With `Dual64` every stage equation is solved by full
+//! Newton iterations (the Jacobian is re-evaluated at each iterate), so the derivative parts are the
+//! exact derivatives of the discrete solution: forward sensitivities by internal differentiation.
+//! Step sizes and error estimates use the values only, so runs that differ only in their derivative
+//! directions take identical steps. (`f64` runs reuse one Jacobian per step, a simplified Newton
+//! iteration, so their steps can differ from a dual run's within the tolerances.)
+
+use serde::{Deserialize, Serialize};
+
+use super::jacobian::state_jacobian;
+use super::lu::DenseLu;
+use crate::Scalar;
+use crate::model::{ModelError, Plant};
+
+const GAMMA: f64 = 0.25;
+const STAGES: usize = 5;
+const A: [[f64; STAGES]; STAGES] = [
+    [0.25, 0.0, 0.0, 0.0, 0.0],
+    [0.5, 0.25, 0.0, 0.0, 0.0],
+    [17.0 / 50.0, -1.0 / 25.0, 0.25, 0.0, 0.0],
+    [371.0 / 1360.0, -137.0 / 2720.0, 15.0 / 544.0, 0.25, 0.0],
+    [25.0 / 24.0, -49.0 / 48.0, 125.0 / 16.0, -85.0 / 12.0, 0.25],
+];
+/// Order-3 embedded weights.
+const B_HAT: [f64; STAGES] = [59.0 / 48.0, -17.0 / 96.0, 225.0 / 32.0, -85.0 / 12.0, 0.0];
+
+/// Integrator settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OdeOptions {
+    /// Relative tolerance.
+    pub rtol: f64,
+    /// Absolute tolerance per state (one value applies to all states).
+    pub atol: Vec<f64>,
+    /// Largest step [s], if limited.
+    pub max_step_s: Option<f64>,
+    /// Maximum number of steps (accepted and rejected) before giving up.
+    pub max_steps: usize,
+}
+
+impl OdeOptions {
+    /// Tolerances `rtol` and a common `atol`.
+    pub fn new(rtol: f64, atol: f64) -> Self {
+        Self {
+            rtol,
+            atol: vec![atol],
+            max_step_s: None,
+            max_steps: 200_000,
+        }
+    }
+
+    fn atol(&self, i: usize) -> f64 {
+        if self.atol.len() == 1 {
+            self.atol[0]
+        } else {
+            self.atol[i]
+        }
+    }
+}
+
+/// The states at the requested times, and what the integration did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory<D> {
+    /// The state at each requested time.
+    pub states: Vec<Vec<D>>,
+    /// Smallest value of each state over the initial point and all accepted steps.
+    pub state_min: Vec<f64>,
+    /// Largest value of each state over the initial point and all accepted steps.
+    pub state_max: Vec<f64>,
+    /// Accepted steps.
+    pub steps: usize,
+    /// Rejected steps (error test or Newton failure).
+    pub rejected: usize,
+}
+
+struct Work<D> {
+    k: Vec<Vec<D>>,
+    base: Vec<D>,
+    z: Vec<D>,
+    g: Vec<D>,
+    f: Vec<D>,
+}
+
+/// Integrates `dx/dt = f(x, u, ξ)` from `(t0, x0)` with constant inputs `u`, returning the state at
+/// each of `times` (increasing, after `t0`).
+///
+/// # Errors
+/// [`ModelError::StepFailed`] when the step size underflows or the step budget runs out,
+/// [`ModelError::InvalidArgument`] for bad times.
+pub fn integrate<D: Scalar, P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[D],
+    x0: &[D],
+    t0: f64,
+    times: &[f64],
+    options: &OdeOptions,
+) -> Result<Trajectory<D>, ModelError> {
+    let n = x0.len();
+    let mut prev = t0;
+    for &t in times {
+        if !(t > prev) || !t.is_finite() {
+            return Err(ModelError::InvalidArgument(
+                "output times must be finite and increase from the start time".into(),
+            ));
+        }
+        prev = t;
+    }
+    let xi_values: Vec<f64> = xi.iter().map(|v| v.value()).collect();
+    let zero = D::constant(0.0);
+    let mut w = Work {
+        k: vec![vec![zero; n]; STAGES],
+        base: vec![zero; n],
+        z: vec![zero; n],
+        g: vec![zero; n],
+        f: vec![zero; n],
+    };
+    let mut x = x0.to_vec();
+    let mut traj = Trajectory {
+        states: Vec::with_capacity(times.len()),
+        state_min: x.iter().map(|v| v.value()).collect(),
+        state_max: x.iter().map(|v| v.value()).collect(),
+        steps: 0,
+        rejected: 0,
+    };
+    let Some(&t_end) = times.last() else {
+        return Ok(traj);
+    };
+    let span = t_end - t0;
+    let mut t = t0;
+    let mut h = initial_step(plant, &x, u, xi, options, span);
+    let mut next = 0;
+    let mut last_rejected = false;
+    while next < times.len() {
+        if traj.steps + traj.rejected >= options.max_steps {
+            return Err(ModelError::StepFailed {
+                time_s: t,
+                reason: format!("step budget of {} exhausted", options.max_steps),
+            });
+        }
+        if let Some(hmax) = options.max_step_s {
+            h = h.min(hmax);
+        }
+        let target = times[next];
+        let remaining = target - t;
+        let lands = h >= remaining * (1.0 - 1e-12) || remaining - h < 1e-3 * h;
+        let h_step = if lands { remaining } else { h };
+        if h_step <= 1e-12 * t.abs().max(span) {
+            return Err(ModelError::StepFailed {
+                time_s: t,
+                reason: "step size underflow".into(),
+            });
+        }
+        match step(plant, u, xi, &xi_values, &x, h_step, options, &mut w) {
+            Some((x_new, err)) if err <= 1.0 => {
+                x = x_new;
+                t = if lands { target } else { t + h_step };
+                traj.steps += 1;
+                for (i, v) in x.iter().enumerate() {
+                    traj.state_min[i] = traj.state_min[i].min(v.value());
+                    traj.state_max[i] = traj.state_max[i].max(v.value());
+                }
+                if lands {
+                    traj.states.push(x.clone());
+                    next += 1;
+                }
+                let fac = if err > 0.0 {
+                    0.9 * err.powf(-0.25)
+                } else {
+                    5.0
+                };
+                let fac_max = if last_rejected { 1.0 } else { 5.0 };
+                // a step shortened to land on an output time does not shrink the next one
+                h = h.max(h_step) * fac.clamp(0.2, fac_max);
+                last_rejected = false;
+            }
+            Some((_, err)) => {
+                traj.rejected += 1;
+                h = h_step * (0.9 * err.powf(-0.25)).clamp(0.1, 0.9);
+                last_rejected = true;
+            }
+            None => {
+                traj.rejected += 1;
+                h = h_step * 0.25;
+                last_rejected = true;
+            }
+        }
+    }
+    Ok(traj)
+}
+
+fn initial_step<D: Scalar, P: Plant + ?Sized>(
+    plant: &P,
+    x: &[D],
+    u: &[f64],
+    xi: &[D],
+    options: &OdeOptions,
+    span: f64,
+) -> f64 {
+    let n = x.len();
+    let mut f = vec![D::constant(0.0); n];
+    D::rhs(plant, x, u, xi, &mut f);
+    let (mut d0, mut d1) = (0.0, 0.0);
+    for i in 0..n {
+        let sc = options.atol(i) + options.rtol * x[i].value().abs();
+        d0 += (x[i].value() / sc).powi(2);
+        d1 += (f[i].value() / sc).powi(2);
+    }
+    let (d0, d1) = ((d0 / n as f64).sqrt(), (d1 / n as f64).sqrt());
+    let h = if d0 < 1e-5 || d1 < 1e-5 || !d1.is_finite() {
+        1e-3 * span
+    } else {
+        0.01 * d0 / d1
+    };
+    h.clamp(1e-10 * span, span)
+}
+
+/// One SDIRK step of size `h`; returns the new state and the scaled error norm, or `None` when a
+/// stage's Newton iteration fails.
+#[allow(clippy::too_many_arguments)]
+fn step<D: Scalar, P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[D],
+    xi_values: &[f64],
+    x: &[D],
+    h: f64,
+    options: &OdeOptions,
+    w: &mut Work<D>,
+) -> Option<(Vec<D>, f64)> {
+    let n = x.len();
+    let hg = h * GAMMA;
+    let newton_matrix = |at: &[f64]| {
+        let jac = state_jacobian(plant, at, u, xi_values);
+        let mut m: Vec<f64> = jac.iter().map(|v| -hg * v).collect();
+        for i in 0..n {
+            m[i * n + i] += 1.0;
+        }
+        DenseLu::factor(&m, n)
+    };
+    let x_values: Vec<f64> = x.iter().map(|v| v.value()).collect();
+    let scale: Vec<f64> = (0..n)
+        .map(|i| options.atol(i) + options.rtol * x_values[i].abs())
+        .collect();
+    let mut lu = newton_matrix(&x_values)?;
+    for s in 0..STAGES {
+        for i in 0..n {
+            let mut b = x[i];
+            for j in 0..s {
+                b += w.k[j][i] * (h * A[s][j]);
+            }
+            w.base[i] = b;
+            w.z[i] = if s == 0 { b } else { b + w.k[s - 1][i] * hg };
+        }
+        let mut converged = false;
+        let mut previous = f64::INFINITY;
+        for iteration in 0..12 {
+            if D::CARRIES_DERIVATIVE && (iteration > 0 || s > 0) {
+                let at: Vec<f64> = w.z.iter().map(|v| v.value()).collect();
+                lu = newton_matrix(&at)?;
+            }
+            D::rhs(plant, &w.z, u, xi, &mut w.f);
+            for i in 0..n {
+                w.g[i] = -(w.z[i] - w.base[i] - w.f[i] * hg);
+            }
+            lu.solve(&mut w.g);
+            let mut norm = 0.0;
+            for i in 0..n {
+                w.z[i] += w.g[i];
+                norm += (w.g[i].value() / scale[i]).powi(2);
+            }
+            let norm = (norm / n as f64).sqrt();
+            if !norm.is_finite() || norm > 2.0 * previous {
+                return None;
+            }
+            if norm < 1e-3 {
+                converged = true;
+                break;
+            }
+            previous = norm;
+        }
+        if !converged {
+            return None;
+        }
+        for i in 0..n {
+            w.k[s][i] = (w.z[i] - w.base[i]) / hg;
+        }
+    }
+    let x_new = w.z.clone();
+    // error estimate h Σ (b − b̂) K, filtered through (I − hγJ)⁻¹ for stiff components
+    let mut err: Vec<f64> = (0..n)
+        .map(|i| {
+            (0..STAGES)
+                .map(|j| h * (A[STAGES - 1][j] - B_HAT[j]) * w.k[j][i].value())
+                .sum()
+        })
+        .collect();
+    lu.solve(&mut err);
+    let mut e = 0.0;
+    for i in 0..n {
+        let sc = options.atol(i) + options.rtol * x_values[i].abs().max(x_new[i].value().abs());
+        e += (err[i] / sc).powi(2);
+    }
+    let e = (e / n as f64).sqrt();
+    if !e.is_finite() || x_new.iter().any(|v| !v.value().is_finite()) {
+        return None;
+    }
+    Some((x_new, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tableau_satisfies_the_order_conditions() {
+        let b = A[STAGES - 1];
+        let c: Vec<f64> = A.iter().map(|r| r.iter().sum()).collect();
+        let dot = |p: &[f64], q: &[f64]| p.iter().zip(q).map(|(a, b)| a * b).sum::<f64>();
+        let ac: Vec<f64> = A.iter().map(|r| dot(r, &c)).collect();
+        let c2: Vec<f64> = c.iter().map(|v| v * v).collect();
+        let c3: Vec<f64> = c.iter().map(|v| v * v * v).collect();
+        let cac: Vec<f64> = c.iter().zip(&ac).map(|(a, b)| a * b).collect();
+        let ac2: Vec<f64> = A.iter().map(|r| dot(r, &c2)).collect();
+        let aac: Vec<f64> = A.iter().map(|r| dot(r, &ac)).collect();
+        let ones = [1.0; STAGES];
+        let order4 = [
+            (dot(&b, &ones), 1.0),
+            (dot(&b, &c), 0.5),
+            (dot(&b, &c2), 1.0 / 3.0),
+            (dot(&b, &ac), 1.0 / 6.0),
+            (dot(&b, &c3), 0.25),
+            (dot(&b, &cac), 0.125),
+            (dot(&b, &ac2), 1.0 / 12.0),
+            (dot(&b, &aac), 1.0 / 24.0),
+        ];
+        for (got, want) in order4 {
+            assert!((got - want).abs() < 1e-13, "{got} vs {want}");
+        }
+        let order3 = [
+            (dot(&B_HAT, &ones), 1.0),
+            (dot(&B_HAT, &c), 0.5),
+            (dot(&B_HAT, &c2), 1.0 / 3.0),
+            (dot(&B_HAT, &ac), 1.0 / 6.0),
+        ];
+        for (got, want) in order3 {
+            assert!((got - want).abs() < 1e-13, "{got} vs {want}");
+        }
+    }
+}
