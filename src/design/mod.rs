@@ -1,1 +1,8 @@
-//! Test design: sensitivities, Fisher information, criteria and the constrained optimiser.
+//! Test design (method.md §2, Eqs. 9-19, Table 1): sensitivities of the outputs with respect to
+//! ξ, the Fisher information matrix, the design criteria and the constrained optimiser.
+
+pub mod constraints;
+pub mod criteria;
+pub mod information;
+pub mod optimize;
+pub mod sensitivity;

@@ -1,1 +1,10 @@
-//! Diagnosis: Monte Carlo simulation, PCA, k-NN, assessment and the trained classifier.
+//! Diagnosis (method.md §3-4, Appendices A-B): Monte Carlo simulation of every scenario at a
+//! design, the fault-free PCA projection, k-nearest-neighbour votes, the assessment (confusion
+//! matrix, CCR, ACCR, ROC, AUC) and the trained, serialisable classifier.
+
+pub mod assessment;
+pub mod classifier;
+pub mod knn;
+pub mod monte_carlo;
+pub mod pca;
+pub mod training;
