@@ -19,6 +19,7 @@ pub mod design;
 pub mod diagnosis;
 pub mod model;
 pub mod numerics;
+pub mod progress;
 pub mod reproduce;
 pub mod scalar;
 pub mod service;

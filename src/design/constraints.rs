@@ -1,1 +1,195 @@
-//! TODO
+//! State bounds `xL ≤ x ≤ xU` of the design problem (Eqs. 11-12), robust or at ξ̃.
+//!
+//! Robust (the default, as the three-tank text asks: the bounds hold "for any combination of fault
+//! and uncertain parameter values within the parameter space"): the bounds are checked at every
+//! corner of the ±3σ box of every scenario, and at each scenario's mean. This is exact when the
+//! states are monotone in each element of ξ over the box, as they are in both built-in cases.
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::simulate::{Fidelity, run_test};
+use crate::model::{Distribution, ModelError, Plant, PlantSpec};
+
+/// Half-width of the robust parameter box, in standard deviations.
+pub const ROBUST_BOX_SIGMAS: f64 = 3.0;
+
+/// Where the state bounds are enforced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ConstraintMode {
+    /// Over the ±3σ box of every scenario.
+    #[default]
+    Robust,
+    /// At the anticipated values ξ̃ only.
+    Anticipated,
+}
+
+/// Which side of a state's range a bound is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoundSide {
+    /// `x ≥ lower`.
+    Lower,
+    /// `x ≤ upper`.
+    Upper,
+}
+
+/// The slack of one state bound at a design.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Margin {
+    /// State name.
+    pub state: String,
+    /// Which bound.
+    pub side: BoundSide,
+    /// The bound (SI).
+    pub limit: f64,
+    /// The worst value of the state over the parameter points and the test (SI).
+    pub worst: f64,
+    /// Slack (SI, ≥ 0 when satisfied): `limit − worst` for an upper bound, `worst − limit` for a
+    /// lower one.
+    pub margin: f64,
+}
+
+/// The parameter points at which bounds are checked.
+pub fn parameter_points(spec: &PlantSpec, mode: ConstraintMode) -> Vec<Vec<f64>> {
+    match mode {
+        ConstraintMode::Anticipated => vec![spec.anticipated()],
+        ConstraintMode::Robust => {
+            let mut points: Vec<Vec<f64>> = Vec::new();
+            for scenario in &spec.scenarios {
+                let choices: Vec<Vec<f64>> = scenario
+                    .xi
+                    .iter()
+                    .map(|d| match d {
+                        Distribution::Fixed { value } => vec![*value],
+                        Distribution::Normal { .. } => {
+                            let (lo, hi) = d.interval(ROBUST_BOX_SIGMAS);
+                            vec![lo, hi]
+                        }
+                    })
+                    .collect();
+                let mut corners: Vec<Vec<f64>> = vec![Vec::new()];
+                for c in &choices {
+                    corners = corners
+                        .into_iter()
+                        .flat_map(|p| {
+                            c.iter().map(move |&v| {
+                                let mut q = p.clone();
+                                q.push(v);
+                                q
+                            })
+                        })
+                        .collect();
+                }
+                corners.push(scenario.xi.iter().map(Distribution::mean).collect());
+                for p in corners {
+                    if !points.contains(&p) {
+                        points.push(p);
+                    }
+                }
+            }
+            points
+        }
+    }
+}
+
+/// The margins of every state bound at design `u` over the given parameter points.
+///
+/// # Errors
+/// [`ModelError`] when the model fails at any point (the design is then infeasible).
+pub fn margins<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    points: &[Vec<f64>],
+) -> Result<Vec<Margin>, ModelError> {
+    let spec = plant.spec();
+    let n = spec.states.len();
+    let mut lo = vec![f64::INFINITY; n];
+    let mut hi = vec![f64::NEG_INFINITY; n];
+    for xi in points {
+        let run = run_test(plant, u, xi, Fidelity::Design)?;
+        for i in 0..n {
+            lo[i] = lo[i].min(run.state_min[i]);
+            hi[i] = hi[i].max(run.state_max[i]);
+        }
+    }
+    let mut out = Vec::new();
+    for (i, s) in spec.states.iter().enumerate() {
+        if let Some(limit) = s.lower {
+            out.push(Margin {
+                state: s.name.clone(),
+                side: BoundSide::Lower,
+                limit,
+                worst: lo[i],
+                margin: lo[i] - limit,
+            });
+        }
+        if let Some(limit) = s.upper {
+            out.push(Margin {
+                state: s.name.clone(),
+                side: BoundSide::Upper,
+                limit,
+                worst: hi[i],
+                margin: limit - hi[i],
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// A scale for the margin of each bound (its size in the state's units), so that margins of states
+/// in different units can be compared by the optimiser.
+pub fn margin_scales(spec: &PlantSpec) -> Vec<f64> {
+    let mut out = Vec::new();
+    for s in &spec.states {
+        let size = s
+            .lower
+            .unwrap_or(0.0)
+            .abs()
+            .max(s.upper.unwrap_or(0.0).abs())
+            .max(f64::MIN_POSITIVE);
+        if s.lower.is_some() {
+            out.push(size);
+        }
+        if s.upper.is_some() {
+            out.push(size);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::three_tank::ThreeTank;
+
+    #[test]
+    fn robust_points_cover_every_scenario_box() {
+        let plant = ThreeTank::steady();
+        let points = parameter_points(plant.spec(), ConstraintMode::Robust);
+        // 8 + 16 + 16 corners and 3 means
+        assert_eq!(points.len(), 43);
+        let worst = [1.0, 0.0, 0.8, 0.65, 0.8];
+        assert!(
+            points
+                .iter()
+                .any(|p| p.iter().zip(worst).all(|(a, b)| (a - b).abs() < 1e-12))
+        );
+    }
+
+    #[test]
+    fn robust_upper_margin_vanishes_at_the_paper_bound() {
+        // the worst corner (healthy, c = 0.8, 0.65, 0.8) puts h1 at 0.75 m near u1 = 0.818e-4
+        let plant = ThreeTank::steady();
+        let points = parameter_points(plant.spec(), ConstraintMode::Robust);
+        let m = margins(&plant, &[8.18e-5, 0.0], &points).expect("margins");
+        let h1 = m
+            .iter()
+            .find(|m| m.state == "h1" && m.side == BoundSide::Upper)
+            .expect("h1 upper");
+        assert!(h1.margin.abs() < 1e-3, "{h1:?}");
+        let anticipated = parameter_points(plant.spec(), ConstraintMode::Anticipated);
+        let m = margins(&plant, &[8.18e-5, 0.0], &anticipated).expect("margins");
+        assert!(m.iter().all(|m| m.margin > 0.0));
+    }
+}

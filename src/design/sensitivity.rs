@@ -1,1 +1,195 @@
-//! TODO
+//! Normalised output sensitivities `Q` (method.md §2): column k is `∂ŷ/∂ξ_k · ξ̃_k` at the
+//! anticipated values ξ̃, one row per measured value (sample-major, `Nsp × Ny` rows).
+//!
+//! Two methods, which must agree: exact derivatives by forward-mode AD (through the steady-state
+//! solve by the implicit function theorem or the model's closed form, and through the ODE
+//! integrator by internal differentiation), and the paper's normalised central finite
+//! differences.
+
+use nalgebra::DMatrix;
+use num_dual::Dual64;
+use serde::{Deserialize, Serialize};
+
+use crate::model::simulate::{Fidelity, run_test};
+use crate::model::{ModelError, Plant};
+
+/// How sensitivities are computed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SensitivityMethod {
+    /// Forward-mode automatic differentiation (exact to rounding and integrator tolerance).
+    #[default]
+    Exact,
+    /// Second-order central differences with a relative step (normalised, as in the paper).
+    FiniteDifference {
+        /// Step relative to the anticipated value.
+        relative_step: f64,
+    },
+}
+
+/// Normalised sensitivities of every measured value at one design.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sensitivity {
+    /// `Nsp·Ny × Nξ`; column k scaled by ξ̃_k (by 1 where ξ̃_k = 0).
+    pub q: DMatrix<f64>,
+    /// The noise-free measured values ŷ at ξ̃ (one per row).
+    pub outputs: Vec<f64>,
+    /// Noise standard deviation of each row's output.
+    pub row_sd: Vec<f64>,
+}
+
+/// The normalisation factor of element k: ξ̃_k, or 1 where ξ̃_k = 0.
+pub fn normalisation(anticipated: f64) -> f64 {
+    if anticipated == 0.0 { 1.0 } else { anticipated }
+}
+
+fn row_sd<P: Plant + ?Sized>(plant: &P) -> Vec<f64> {
+    let spec = plant.spec();
+    let sd: Vec<f64> = spec.outputs.iter().map(|o| o.noise_sd).collect();
+    sd.iter()
+        .copied()
+        .cycle()
+        .take(spec.measurement_len())
+        .collect()
+}
+
+/// Sensitivities at design `u` by the chosen method, at the anticipated ξ̃.
+///
+/// # Errors
+/// [`ModelError`] from the simulation.
+pub fn sensitivities<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    method: SensitivityMethod,
+) -> Result<Sensitivity, ModelError> {
+    let xi = plant.spec().anticipated();
+    match method {
+        SensitivityMethod::Exact => exact(plant, u, &xi),
+        SensitivityMethod::FiniteDifference { relative_step } => {
+            finite_difference(plant, u, &xi, relative_step)
+        }
+    }
+}
+
+/// Exact normalised sensitivities at `(u, ξ)`: one dual pass per element of ξ.
+///
+/// # Errors
+/// [`ModelError`] from the simulation.
+pub fn exact<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+) -> Result<Sensitivity, ModelError> {
+    let rows = plant.spec().measurement_len();
+    let mut q = DMatrix::zeros(rows, xi.len());
+    let mut outputs = Vec::new();
+    for k in 0..xi.len() {
+        let xi_d: Vec<Dual64> = xi
+            .iter()
+            .enumerate()
+            .map(|(j, &v)| Dual64::new(v, if j == k { 1.0 } else { 0.0 }))
+            .collect();
+        let run = run_test(plant, u, &xi_d, Fidelity::Design)?;
+        let s = normalisation(xi[k]);
+        for (r, y) in run.samples.iter().enumerate() {
+            q[(r, k)] = y.eps * s;
+        }
+        if k == 0 {
+            outputs = run.samples.iter().map(|y| y.re).collect();
+        }
+    }
+    Ok(Sensitivity {
+        q,
+        outputs,
+        row_sd: row_sd(plant),
+    })
+}
+
+/// The paper's normalised central differences:
+/// `Q_k ≈ (ŷ(ξ + h s_k e_k) − ŷ(ξ − h s_k e_k)) / 2h`, `s_k` = [`normalisation`]`(ξ_k)`.
+///
+/// # Errors
+/// [`ModelError`] from the simulation, or for a non-positive step.
+pub fn finite_difference<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+    relative_step: f64,
+) -> Result<Sensitivity, ModelError> {
+    if !(relative_step > 0.0 && relative_step.is_finite()) {
+        return Err(ModelError::InvalidArgument(format!(
+            "finite-difference step must be positive, got {relative_step}"
+        )));
+    }
+    let rows = plant.spec().measurement_len();
+    let mut q = DMatrix::zeros(rows, xi.len());
+    let centre = run_test(plant, u, xi, Fidelity::Design)?;
+    for k in 0..xi.len() {
+        let delta = relative_step * normalisation(xi[k]);
+        let mut plus = xi.to_vec();
+        plus[k] += delta;
+        let mut minus = xi.to_vec();
+        minus[k] -= delta;
+        let yp = run_test(plant, u, &plus, Fidelity::Design)?;
+        let ym = run_test(plant, u, &minus, Fidelity::Design)?;
+        for r in 0..rows {
+            q[(r, k)] = (yp.samples[r] - ym.samples[r]) / (2.0 * relative_step);
+        }
+    }
+    Ok(Sensitivity {
+        q,
+        outputs: centre.samples,
+        row_sd: row_sd(plant),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::three_tank::ThreeTank;
+
+    /// Column-wise relative agreement: `max_r |a − b| ≤ rel · max_r |a|` for every column.
+    fn assert_agree(a: &Sensitivity, b: &Sensitivity, rel: f64) {
+        for k in 0..a.q.ncols() {
+            let (ca, cb) = (a.q.column(k), b.q.column(k));
+            let size = ca.amax();
+            let diff = (ca - cb).amax();
+            assert!(
+                diff <= rel * size,
+                "column {k}: difference {diff:e}, size {size:e}"
+            );
+        }
+    }
+
+    #[test]
+    fn exact_and_finite_differences_agree_on_the_steady_test() {
+        let plant = ThreeTank::steady();
+        let xi = plant.spec().anticipated();
+        for u in [[1e-5, 4e-5], [8e-5, 0.0], [2e-5, 9e-5]] {
+            let ad = exact(&plant, &u, &xi).expect("exact");
+            let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
+            assert_agree(&ad, &fd, 1e-6);
+        }
+    }
+
+    #[test]
+    fn exact_and_finite_differences_agree_on_the_dynamic_test() {
+        let plant = ThreeTank::dynamic();
+        let xi = plant.spec().anticipated();
+        for u in [[6e-5, 1e-5], [0.0, 1e-4]] {
+            let ad = exact(&plant, &u, &xi).expect("exact");
+            let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
+            assert_agree(&ad, &fd, 1e-6);
+        }
+    }
+
+    #[test]
+    fn leak_and_outflow_columns_are_collinear() {
+        // rf and c2 enter only through c2 (Sp + π rf²): their normalised columns are parallel
+        let plant = ThreeTank::steady();
+        let s = sensitivities(&plant, &[5e-5, 2e-5], SensitivityMethod::Exact).expect("exact");
+        let (rf, c2) = (s.q.column(1), s.q.column(3));
+        let cos = rf.dot(&c2) / (rf.norm() * c2.norm());
+        assert!((cos.abs() - 1.0).abs() < 1e-12, "cos {cos}");
+    }
+}
