@@ -15,6 +15,7 @@
 //! [`numerics`] holds the small solvers the models use (dense LU, Newton, an SDIRK integrator), all
 //! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them.
 
+pub mod cli;
 pub mod design;
 pub mod diagnosis;
 pub mod model;

@@ -1,1 +1,5 @@
-fn main() {}
+//! The `afdi` binary: see [`afdi::cli`].
+
+fn main() -> std::process::ExitCode {
+    afdi::cli::main()
+}

@@ -1,1 +1,239 @@
-//! Reproduction of the paper's tables.
+//! Reproduction of the paper's tables: the nominal design and the D, Ds, E and PAC designs of a
+//! case, each trained and assessed, beside the paper's accuracies (Tables 4, 5 and 8).
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::design::criteria::Criterion;
+use crate::design::optimize::{
+    DesignError, DesignOptions, DesignResult, evaluate_design, optimize,
+};
+use crate::diagnosis::training::{TrainingError, TrainingOptions, train};
+use crate::model::three_tank::leak_confounding_ceiling;
+use crate::model::{Plant, TestSpec};
+use crate::progress::{Progress, Scaled};
+
+/// The designs a reproduction compares, in the paper's order.
+pub const REPRODUCED: [&str; 5] = ["nominal", "d", "ds", "e", "pac"];
+
+/// The paper's accuracy (ACCR) for a case and design, where it reports one.
+pub fn paper_accuracy(case: &str, design: &str) -> Option<f64> {
+    let table: &[(&str, f64)] = match case {
+        // Table 4c
+        "three-tank" => &[
+            ("nominal", 0.65),
+            ("d", 0.87),
+            ("ds", 0.87),
+            ("e", 0.87),
+            ("pac", 0.54),
+        ],
+        // Table 5b
+        "three-tank-dynamic" => &[("nominal", 0.78), ("d", 0.92), ("ds", 0.92)],
+        // Table 8d
+        "diesel" => &[
+            ("nominal", 0.58),
+            ("d", 0.58),
+            ("ds", 0.73),
+            ("e", 0.66),
+            ("pac", 0.37),
+        ],
+        _ => &[],
+    };
+    table.iter().find(|(d, _)| *d == design).map(|(_, a)| *a)
+}
+
+/// Failures of a reproduction.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ReproduceError {
+    /// A design failed.
+    #[error("design {criterion}: {source}")]
+    Design {
+        /// Which design.
+        criterion: String,
+        /// Why.
+        source: DesignError,
+    },
+    /// A training failed.
+    #[error("training at design {criterion}: {source}")]
+    Training {
+        /// Which design.
+        criterion: String,
+        /// Why.
+        source: TrainingError,
+    },
+}
+
+/// One row of the reproduction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproducedDesign {
+    /// `nominal`, `d`, `ds`, `e` or `pac`.
+    pub criterion: String,
+    /// Input name → value (SI).
+    pub design: BTreeMap<String, f64>,
+    /// Chosen number of neighbours.
+    pub k: usize,
+    /// Chosen number of principal components.
+    pub components: usize,
+    /// ACCR on the test set.
+    pub accuracy: f64,
+    /// The paper's ACCR for this design, when reported.
+    pub paper_accuracy: Option<f64>,
+    /// CCR per class, in scenario order.
+    pub ccr: Vec<f64>,
+    /// Confusion matrix, rows predicted, columns actual (columns sum to 1).
+    pub confusion: Vec<Vec<f64>>,
+    /// AUC of TPR vs FPR per fault, in scenario order (faults only).
+    pub auc: Vec<f64>,
+    /// AUC of CCR vs FPR per fault.
+    pub auc_ccr: Vec<f64>,
+    /// Total failed Monte Carlo runs (all sets).
+    pub failed_runs: usize,
+    /// The design's criterion value, information summary and margins.
+    pub design_details: DesignResult,
+}
+
+/// A whole reproduction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reproduction {
+    /// Case id.
+    pub case: String,
+    /// `"steady"` or `"dynamic"`.
+    pub mode: String,
+    /// Monte Carlo runs per scenario in each set.
+    pub runs_per_scenario: usize,
+    /// Master seed.
+    pub seed: u64,
+    /// Scenario ids, in order.
+    pub scenarios: Vec<String>,
+    /// One entry per design, in [`REPRODUCED`] order.
+    pub results: Vec<ReproducedDesign>,
+    /// For the three-tank cases: the accuracy ceiling set by the leak/outflow confounding.
+    pub accuracy_ceiling: Option<f64>,
+}
+
+/// Designs the nominal, D, Ds, E and PAC tests of the case, trains and assesses each.
+///
+/// `design` is the template for the optimiser options (its criterion is replaced), `training` the
+/// training options; the nominal design is the case's.
+///
+/// # Errors
+/// [`ReproduceError`] naming the design that failed.
+pub fn reproduce<P: Plant + ?Sized>(
+    plant: &P,
+    design: &DesignOptions,
+    training: &TrainingOptions,
+    progress: &dyn Progress,
+) -> Result<Reproduction, ReproduceError> {
+    let spec = plant.spec();
+    let mut results = Vec::new();
+    for (i, name) in REPRODUCED.iter().enumerate() {
+        let slot = |start: f64, width: f64| Scaled {
+            parent: progress,
+            start: (i as f64 + start) / REPRODUCED.len() as f64,
+            width: width / REPRODUCED.len() as f64,
+        };
+        let fail_design = |source| ReproduceError::Design {
+            criterion: (*name).into(),
+            source,
+        };
+        let details = if *name == "nominal" {
+            let options = DesignOptions {
+                criterion: Criterion::D,
+                ..design.clone()
+            };
+            evaluate_design(plant, &spec.nominal_design(), &options).map_err(fail_design)?
+        } else {
+            let criterion = Criterion::parse(name).ok_or_else(|| {
+                fail_design(DesignError::InvalidOption {
+                    field: "criterion",
+                    message: (*name).into(),
+                })
+            })?;
+            let options = DesignOptions {
+                criterion,
+                ..design.clone()
+            };
+            optimize(plant, &options, &slot(0.0, 0.2)).map_err(fail_design)?
+        };
+        let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
+        let classifier = train(plant, &u, training, &slot(0.2, 0.8)).map_err(|source| {
+            ReproduceError::Training {
+                criterion: (*name).into(),
+                source,
+            }
+        })?;
+        let a = &classifier.assessment;
+        results.push(ReproducedDesign {
+            criterion: (*name).into(),
+            design: details
+                .design
+                .iter()
+                .map(|v| (v.name.clone(), v.value))
+                .collect(),
+            k: classifier.k,
+            components: classifier.pca.n_components,
+            accuracy: a.accuracy,
+            paper_accuracy: paper_accuracy(&spec.id, name),
+            ccr: a.ccr.clone(),
+            confusion: a.confusion.clone(),
+            auc: a.roc.iter().map(|r| r.auc).collect(),
+            auc_ccr: a.roc.iter().map(|r| r.auc_ccr).collect(),
+            failed_runs: classifier.failures.total(),
+            design_details: details,
+        });
+    }
+    progress.report(1.0);
+    let three_tank = spec.id.starts_with("three-tank");
+    Ok(Reproduction {
+        case: spec.id.clone(),
+        mode: match spec.test {
+            TestSpec::Steady { .. } => "steady".into(),
+            TestSpec::Dynamic(_) => "dynamic".into(),
+        },
+        runs_per_scenario: training.runs_per_scenario,
+        seed: training.seed,
+        scenarios: spec.scenarios.iter().map(|s| s.id.clone()).collect(),
+        results,
+        accuracy_ceiling: three_tank.then(|| leak_confounding_ceiling(spec)),
+    })
+}
+
+/// The reproduction as a text table beside the paper's numbers.
+pub fn format_table(r: &Reproduction) -> String {
+    let mut out = format!(
+        "{} ({} test), {} runs per scenario per set, seed {}\n",
+        r.case, r.mode, r.runs_per_scenario, r.seed
+    );
+    out += &format!(
+        "{:<8} {:>8} {:>8} {:>4} {:>3}  {:<40} {}\n",
+        "design", "ACCR", "paper", "k", "N'", "design values", "CCR per class"
+    );
+    for e in &r.results {
+        let design = e
+            .design
+            .iter()
+            .map(|(k, v)| format!("{k}={v:.4e}"))
+            .collect::<Vec<_>>()
+            .join(" ");
+        let paper = e
+            .paper_accuracy
+            .map_or_else(|| "-".to_string(), |p| format!("{p:.2}"));
+        let ccr = e
+            .ccr
+            .iter()
+            .map(|c| format!("{c:.3}"))
+            .collect::<Vec<_>>()
+            .join(" ");
+        out += &format!(
+            "{:<8} {:>8.3} {:>8} {:>4} {:>3}  {:<40} {}\n",
+            e.criterion, e.accuracy, paper, e.k, e.components, design, ccr
+        );
+    }
+    if let Some(c) = r.accuracy_ceiling {
+        out +=
+            &format!("accuracy ceiling from the leak/outflow confounding (Bayes bound): {c:.3}\n");
+    }
+    out
+}

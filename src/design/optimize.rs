@@ -1,1 +1,585 @@
-//! TODO
+//! The design optimiser (Table 1, Eqs. 11-12): maximise a criterion of the Fisher information over
+//! the input box, subject to the state bounds.
+//!
+//! The problems are low-dimensional (2 inputs for the three-tank, 4 for the diesel), so the search
+//! is global by enumeration, then local: a coarse grid over the normalised input box plus seeded
+//! uniform random starts, evaluated in parallel; then COBYLA (derivative-free, bounds and
+//! inequality constraints) from the best few feasible points. The best feasible point seen anywhere
+//! is returned. Everything is deterministic for a given seed, whatever the number of threads
+//! (parallel evaluations are collected in order; ties go to the lower index).
+
+use std::cell::{Cell, RefCell};
+
+use nalgebra::DVector;
+use rand::rngs::ChaCha8Rng;
+use rand::{RngExt, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
+use super::criteria::{Criterion, CriterionValue, PacPairs, evaluate};
+use super::information::{
+    Information, InformationError, InformationSummary, PriorMode, RANK_TOLERANCE, numerical_rank,
+    prior_information, summarise,
+};
+use super::sensitivity::{SensitivityMethod, sensitivities};
+use crate::model::{ModelError, NamedValue, Plant};
+use crate::progress::{Progress, Scaled};
+
+/// Failures of a design computation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum DesignError {
+    /// The model failed where it must not (e.g. at the nominal design).
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The information matrix could not be formed.
+    #[error(transparent)]
+    Information(#[from] InformationError),
+    /// An option is out of range.
+    #[error("invalid design option {field}: {message}")]
+    InvalidOption {
+        /// The option's name.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// No evaluated design satisfies the state bounds.
+    #[error("no feasible design found among {evaluated} evaluated points")]
+    NoFeasibleDesign {
+        /// How many designs were evaluated.
+        evaluated: usize,
+    },
+    /// The criterion is undefined at every feasible design (singular information).
+    #[error("criterion undefined at every feasible design: {reason}")]
+    CriterionUndefined {
+        /// Why (e.g. the rank of the information matrix).
+        reason: String,
+    },
+    /// The computation was cancelled.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+fn default_seed() -> u64 {
+    2019
+}
+fn default_random_starts() -> usize {
+    8
+}
+fn default_grid_points() -> usize {
+    256
+}
+fn default_local_starts() -> usize {
+    3
+}
+fn default_max_local_evaluations() -> usize {
+    200
+}
+
+/// What to optimise and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesignOptions {
+    /// The criterion to optimise.
+    pub criterion: Criterion,
+    /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
+    #[serde(default)]
+    pub constraint: ConstraintMode,
+    /// Whether the prior information Σ0⁻¹ is added (auto: when the data FIM is singular at the
+    /// nominal design).
+    #[serde(default)]
+    pub prior: PriorMode,
+    /// PAC's correlation pairs.
+    #[serde(default)]
+    pub pac_pairs: PacPairs,
+    /// Sensitivity method.
+    #[serde(default)]
+    pub sensitivity: SensitivityMethod,
+    /// Seed of the random starts.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Number of uniform random starting points (besides the grid).
+    #[serde(default = "default_random_starts")]
+    pub random_starts: usize,
+    /// Budget of the coarse grid (points per input = ⌊budget^(1/d)⌋, at least 2).
+    #[serde(default = "default_grid_points")]
+    pub grid_points: usize,
+    /// Number of local COBYLA searches from the best distinct feasible points.
+    #[serde(default = "default_local_starts")]
+    pub local_starts: usize,
+    /// Evaluation budget of each local search.
+    #[serde(default = "default_max_local_evaluations")]
+    pub max_local_evaluations: usize,
+}
+
+impl DesignOptions {
+    /// Defaults for a criterion.
+    pub fn new(criterion: Criterion) -> Self {
+        Self {
+            criterion,
+            constraint: ConstraintMode::default(),
+            prior: PriorMode::default(),
+            pac_pairs: PacPairs::default(),
+            sensitivity: SensitivityMethod::default(),
+            seed: default_seed(),
+            random_starts: default_random_starts(),
+            grid_points: default_grid_points(),
+            local_starts: default_local_starts(),
+            max_local_evaluations: default_max_local_evaluations(),
+        }
+    }
+
+    /// Upper limits on the search budgets (a request beyond them is rejected).
+    pub const MAX_GRID_POINTS: usize = 20_000;
+    /// See [`Self::MAX_GRID_POINTS`].
+    pub const MAX_RANDOM_STARTS: usize = 1_000;
+    /// See [`Self::MAX_GRID_POINTS`].
+    pub const MAX_LOCAL_STARTS: usize = 20;
+    /// See [`Self::MAX_GRID_POINTS`].
+    pub const MAX_LOCAL_EVALUATIONS: usize = 5_000;
+
+    /// Checks the budgets.
+    ///
+    /// # Errors
+    /// [`DesignError::InvalidOption`] naming the field.
+    pub fn validate(&self) -> Result<(), DesignError> {
+        let check = |field: &'static str, v: usize, lo: usize, hi: usize| {
+            if v < lo || v > hi {
+                Err(DesignError::InvalidOption {
+                    field,
+                    message: format!("{v} is outside [{lo}, {hi}]"),
+                })
+            } else {
+                Ok(())
+            }
+        };
+        check("grid_points", self.grid_points, 1, Self::MAX_GRID_POINTS)?;
+        check(
+            "random_starts",
+            self.random_starts,
+            0,
+            Self::MAX_RANDOM_STARTS,
+        )?;
+        check("local_starts", self.local_starts, 0, Self::MAX_LOCAL_STARTS)?;
+        check(
+            "max_local_evaluations",
+            self.max_local_evaluations,
+            1,
+            Self::MAX_LOCAL_EVALUATIONS,
+        )?;
+        if let SensitivityMethod::FiniteDifference { relative_step } = self.sensitivity
+            && !(relative_step > 0.0 && relative_step < 0.5)
+        {
+            return Err(DesignError::InvalidOption {
+                field: "sensitivity.relative_step",
+                message: format!("{relative_step} is outside (0, 0.5)"),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A design with everything the paper reports about it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DesignResult {
+    /// Case id.
+    pub case: String,
+    /// The criterion the design was evaluated (or optimised) for.
+    pub criterion: Criterion,
+    /// The design (SI).
+    pub design: Vec<NamedValue>,
+    /// The criterion's value (see [`Criterion::sense`]) or why it is undefined.
+    pub value: CriterionValue,
+    /// Rank, eigenvalues and correlations of the information matrix.
+    pub information: InformationSummary,
+    /// Slack of every state bound.
+    pub margins: Vec<Margin>,
+    /// Whether every margin is non-negative.
+    pub feasible: bool,
+    /// Where the state bounds were enforced.
+    pub constraint: ConstraintMode,
+    /// Whether the prior information was added.
+    pub prior_used: bool,
+    /// PAC's correlation pairs (when relevant).
+    pub pac_pairs: PacPairs,
+    /// The sensitivity method.
+    pub sensitivity: SensitivityMethod,
+    /// How many designs were evaluated.
+    pub evaluations: usize,
+    /// The seed used.
+    pub seed: u64,
+}
+
+/// One evaluated design point.
+#[derive(Debug, Clone)]
+struct Point {
+    z: Vec<f64>,
+    feasible: bool,
+    /// Criterion score to maximise; −∞ when undefined or the model failed.
+    score: f64,
+    /// Margins divided by their scales (≥ 0 feasible); −1 everywhere when the model failed.
+    scaled_margins: Vec<f64>,
+    singular: Option<String>,
+}
+
+impl Point {
+    fn min_margin(&self) -> f64 {
+        self.scaled_margins
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+struct Problem<'a, P: ?Sized> {
+    plant: &'a P,
+    options: &'a DesignOptions,
+    prior: Option<DVector<f64>>,
+    points: Vec<Vec<f64>>,
+    scales: Vec<f64>,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+}
+
+impl<P: Plant + ?Sized> Problem<'_, P> {
+    fn design(&self, z: &[f64]) -> Vec<f64> {
+        z.iter()
+            .zip(self.lower.iter().zip(&self.upper))
+            .map(|(&z, (&lo, &hi))| (lo + z.clamp(0.0, 1.0) * (hi - lo)).clamp(lo, hi))
+            .collect()
+    }
+
+    fn information(&self, u: &[f64]) -> Result<Information, DesignError> {
+        let spec = self.plant.spec();
+        let s = sensitivities(self.plant, u, self.options.sensitivity)?;
+        Ok(Information::new(
+            &s.q,
+            &s.row_sd,
+            spec.n_faults(),
+            self.prior.as_ref(),
+        )?)
+    }
+
+    fn evaluate(&self, z: &[f64]) -> Point {
+        let u = self.design(z);
+        let failed = |reason: String| Point {
+            z: z.to_vec(),
+            feasible: false,
+            score: f64::NEG_INFINITY,
+            scaled_margins: vec![-1.0; self.scales.len()],
+            singular: Some(reason),
+        };
+        let m = match margins(self.plant, &u, &self.points) {
+            Ok(m) => m,
+            Err(e) => return failed(e.to_string()),
+        };
+        let scaled: Vec<f64> = m
+            .iter()
+            .zip(&self.scales)
+            .map(|(m, s)| m.margin / s)
+            .collect();
+        let feasible = scaled.iter().all(|&v| v >= 0.0);
+        let (score, singular) = match self.information(&u) {
+            Ok(info) => match evaluate(self.options.criterion, &info, self.options.pac_pairs) {
+                CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
+                CriterionValue::Finite { .. } => {
+                    (f64::NEG_INFINITY, Some("criterion is not finite".into()))
+                }
+                CriterionValue::Singular { reason, .. } => (f64::NEG_INFINITY, Some(reason)),
+            },
+            Err(e) => (f64::NEG_INFINITY, Some(e.to_string())),
+        };
+        Point {
+            z: z.to_vec(),
+            feasible,
+            score,
+            scaled_margins: scaled,
+            singular,
+        }
+    }
+}
+
+/// Decides whether the prior is used, and returns its diagonal when it is.
+///
+/// # Errors
+/// [`DesignError`] when the model fails at the nominal design.
+pub fn resolve_prior<P: Plant + ?Sized>(
+    plant: &P,
+    mode: PriorMode,
+    method: SensitivityMethod,
+) -> Result<Option<DVector<f64>>, DesignError> {
+    let spec = plant.spec();
+    match mode {
+        PriorMode::Off => Ok(None),
+        PriorMode::On => Ok(Some(prior_information(spec))),
+        PriorMode::Auto => {
+            let s = sensitivities(plant, &spec.nominal_design(), method)?;
+            let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), None)?;
+            if numerical_rank(&info.data_matrix, RANK_TOLERANCE) < spec.xi.len() {
+                Ok(Some(prior_information(spec)))
+            } else {
+                Ok(None)
+            }
+        }
+    }
+}
+
+/// Evaluates a given design: criterion, information summary and margins.
+///
+/// # Errors
+/// [`DesignError`] for a design outside the bounds, or a model failure.
+pub fn evaluate_design<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    options: &DesignOptions,
+) -> Result<DesignResult, DesignError> {
+    let spec = plant.spec();
+    spec.check_design(u)?;
+    let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
+    report(plant, u, options, prior.as_ref(), 1)
+}
+
+fn report<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    options: &DesignOptions,
+    prior: Option<&DVector<f64>>,
+    evaluations: usize,
+) -> Result<DesignResult, DesignError> {
+    let spec = plant.spec();
+    let points = parameter_points(spec, options.constraint);
+    let margins = margins(plant, u, &points)?;
+    let s = sensitivities(plant, u, options.sensitivity)?;
+    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior)?;
+    Ok(DesignResult {
+        case: spec.id.clone(),
+        criterion: options.criterion,
+        design: spec.named_design(u),
+        value: evaluate(options.criterion, &info, options.pac_pairs),
+        information: summarise(&info),
+        feasible: margins.iter().all(|m| m.margin >= 0.0),
+        margins,
+        constraint: options.constraint,
+        prior_used: info.prior_used,
+        pac_pairs: options.pac_pairs,
+        sensitivity: options.sensitivity,
+        evaluations,
+        seed: options.seed,
+    })
+}
+
+/// Finds the design that maximises the criterion subject to the bounds.
+///
+/// # Errors
+/// [`DesignError::NoFeasibleDesign`], [`DesignError::CriterionUndefined`],
+/// [`DesignError::Cancelled`], or a model failure at the nominal design.
+pub fn optimize<P: Plant + ?Sized>(
+    plant: &P,
+    options: &DesignOptions,
+    progress: &dyn Progress,
+) -> Result<DesignResult, DesignError> {
+    options.validate()?;
+    let spec = plant.spec();
+    let d = spec.inputs.len();
+    let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
+    let problem = Problem {
+        plant,
+        options,
+        prior,
+        points: parameter_points(spec, options.constraint),
+        scales: margin_scales(spec),
+        lower: spec.inputs.iter().map(|i| i.lower).collect(),
+        upper: spec.inputs.iter().map(|i| i.upper).collect(),
+    };
+
+    // global stage: grid + seeded random starts
+    let per_axis = ((options.grid_points as f64).powf(1.0 / d as f64) + 1e-9).floor() as usize;
+    let per_axis = per_axis.max(2);
+    let mut starts: Vec<Vec<f64>> = Vec::new();
+    let total = per_axis.pow(d as u32);
+    for index in 0..total {
+        let mut rest = index;
+        let z: Vec<f64> = (0..d)
+            .map(|_| {
+                let i = rest % per_axis;
+                rest /= per_axis;
+                i as f64 / (per_axis - 1) as f64
+            })
+            .collect();
+        starts.push(z);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    for _ in 0..options.random_starts {
+        starts.push((0..d).map(|_| rng.random::<f64>()).collect());
+    }
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let n_starts = starts.len();
+    let global: Vec<Option<Point>> = starts
+        .par_iter()
+        .map(|z| {
+            if progress.cancelled() {
+                return None;
+            }
+            let p = problem.evaluate(z);
+            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress.report(0.5 * k as f64 / n_starts as f64);
+            Some(p)
+        })
+        .collect();
+    if progress.cancelled() {
+        return Err(DesignError::Cancelled);
+    }
+    let global: Vec<Point> = global.into_iter().flatten().collect();
+    let mut evaluations = global.len();
+
+    let better = |a: &Point, b: &Point| a.score > b.score;
+    let mut best: Option<Point> = None;
+    for p in &global {
+        if p.feasible && p.score.is_finite() && best.as_ref().is_none_or(|b| better(p, b)) {
+            best = Some(p.clone());
+        }
+    }
+
+    // local stage: COBYLA from the best distinct feasible points (or the least infeasible)
+    let mut order: Vec<usize> = (0..global.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (pa, pb) = (&global[a], &global[b]);
+        let ka = (
+            pa.feasible && pa.score.is_finite(),
+            pa.score,
+            pa.min_margin(),
+        );
+        let kb = (
+            pb.feasible && pb.score.is_finite(),
+            pb.score,
+            pb.min_margin(),
+        );
+        kb.0.cmp(&ka.0)
+            .then(kb.1.total_cmp(&ka.1))
+            .then(kb.2.total_cmp(&ka.2))
+            .then(a.cmp(&b))
+    });
+    let spacing = 1.0 / (per_axis - 1) as f64;
+    let mut chosen: Vec<usize> = Vec::new();
+    for &i in &order {
+        if chosen.len() >= options.local_starts {
+            break;
+        }
+        let far = chosen.iter().all(|&j| {
+            global[i]
+                .z
+                .iter()
+                .zip(&global[j].z)
+                .any(|(a, b)| (a - b).abs() > 0.5 * spacing)
+        });
+        if far {
+            chosen.push(i);
+        }
+    }
+    for (n, &i) in chosen.iter().enumerate() {
+        if progress.cancelled() {
+            return Err(DesignError::Cancelled);
+        }
+        let sub = Scaled {
+            parent: progress,
+            start: 0.5 + 0.5 * n as f64 / chosen.len() as f64,
+            width: 0.5 / chosen.len() as f64,
+        };
+        let (local_best, count) = local_search(&problem, &global[i].z, spacing, &sub);
+        evaluations += count;
+        if let Some(p) = local_best
+            && best.as_ref().is_none_or(|b| better(&p, b))
+        {
+            best = Some(p);
+        }
+    }
+    progress.report(1.0);
+
+    let Some(best) = best else {
+        if let Some(reason) = global
+            .iter()
+            .find(|p| p.feasible)
+            .and_then(|p| p.singular.clone())
+        {
+            return Err(DesignError::CriterionUndefined { reason });
+        }
+        return Err(DesignError::NoFeasibleDesign {
+            evaluated: evaluations,
+        });
+    };
+    let u = problem.design(&best.z);
+    report(plant, &u, options, problem.prior.as_ref(), evaluations)
+}
+
+/// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated.
+fn local_search<P: Plant + ?Sized>(
+    problem: &Problem<'_, P>,
+    z0: &[f64],
+    spacing: f64,
+    progress: &dyn Progress,
+) -> (Option<Point>, usize) {
+    let d = z0.len();
+    let last: RefCell<Option<Point>> = RefCell::new(None);
+    let best: RefCell<Option<Point>> = RefCell::new(None);
+    let count = Cell::new(0usize);
+    let budget = problem.options.max_local_evaluations;
+    let eval = |z: &[f64]| -> Point {
+        if let Some(p) = last.borrow().as_ref()
+            && p.z == z
+        {
+            return p.clone();
+        }
+        let clamped: Vec<f64> = z.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        let p = problem.evaluate(&clamped);
+        count.set(count.get() + 1);
+        progress.report(count.get() as f64 / budget as f64);
+        if p.feasible
+            && p.score.is_finite()
+            && best.borrow().as_ref().is_none_or(|b| p.score > b.score)
+        {
+            *best.borrow_mut() = Some(p.clone());
+        }
+        let mut remembered = p.clone();
+        remembered.z = z.to_vec();
+        *last.borrow_mut() = Some(remembered);
+        p
+    };
+    let objective = |z: &[f64], _: &mut ()| {
+        if progress.cancelled() {
+            return 0.0;
+        }
+        let p = eval(z);
+        if p.score.is_finite() { -p.score } else { 1e10 }
+    };
+    let n_constraints = problem.scales.len();
+    let constraint_fns: Vec<Box<dyn Fn(&[f64], &mut ()) -> f64 + '_>> = (0..n_constraints)
+        .map(|i| {
+            let eval = &eval;
+            Box::new(move |z: &[f64], _: &mut ()| eval(z).scaled_margins[i])
+                as Box<dyn Fn(&[f64], &mut ()) -> f64>
+        })
+        .collect();
+    let constraints: Vec<&dyn cobyla::Func<()>> = constraint_fns
+        .iter()
+        .map(|f| f.as_ref() as &dyn cobyla::Func<()>)
+        .collect();
+    let bounds = vec![(0.0, 1.0); d];
+    let stop = cobyla::StopTols {
+        ftol_rel: 1e-10,
+        xtol_abs: vec![1e-7; d],
+        ..cobyla::StopTols::default()
+    };
+    // whatever the outcome status, the best feasible evaluated point is what counts
+    let _ = cobyla::minimize(
+        objective,
+        z0,
+        &bounds,
+        &constraints,
+        (),
+        budget,
+        cobyla::RhoBeg::All(0.25 * spacing),
+        Some(stop),
+    );
+    (best.into_inner(), count.get())
+}

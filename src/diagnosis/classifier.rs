@@ -1,1 +1,249 @@
-//! TODO
+//! The trained classifier: a plain serialisable value holding everything needed to diagnose a
+//! measurement of the designed test (Appendix B, Eqs. B.1-B.2, 20-22).
+
+use serde::{Deserialize, Serialize};
+
+use super::assessment::{Assessment, Decision, decide};
+use super::knn::{Neighbour, nearest, vote};
+use super::pca::Pca;
+use super::training::{FailureCounts, TrainingOptions, ValidationScore};
+use crate::model::NamedValue;
+
+/// Version of the serialised classifier format.
+pub const CLASSIFIER_FORMAT_VERSION: u32 = 1;
+
+/// A class (scenario) the classifier can return.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClassInfo {
+    /// Stable scenario id (e.g. `healthy`, `tank2_leak`).
+    pub id: String,
+    /// Human-readable name.
+    pub name: String,
+}
+
+/// What a diagnosis takes: `samples` measurements of each of `outputs`, in that order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeasurementLayout {
+    /// Number of samples (`Nsp`).
+    pub samples: usize,
+    /// Output names, in the order each sample lists them.
+    pub outputs: Vec<String>,
+    /// Output units.
+    pub units: Vec<String>,
+    /// Sampling times of a dynamic test [s] (empty for a steady-state test).
+    pub sample_times_s: Vec<f64>,
+}
+
+/// A trained PCA + k-NN classifier for one case at one design.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Classifier {
+    /// [`CLASSIFIER_FORMAT_VERSION`] at the time it was written.
+    pub format_version: u32,
+    /// Case id.
+    pub case: String,
+    /// `"steady"` or `"dynamic"`.
+    pub mode: String,
+    /// The test design it was trained at (SI).
+    pub design: Vec<NamedValue>,
+    /// The measurement layout [`Classifier::diagnose`] expects.
+    pub layout: MeasurementLayout,
+    /// Classes, in scenario order; class 0 is fault-free.
+    pub classes: Vec<ClassInfo>,
+    /// The fault-free PCA projection (centre, scale, components).
+    pub pca: Pca,
+    /// Number of neighbours.
+    pub k: usize,
+    /// Projected training points, row-major `n × N'`.
+    pub training_points: Vec<f64>,
+    /// Class of each training point.
+    pub training_labels: Vec<u16>,
+    /// Assessment on the independent test set.
+    pub assessment: Assessment,
+    /// Validation scores of every (N', k) tried.
+    pub validation: Vec<ValidationScore>,
+    /// The options it was trained with (resolved).
+    pub options: TrainingOptions,
+    /// Monte Carlo runs that failed, per set and scenario.
+    pub failures: FailureCounts,
+}
+
+/// The answer to one diagnosis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Diagnosis {
+    /// p(c_j) for every class (Eq. B.2); sums to 1.
+    pub probabilities: Vec<f64>,
+    /// The majority class (Eq. 20).
+    pub majority: usize,
+    /// The thresholded decision (Eqs. 21-22).
+    pub decision: Decision,
+    /// The threshold δ used.
+    pub threshold: f64,
+}
+
+/// Why a measurement cannot be diagnosed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum DiagnoseError {
+    /// Wrong number of samples.
+    #[error("expected {expected} samples, got {got}")]
+    SampleCount {
+        /// Samples the test takes.
+        expected: usize,
+        /// Samples given.
+        got: usize,
+    },
+    /// A sample has the wrong number of outputs.
+    #[error("sample {sample} has {got} values, expected {expected} ({outputs})")]
+    OutputCount {
+        /// Index of the sample.
+        sample: usize,
+        /// Outputs per sample.
+        expected: usize,
+        /// Values given.
+        got: usize,
+        /// The output names.
+        outputs: String,
+    },
+    /// A value is NaN or infinite.
+    #[error("sample {sample}, output {output} is not a finite number")]
+    NonFinite {
+        /// Index of the sample.
+        sample: usize,
+        /// Index of the output.
+        output: usize,
+    },
+    /// The threshold is outside [0, 1].
+    #[error("threshold {0} is outside [0, 1]")]
+    Threshold(f64),
+}
+
+/// A stored classifier that is not internally consistent.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("inconsistent classifier: {0}")]
+pub struct InvalidClassifier(pub String);
+
+impl Classifier {
+    /// Diagnoses one measurement: `samples[s][i]` is output `i` at sample `s`.
+    ///
+    /// # Errors
+    /// [`DiagnoseError`] for a wrong shape, non-finite values or a threshold outside [0, 1].
+    pub fn diagnose(
+        &self,
+        samples: &[Vec<f64>],
+        threshold: f64,
+    ) -> Result<Diagnosis, DiagnoseError> {
+        let ny = self.layout.outputs.len();
+        if samples.len() != self.layout.samples {
+            return Err(DiagnoseError::SampleCount {
+                expected: self.layout.samples,
+                got: samples.len(),
+            });
+        }
+        let mut row = Vec::with_capacity(self.layout.samples * ny);
+        for (s, sample) in samples.iter().enumerate() {
+            if sample.len() != ny {
+                return Err(DiagnoseError::OutputCount {
+                    sample: s,
+                    expected: ny,
+                    got: sample.len(),
+                    outputs: self.layout.outputs.join(", "),
+                });
+            }
+            row.extend_from_slice(sample);
+        }
+        self.diagnose_row(&row, threshold)
+    }
+
+    /// Diagnoses one measurement given as a flat, sample-major row.
+    ///
+    /// # Errors
+    /// As [`Classifier::diagnose`].
+    pub fn diagnose_row(&self, row: &[f64], threshold: f64) -> Result<Diagnosis, DiagnoseError> {
+        let ny = self.layout.outputs.len();
+        if row.len() != self.layout.samples * ny {
+            return Err(DiagnoseError::SampleCount {
+                expected: self.layout.samples,
+                got: row.len() / ny.max(1),
+            });
+        }
+        if let Some(i) = row.iter().position(|v| !v.is_finite()) {
+            return Err(DiagnoseError::NonFinite {
+                sample: i / ny,
+                output: i % ny,
+            });
+        }
+        if !(0.0..=1.0).contains(&threshold) {
+            return Err(DiagnoseError::Threshold(threshold));
+        }
+        let mut z = vec![0.0; self.pca.n_components];
+        self.pca.project_into(row, &mut z);
+        let mut neighbours: Vec<Neighbour> = Vec::with_capacity(self.k);
+        nearest(
+            &self.training_points,
+            self.pca.n_components,
+            &z,
+            self.k,
+            &mut neighbours,
+        );
+        let votes = vote(
+            &neighbours,
+            &self.training_labels,
+            self.classes.len(),
+            self.k,
+        );
+        Ok(Diagnosis {
+            decision: decide(&votes.probabilities, threshold),
+            probabilities: votes.probabilities,
+            majority: votes.majority,
+            threshold,
+        })
+    }
+
+    /// Checks internal consistency (for classifiers read from disk).
+    ///
+    /// # Errors
+    /// [`InvalidClassifier`] naming the inconsistency.
+    pub fn validate(&self) -> Result<(), InvalidClassifier> {
+        let bad = |m: &str| Err(InvalidClassifier(m.into()));
+        if self.format_version != CLASSIFIER_FORMAT_VERSION {
+            return Err(InvalidClassifier(format!(
+                "format version {} (this build reads {CLASSIFIER_FORMAT_VERSION})",
+                self.format_version
+            )));
+        }
+        let dim = self.layout.samples * self.layout.outputs.len();
+        let p = &self.pca;
+        if dim == 0 || p.dim != dim || p.centre.len() != dim || p.scale.len() != dim {
+            return bad("PCA dimensions do not match the measurement layout");
+        }
+        if p.n_components == 0 || p.components.len() != p.n_components * dim {
+            return bad("PCA components have the wrong shape");
+        }
+        if self.classes.len() < 2 {
+            return bad("fewer than two classes");
+        }
+        let n = self.training_labels.len();
+        if self.training_points.len() != n * p.n_components {
+            return bad("training points and labels disagree");
+        }
+        if self.k == 0 || self.k > n {
+            return bad("k is zero or exceeds the training points");
+        }
+        if self
+            .training_labels
+            .iter()
+            .any(|&l| l as usize >= self.classes.len())
+        {
+            return bad("a training label names no class");
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.training_points)
+            || !finite(&p.centre)
+            || !finite(&p.components)
+            || !p.scale.iter().all(|s| s.is_finite() && *s > 0.0)
+        {
+            return bad("non-finite numbers");
+        }
+        Ok(())
+    }
+}

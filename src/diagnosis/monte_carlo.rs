@@ -1,1 +1,230 @@
-//! TODO
+//! Seeded, parallel Monte Carlo simulation of every scenario at a design (method.md §3, Eq. A.1).
+//!
+//! Each run draws ξ from its scenario's distribution and fresh measurement noise, simulates the
+//! test, and records the `Nsp × Ny` noisy measurements as one row. Every run has its own random
+//! stream — ChaCha8 seeded with the master seed, stream number (set, scenario, run) — so results
+//! are bit-identical whatever the number of threads and however rayon schedules the work.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rand::SeedableRng;
+use rand::rngs::ChaCha8Rng;
+use rand_distr::{Distribution as _, StandardNormal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::model::simulate::{Fidelity, run_test};
+use crate::model::{Distribution, Plant};
+use crate::progress::Progress;
+
+/// Which of the three independent Monte Carlo sets (training, k selection, assessment).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum McSet {
+    /// Training points of the k-NN classifier (and the fault-free PCA).
+    Training = 0,
+    /// The second, independent set on which k (and N') is chosen.
+    Validation = 1,
+    /// The third, independent set on which the classifier is assessed.
+    Test = 2,
+}
+
+/// The stream number of one run: distinct for every (set, scenario, run).
+pub fn stream_id(set: McSet, scenario: usize, run: usize) -> u64 {
+    ((set as u64) << 56) | ((scenario as u64) << 40) | run as u64
+}
+
+/// The random generator of one run.
+pub fn run_rng(seed: u64, set: McSet, scenario: usize, run: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream_id(set, scenario, run));
+    rng
+}
+
+/// Draws ξ from a scenario's distributions.
+pub fn draw_xi(distributions: &[Distribution], rng: &mut ChaCha8Rng) -> Vec<f64> {
+    distributions
+        .iter()
+        .map(|d| match *d {
+            Distribution::Fixed { value } => value,
+            Distribution::Normal { mean, variance } => {
+                let z: f64 = StandardNormal.sample(rng);
+                mean + variance.sqrt() * z
+            }
+        })
+        .collect()
+}
+
+/// One Monte Carlo set: rows of noisy measurements with their scenario labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct McData {
+    /// Measurements per row (`Nsp × Ny`).
+    pub dim: usize,
+    /// Row-major `n × dim`, scenario by scenario, runs in order (failed runs left out).
+    pub rows: Vec<f64>,
+    /// Scenario index of each row.
+    pub labels: Vec<u16>,
+    /// Runs whose simulation failed (e.g. no steady state), per scenario.
+    pub failed: Vec<usize>,
+}
+
+impl McData {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.labels.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_empty()
+    }
+
+    /// The rows of one scenario (row-major).
+    pub fn scenario_rows(&self, scenario: u16) -> Vec<f64> {
+        self.labels
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| **l == scenario)
+            .flat_map(|(i, _)| self.rows[i * self.dim..(i + 1) * self.dim].iter().copied())
+            .collect()
+    }
+}
+
+/// The run was cancelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cancelled;
+
+/// Simulates `runs` runs of every scenario at design `u`.
+///
+/// # Errors
+/// [`Cancelled`] when `progress` asks to stop (checked before every run).
+pub fn simulate_set<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    runs: usize,
+    seed: u64,
+    set: McSet,
+    progress: &dyn Progress,
+) -> Result<McData, Cancelled> {
+    let spec = plant.spec();
+    let dim = spec.measurement_len();
+    let sd: Vec<f64> = spec
+        .outputs
+        .iter()
+        .map(|o| o.noise_sd)
+        .cycle()
+        .take(dim)
+        .collect();
+    let n_scenarios = spec.scenarios.len();
+    let total = runs * n_scenarios;
+    let mut rows = vec![0.0; total * dim];
+    let done = AtomicUsize::new(0);
+    let report_every = (total / 100).max(1);
+    let ok: Vec<bool> = rows
+        .par_chunks_mut(dim)
+        .enumerate()
+        .map(|(index, row)| {
+            if progress.cancelled() {
+                return false;
+            }
+            let (scenario, run) = (index / runs, index % runs);
+            let mut rng = run_rng(seed, set, scenario, run);
+            let xi = draw_xi(&spec.scenarios[scenario].xi, &mut rng);
+            let result = run_test(plant, u, &xi, Fidelity::MonteCarlo);
+            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if k % report_every == 0 {
+                progress.report(k as f64 / total as f64);
+            }
+            match result {
+                Ok(test) => {
+                    for ((out, y), s) in row.iter_mut().zip(&test.samples).zip(&sd) {
+                        let z: f64 = StandardNormal.sample(&mut rng);
+                        *out = y + s * z;
+                    }
+                    true
+                }
+                Err(_) => false,
+            }
+        })
+        .collect();
+    if progress.cancelled() {
+        return Err(Cancelled);
+    }
+    let mut data = McData {
+        dim,
+        rows: Vec::with_capacity(rows.len()),
+        labels: Vec::with_capacity(total),
+        failed: vec![0; n_scenarios],
+    };
+    for (index, good) in ok.iter().enumerate() {
+        let scenario = index / runs;
+        if *good {
+            data.rows
+                .extend_from_slice(&rows[index * dim..(index + 1) * dim]);
+            data.labels.push(scenario as u16);
+        } else {
+            data.failed[scenario] += 1;
+        }
+    }
+    progress.report(1.0);
+    Ok(data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::three_tank::ThreeTank;
+    use crate::progress::Silent;
+
+    #[test]
+    fn streams_are_distinct() {
+        let a = stream_id(McSet::Training, 0, 1);
+        let b = stream_id(McSet::Training, 1, 0);
+        let c = stream_id(McSet::Validation, 0, 1);
+        assert!(a != b && a != c && b != c);
+    }
+
+    #[test]
+    fn identical_with_one_or_many_threads() {
+        let plant = ThreeTank::steady();
+        let u = plant.spec().nominal_design();
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| simulate_set(&plant, &u, 300, 7, McSet::Test, &Silent))
+                .expect("not cancelled")
+        };
+        let one = run(1);
+        let four = run(4);
+        assert_eq!(one.labels, four.labels);
+        assert!(
+            one.rows
+                .iter()
+                .zip(&four.rows)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+        assert_eq!(one.len(), 900);
+    }
+
+    #[test]
+    fn draws_follow_the_scenario_distributions() {
+        // healthy: α fixed at 1; c2 ~ N(0.8, 0.0025): sample mean and sd within 3 standard errors
+        let spec = ThreeTank::steady().spec().clone();
+        let n = 20_000;
+        let draws: Vec<Vec<f64>> = (0..n)
+            .map(|r| {
+                draw_xi(
+                    &spec.scenarios[0].xi,
+                    &mut run_rng(1, McSet::Training, 0, r),
+                )
+            })
+            .collect();
+        assert!(draws.iter().all(|x| x[0] == 1.0 && x[1] == 0.0));
+        let mean = draws.iter().map(|x| x[3]).sum::<f64>() / n as f64;
+        let var = draws.iter().map(|x| (x[3] - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        assert!((mean - 0.8).abs() < 3.0 * 0.05 / (n as f64).sqrt());
+        assert!((var.sqrt() - 0.05).abs() < 3.0 * 0.05 / (2.0 * n as f64).sqrt());
+    }
+}

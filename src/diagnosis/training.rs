@@ -1,1 +1,391 @@
-//! TODO
+//! Training and assessment (method.md §3-4): three independent Monte Carlo sets at the design
+//! (training, validation, test), the fault-free PCA, k (and optionally N') chosen on the
+//! validation set by the highest sum of per-class correct classification rates, and the
+//! assessment on the test set.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::assessment::{Assessment, AssessmentError, assess};
+use super::classifier::{CLASSIFIER_FORMAT_VERSION, ClassInfo, Classifier, MeasurementLayout};
+use super::knn::{Neighbour, nearest, vote};
+use super::monte_carlo::{McData, McSet, simulate_set};
+use super::pca::{Pca, PcaError};
+use crate::model::{Components, ModelError, Plant, TestSpec};
+use crate::progress::{Progress, Scaled};
+
+/// Smallest number of runs per scenario accepted.
+pub const MIN_RUNS_PER_SCENARIO: usize = 25;
+/// Largest number of runs per scenario accepted (memory and time stay bounded).
+pub const MAX_RUNS_PER_SCENARIO: usize = 20_000;
+/// Largest number of measured values (runs × scenarios × samples × outputs) in one set.
+pub const MAX_VALUES_PER_SET: usize = 20_000_000;
+/// A scenario with more failed runs than this share makes the training fail.
+pub const MAX_FAILED_SHARE: f64 = 0.5;
+
+fn default_runs() -> usize {
+    2000
+}
+fn default_seed() -> u64 {
+    2019
+}
+/// The paper's candidates for k: odd 3, 5, …, 21.
+pub fn default_k_candidates() -> Vec<usize> {
+    (3..=21).step_by(2).collect()
+}
+
+/// Training settings (unset fields take the case's defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingOptions {
+    /// Monte Carlo runs per scenario in each of the three sets (the paper: 2000).
+    #[serde(default = "default_runs")]
+    pub runs_per_scenario: usize,
+    /// Master seed of every random stream.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Principal components N' (default: the case's).
+    #[serde(default)]
+    pub components: Option<Components>,
+    /// Standardise features by their fault-free standard deviation (default: the case's).
+    #[serde(default)]
+    pub standardise: Option<bool>,
+    /// Candidate k values (default odd 3..=21).
+    #[serde(default = "default_k_candidates")]
+    pub k_candidates: Vec<usize>,
+}
+
+impl Default for TrainingOptions {
+    fn default() -> Self {
+        Self {
+            runs_per_scenario: default_runs(),
+            seed: default_seed(),
+            components: None,
+            standardise: None,
+            k_candidates: default_k_candidates(),
+        }
+    }
+}
+
+/// The validation score of one (N', k).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValidationScore {
+    /// Principal components.
+    pub components: usize,
+    /// Neighbours.
+    pub k: usize,
+    /// Σ_j CCR_j on the validation set (the selection criterion).
+    pub ccr_sum: f64,
+    /// Accuracy on the validation set.
+    pub accuracy: f64,
+}
+
+/// Monte Carlo runs that failed (no steady state, integration failure), per scenario.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct FailureCounts {
+    /// Training set.
+    pub training: Vec<usize>,
+    /// Validation set.
+    pub validation: Vec<usize>,
+    /// Test set.
+    pub test: Vec<usize>,
+}
+
+impl FailureCounts {
+    /// Total failed runs.
+    pub fn total(&self) -> usize {
+        self.training
+            .iter()
+            .chain(&self.validation)
+            .chain(&self.test)
+            .sum()
+    }
+}
+
+/// Failures of a training.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainingError {
+    /// An option is out of range.
+    #[error("invalid training option {field}: {message}")]
+    InvalidOption {
+        /// The option's name.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// The design is not admissible.
+    #[error(transparent)]
+    Design(#[from] ModelError),
+    /// Too many Monte Carlo runs failed in a scenario.
+    #[error(
+        "{failed} of {runs} Monte Carlo runs of scenario {scenario} failed in the {set:?} set (the model found no steady state or could not integrate)"
+    )]
+    TooManyFailures {
+        /// Which set.
+        set: McSet,
+        /// Scenario id.
+        scenario: String,
+        /// Failed runs.
+        failed: usize,
+        /// Runs attempted.
+        runs: usize,
+    },
+    /// PCA failed.
+    #[error(transparent)]
+    Pca(#[from] PcaError),
+    /// Assessment failed.
+    #[error(transparent)]
+    Assessment(#[from] AssessmentError),
+    /// Cancelled.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// The options with the case's defaults filled in, checked.
+///
+/// # Errors
+/// [`TrainingError::InvalidOption`] naming the field.
+pub fn resolve_options<P: Plant + ?Sized>(
+    plant: &P,
+    options: &TrainingOptions,
+) -> Result<TrainingOptions, TrainingError> {
+    let spec = plant.spec();
+    let invalid = |field, message: String| Err(TrainingError::InvalidOption { field, message });
+    let runs = options.runs_per_scenario;
+    if !(MIN_RUNS_PER_SCENARIO..=MAX_RUNS_PER_SCENARIO).contains(&runs) {
+        return invalid(
+            "runs_per_scenario",
+            format!("{runs} is outside [{MIN_RUNS_PER_SCENARIO}, {MAX_RUNS_PER_SCENARIO}]"),
+        );
+    }
+    let dim = spec.measurement_len();
+    let values = runs
+        .saturating_mul(spec.scenarios.len())
+        .saturating_mul(dim);
+    if values > MAX_VALUES_PER_SET {
+        return invalid(
+            "runs_per_scenario",
+            format!(
+                "{runs} runs × {} scenarios × {dim} measured values exceeds {MAX_VALUES_PER_SET}",
+                spec.scenarios.len()
+            ),
+        );
+    }
+    let mut k = options.k_candidates.clone();
+    k.sort_unstable();
+    k.dedup();
+    let min_class = runs / 2;
+    if k.is_empty() || k.iter().any(|&k| k == 0 || k > min_class) {
+        return invalid(
+            "k_candidates",
+            format!("need at least one k, each in [1, {min_class}] (half the runs per scenario)"),
+        );
+    }
+    let components = options.components.unwrap_or(spec.diagnosis.components);
+    let (lo, hi) = match components {
+        Components::Fixed { n } => (n, n),
+        Components::Select { min, max } => (min, max),
+    };
+    if lo == 0 || lo > hi || hi > dim {
+        return invalid(
+            "components",
+            format!("need 1 ≤ min ≤ max ≤ {dim} (the measured values per test), got {lo}..={hi}"),
+        );
+    }
+    Ok(TrainingOptions {
+        runs_per_scenario: runs,
+        seed: options.seed,
+        components: Some(components),
+        standardise: Some(options.standardise.unwrap_or(spec.diagnosis.standardise)),
+        k_candidates: k,
+    })
+}
+
+/// The k nearest training points of every row of `queries` (parallel, in order).
+fn neighbour_lists(points: &[f64], dim: usize, queries: &[f64], k: usize) -> Vec<Vec<Neighbour>> {
+    queries
+        .par_chunks(dim)
+        .map_init(
+            || Vec::with_capacity(k),
+            |out: &mut Vec<Neighbour>, q| {
+                nearest(points, dim, q, k, out);
+                out.clone()
+            },
+        )
+        .collect()
+}
+
+/// Per-class correct-classification rates and accuracy of majority votes with `k` neighbours.
+fn validation_score(
+    lists: &[Vec<Neighbour>],
+    train_labels: &[u16],
+    actual: &[u16],
+    n_classes: usize,
+    k: usize,
+) -> (f64, f64) {
+    let mut correct = vec![0usize; n_classes];
+    let mut total = vec![0usize; n_classes];
+    for (list, &a) in lists.iter().zip(actual) {
+        let v = vote(list, train_labels, n_classes, k);
+        total[a as usize] += 1;
+        if v.majority == a as usize {
+            correct[a as usize] += 1;
+        }
+    }
+    let ccr_sum = correct
+        .iter()
+        .zip(&total)
+        .map(|(&c, &t)| if t > 0 { c as f64 / t as f64 } else { 0.0 })
+        .sum();
+    let accuracy = correct.iter().sum::<usize>() as f64 / actual.len().max(1) as f64;
+    (ccr_sum, accuracy)
+}
+
+fn check_failures(
+    data: &McData,
+    set: McSet,
+    runs: usize,
+    names: &[String],
+) -> Result<(), TrainingError> {
+    for (j, &failed) in data.failed.iter().enumerate() {
+        if failed as f64 > MAX_FAILED_SHARE * runs as f64 {
+            return Err(TrainingError::TooManyFailures {
+                set,
+                scenario: names[j].clone(),
+                failed,
+                runs,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Trains and assesses a classifier for the case's test at design `u`.
+///
+/// # Errors
+/// [`TrainingError`] for bad options or design, too many failed runs, or cancellation.
+pub fn train<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    options: &TrainingOptions,
+    progress: &dyn Progress,
+) -> Result<Classifier, TrainingError> {
+    let spec = plant.spec();
+    spec.check_design(u)?;
+    let options = resolve_options(plant, options)?;
+    let runs = options.runs_per_scenario;
+    let n_classes = spec.scenarios.len();
+    let names: Vec<String> = spec.scenarios.iter().map(|s| s.id.clone()).collect();
+    let mut sets = Vec::with_capacity(3);
+    for (i, set) in [McSet::Training, McSet::Validation, McSet::Test]
+        .into_iter()
+        .enumerate()
+    {
+        let sub = Scaled {
+            parent: progress,
+            start: 0.28 * i as f64,
+            width: 0.28,
+        };
+        let data = simulate_set(plant, u, runs, options.seed, set, &sub)
+            .map_err(|_| TrainingError::Cancelled)?;
+        check_failures(&data, set, runs, &names)?;
+        sets.push(data);
+    }
+    let test = sets.pop().ok_or(TrainingError::Cancelled)?;
+    let validation = sets.pop().ok_or(TrainingError::Cancelled)?;
+    let training = sets.pop().ok_or(TrainingError::Cancelled)?;
+
+    let (lo, hi) = match options.components.unwrap_or(spec.diagnosis.components) {
+        Components::Fixed { n } => (n, n),
+        Components::Select { min, max } => (min, max),
+    };
+    let standardise = options.standardise.unwrap_or(false);
+    let healthy = training.scenario_rows(0);
+    let full = Pca::fit(&healthy, training.dim, hi, standardise)?;
+    let k_max = options.k_candidates.iter().copied().max().unwrap_or(1);
+
+    let mut table = Vec::new();
+    let mut best: Option<ValidationScore> = None;
+    for (step, n) in (lo..=hi).enumerate() {
+        if progress.cancelled() {
+            return Err(TrainingError::Cancelled);
+        }
+        let pca = full.truncated(n)?;
+        let tp = pca.project_rows(&training.rows);
+        let vp = pca.project_rows(&validation.rows);
+        let lists = neighbour_lists(&tp, n, &vp, k_max);
+        for &k in &options.k_candidates {
+            let (ccr_sum, accuracy) =
+                validation_score(&lists, &training.labels, &validation.labels, n_classes, k);
+            let score = ValidationScore {
+                components: n,
+                k,
+                ccr_sum,
+                accuracy,
+            };
+            // ties keep the earlier (fewer components, smaller k)
+            if best.is_none_or(|b| ccr_sum > b.ccr_sum) {
+                best = Some(score);
+            }
+            table.push(score);
+        }
+        progress.report(0.84 + 0.1 * (step + 1) as f64 / (hi - lo + 1) as f64);
+    }
+    let best = best.ok_or(TrainingError::InvalidOption {
+        field: "k_candidates",
+        message: "no candidate evaluated".into(),
+    })?;
+
+    let pca = full.truncated(best.components)?;
+    let tp = pca.project_rows(&training.rows);
+    let sp = pca.project_rows(&test.rows);
+    let lists = neighbour_lists(&tp, best.components, &sp, best.k);
+    let mut probabilities = Vec::with_capacity(lists.len() * n_classes);
+    let mut majority = Vec::with_capacity(lists.len());
+    for list in &lists {
+        let v = vote(list, &training.labels, n_classes, best.k);
+        probabilities.extend_from_slice(&v.probabilities);
+        majority.push(v.majority as u16);
+    }
+    let assessment: Assessment =
+        assess(&test.labels, &probabilities, &majority, n_classes, best.k)?;
+    progress.report(1.0);
+
+    let layout = MeasurementLayout {
+        samples: spec.test.samples(),
+        outputs: spec.outputs.iter().map(|o| o.name.clone()).collect(),
+        units: spec.outputs.iter().map(|o| o.unit.clone()).collect(),
+        sample_times_s: match &spec.test {
+            TestSpec::Steady { .. } => Vec::new(),
+            TestSpec::Dynamic(d) => d.sample_times_s.clone(),
+        },
+    };
+    Ok(Classifier {
+        format_version: CLASSIFIER_FORMAT_VERSION,
+        case: spec.id.clone(),
+        mode: spec.test.mode().into(),
+        design: spec.named_design(u),
+        layout,
+        classes: spec
+            .scenarios
+            .iter()
+            .map(|s| ClassInfo {
+                id: s.id.clone(),
+                name: s.name.clone(),
+            })
+            .collect(),
+        pca,
+        k: best.k,
+        training_points: tp,
+        training_labels: training.labels,
+        assessment,
+        validation: table,
+        options,
+        failures: FailureCounts {
+            training: training.failed,
+            validation: validation.failed,
+            test: test.failed,
+        },
+    })
+}

@@ -242,6 +242,33 @@ impl TestSpec {
     }
 }
 
+/// How many principal components N' the classifier keeps (Appendix A).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Components {
+    /// Exactly `n` components (the paper: 3 for the three-tank case).
+    Fixed {
+        /// N'.
+        n: usize,
+    },
+    /// Chosen together with k on the validation set, over `min..=max` (never on the test set).
+    Select {
+        /// Smallest N' tried.
+        min: usize,
+        /// Largest N' tried.
+        max: usize,
+    },
+}
+
+/// A case's default classifier settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DiagnosisDefaults {
+    /// Principal components.
+    pub components: Components,
+    /// Whether features are standardised by their fault-free standard deviation before PCA.
+    pub standardise: bool,
+}
+
 /// Everything that defines a case, apart from its equations.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlantSpec {
@@ -261,6 +288,8 @@ pub struct PlantSpec {
     pub scenarios: Vec<Scenario>,
     /// The test.
     pub test: TestSpec,
+    /// Default classifier settings.
+    pub diagnosis: DiagnosisDefaults,
 }
 
 impl PlantSpec {
@@ -351,6 +380,75 @@ impl PlantSpec {
             }
         }
         Ok(())
+    }
+}
+
+/// A named value with its unit, e.g. a design input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NamedValue {
+    /// Name (an input's name).
+    pub name: String,
+    /// Value (SI unless the unit says otherwise).
+    pub value: f64,
+    /// Unit.
+    pub unit: String,
+}
+
+impl PlantSpec {
+    /// A design vector with names and units.
+    pub fn named_design(&self, u: &[f64]) -> Vec<NamedValue> {
+        self.inputs
+            .iter()
+            .zip(u)
+            .map(|(i, &value)| NamedValue {
+                name: i.name.clone(),
+                value,
+                unit: i.unit.clone(),
+            })
+            .collect()
+    }
+
+    /// The design vector from `(name, value)` pairs: every input exactly once, no unknown names,
+    /// inside the bounds.
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidArgument`] naming the missing, unknown, duplicated or out-of-bounds
+    /// input.
+    pub fn design_from_pairs<'a>(
+        &self,
+        pairs: impl IntoIterator<Item = (&'a str, f64)>,
+    ) -> Result<Vec<f64>, ModelError> {
+        let mut u = vec![f64::NAN; self.inputs.len()];
+        for (name, value) in pairs {
+            let i = self
+                .inputs
+                .iter()
+                .position(|i| i.name == name)
+                .ok_or_else(|| {
+                    ModelError::InvalidArgument(format!(
+                        "unknown input {name:?}; the inputs are {}",
+                        self.inputs
+                            .iter()
+                            .map(|i| i.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                })?;
+            if !u[i].is_nan() {
+                return Err(ModelError::InvalidArgument(format!(
+                    "input {name:?} given twice"
+                )));
+            }
+            u[i] = value;
+        }
+        if let Some(missing) = self.inputs.iter().zip(&u).find(|(_, v)| v.is_nan()) {
+            return Err(ModelError::InvalidArgument(format!(
+                "input {:?} is missing",
+                missing.0.name
+            )));
+        }
+        self.check_design(&u)?;
+        Ok(u)
     }
 }
 

@@ -25,8 +25,8 @@ use num_dual::Dual64;
 
 use crate::Scalar;
 use crate::model::{
-    Distribution, DynamicTest, InitialState, InputSpec, ModelError, OutputSpec, Plant, PlantSpec,
-    Role, Scenario, StateSpec, TestSpec, XiSpec,
+    Components, DiagnosisDefaults, Distribution, DynamicTest, InitialState, InputSpec, ModelError,
+    OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::OdeOptions;
@@ -208,6 +208,10 @@ impl ThreeTank {
                 ),
             ],
             test,
+            diagnosis: DiagnosisDefaults {
+                components: Components::Fixed { n: 3 },
+                standardise: false,
+            },
         };
         Self {
             spec,

@@ -1,0 +1,292 @@
+//! The `afdi` command line: `design`, `train` and `reproduce`.
+
+use std::io::Write;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::design::constraints::ConstraintMode;
+use crate::design::criteria::Criterion;
+use crate::design::information::PriorMode;
+use crate::design::optimize::{DesignOptions, optimize};
+use crate::diagnosis::training::{TrainingOptions, train};
+use crate::model::{Plant, cases};
+use crate::progress::Progress;
+use crate::reproduce::{format_table, reproduce};
+
+/// Active fault diagnosis: optimal test designs and PCA/k-NN classifiers (Palmer & Bollas 2019).
+#[derive(Debug, Parser)]
+#[command(name = "afdi", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum ConstraintArg {
+    Robust,
+    Anticipated,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PriorArg {
+    Auto,
+    On,
+    Off,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Optimise a test design.
+    Design {
+        /// Case id (three-tank, three-tank-dynamic, diesel).
+        #[arg(long)]
+        case: String,
+        /// Criterion: d, e, ds, pac, a, es, modified_e, g.
+        #[arg(long)]
+        criterion: String,
+        /// Use the dynamic test of the case (three-tank → three-tank-dynamic).
+        #[arg(long)]
+        dynamic: bool,
+        /// State bounds over the ±3σ box (robust) or at ξ̃ (anticipated).
+        #[arg(long, value_enum, default_value = "robust")]
+        constraint: ConstraintArg,
+        /// Prior information: auto (when the FIM is singular), on, off.
+        #[arg(long, value_enum, default_value = "auto")]
+        prior: PriorArg,
+        /// Seed of the random starts.
+        #[arg(long, default_value_t = 2019)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Train and assess a classifier at a design, and write it as JSON.
+    Train {
+        /// Case id.
+        #[arg(long)]
+        case: String,
+        /// Use the dynamic test of the case.
+        #[arg(long)]
+        dynamic: bool,
+        /// The design, as comma-separated input values in the case's input order (SI).
+        #[arg(long, value_delimiter = ',')]
+        design: Vec<f64>,
+        /// Monte Carlo runs per scenario and set.
+        #[arg(long, default_value_t = 2000)]
+        runs: usize,
+        /// Master seed.
+        #[arg(long, default_value_t = 2019)]
+        seed: u64,
+        /// Output file (default: stdout).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
+    /// Reproduce the paper's tables for a case.
+    Reproduce {
+        /// Case: three-tank or diesel.
+        case: String,
+        /// The dynamic test (three-tank).
+        #[arg(long)]
+        dynamic: bool,
+        /// Monte Carlo runs per scenario and set.
+        #[arg(long, default_value_t = 2000)]
+        runs: usize,
+        /// Master seed.
+        #[arg(long, default_value_t = 2019)]
+        seed: u64,
+        /// Nominal design, comma-separated in the case's input order (SI).
+        #[arg(long, value_delimiter = ',')]
+        nominal: Option<Vec<f64>>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Prints progress to stderr in 5 % steps.
+struct StderrProgress {
+    label: String,
+    last: AtomicU32,
+}
+
+impl StderrProgress {
+    fn new(label: &str) -> Self {
+        Self {
+            label: label.into(),
+            last: AtomicU32::new(0),
+        }
+    }
+}
+
+impl Progress for StderrProgress {
+    fn report(&self, fraction: f64) {
+        let step = (fraction.clamp(0.0, 1.0) * 20.0).floor() as u32;
+        if self.last.fetch_max(step, Ordering::Relaxed) < step {
+            eprintln!("{}: {:>3}%", self.label, step * 5);
+        }
+    }
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+fn case_id(case: &str, dynamic: bool) -> String {
+    if dynamic && !case.ends_with("-dynamic") {
+        format!("{case}-dynamic")
+    } else {
+        case.to_string()
+    }
+}
+
+fn plant(case: &str, dynamic: bool, nominal: Option<&[f64]>) -> Result<Arc<dyn Plant>, String> {
+    let id = case_id(case, dynamic);
+    cases::builtin_with_nominal(&id, nominal).map_err(|e| e.to_string())
+}
+
+fn write_json<T: serde::Serialize>(value: &T) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())?;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{text}").map_err(|e| e.to_string())
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
+        Command::Design {
+            case,
+            criterion,
+            dynamic,
+            constraint,
+            prior,
+            seed,
+            json,
+        } => {
+            let plant = plant(&case, dynamic, None)?;
+            let criterion = Criterion::parse(&criterion).ok_or_else(|| {
+                format!(
+                    "unknown criterion {criterion:?}; use one of {}",
+                    Criterion::ALL.map(|c| c.id()).join(", ")
+                )
+            })?;
+            let mut options = DesignOptions::new(criterion);
+            options.constraint = match constraint {
+                ConstraintArg::Robust => ConstraintMode::Robust,
+                ConstraintArg::Anticipated => ConstraintMode::Anticipated,
+            };
+            options.prior = match prior {
+                PriorArg::Auto => PriorMode::Auto,
+                PriorArg::On => PriorMode::On,
+                PriorArg::Off => PriorMode::Off,
+            };
+            options.seed = seed;
+            let result = optimize(plant.as_ref(), &options, &StderrProgress::new("design"))
+                .map_err(|e| e.to_string())?;
+            if json {
+                write_json(&result)
+            } else {
+                println!("{} {}-optimal design:", result.case, criterion.id());
+                for v in &result.design {
+                    println!("  {} = {:.6e} {}", v.name, v.value, v.unit);
+                }
+                println!(
+                    "  criterion: {}",
+                    serde_json::to_string(&result.value).unwrap_or_default()
+                );
+                println!(
+                    "  information rank {} of {} (data alone: {}), prior {}",
+                    result.information.rank,
+                    result.information.size,
+                    result.information.data_rank,
+                    if result.prior_used { "on" } else { "off" }
+                );
+                for m in &result.margins {
+                    println!(
+                        "  {} {:?} bound {:.4}: worst {:.4}, margin {:.3e}",
+                        m.state, m.side, m.limit, m.worst, m.margin
+                    );
+                }
+                println!(
+                    "  constraint: {:?}, {} evaluations",
+                    result.constraint, result.evaluations
+                );
+                Ok(())
+            }
+        }
+        Command::Train {
+            case,
+            dynamic,
+            design,
+            runs,
+            seed,
+            out,
+        } => {
+            let plant = plant(&case, dynamic, None)?;
+            let options = TrainingOptions {
+                runs_per_scenario: runs,
+                seed,
+                ..TrainingOptions::default()
+            };
+            let classifier = train(
+                plant.as_ref(),
+                &design,
+                &options,
+                &StderrProgress::new("train"),
+            )
+            .map_err(|e| e.to_string())?;
+            eprintln!(
+                "accuracy {:.3}, k = {}, N' = {}",
+                classifier.assessment.accuracy, classifier.k, classifier.pca.n_components
+            );
+            match out {
+                Some(path) => {
+                    let text = serde_json::to_string(&classifier).map_err(|e| e.to_string())?;
+                    std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))
+                }
+                None => write_json(&classifier),
+            }
+        }
+        Command::Reproduce {
+            case,
+            dynamic,
+            runs,
+            seed,
+            nominal,
+            json,
+        } => {
+            let plant = plant(&case, dynamic, nominal.as_deref())?;
+            let training = TrainingOptions {
+                runs_per_scenario: runs,
+                seed,
+                ..TrainingOptions::default()
+            };
+            let design = DesignOptions::new(Criterion::D);
+            let r = reproduce(
+                plant.as_ref(),
+                &design,
+                &training,
+                &StderrProgress::new("reproduce"),
+            )
+            .map_err(|e| e.to_string())?;
+            if json {
+                write_json(&r)
+            } else {
+                print!("{}", format_table(&r));
+                Ok(())
+            }
+        }
+    }
+}
+
+/// Entry point of the `afdi` binary.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
