@@ -553,17 +553,15 @@ fn local_search<P: Plant + ?Sized>(
         if p.score.is_finite() { -p.score } else { 1e10 }
     };
     let n_constraints = problem.scales.len();
-    let constraint_fns: Vec<Box<dyn Fn(&[f64], &mut ()) -> f64 + '_>> = (0..n_constraints)
+    let constraint_fns: Vec<Box<dyn cobyla::Func<()> + '_>> = (0..n_constraints)
         .map(|i| {
             let eval = &eval;
             Box::new(move |z: &[f64], _: &mut ()| eval(z).scaled_margins[i])
-                as Box<dyn Fn(&[f64], &mut ()) -> f64>
+                as Box<dyn cobyla::Func<()>>
         })
         .collect();
-    let constraints: Vec<&dyn cobyla::Func<()>> = constraint_fns
-        .iter()
-        .map(|f| f.as_ref() as &dyn cobyla::Func<()>)
-        .collect();
+    let constraints: Vec<&dyn cobyla::Func<()>> =
+        constraint_fns.iter().map(|f| f.as_ref()).collect();
     let bounds = vec![(0.0, 1.0); d];
     let stop = cobyla::StopTols {
         ftol_rel: 1e-10,
@@ -581,5 +579,106 @@ fn local_search<P: Plant + ?Sized>(
         cobyla::RhoBeg::All(0.25 * spacing),
         Some(stop),
     );
-    (best.into_inner(), count.get())
+    drop(constraints);
+    drop(constraint_fns);
+    let found = best.borrow_mut().take();
+    (found, count.get())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::test_models::Decay;
+    use crate::model::three_tank::ThreeTank;
+    use crate::progress::{Silent, Tracker};
+
+    fn value(r: &DesignResult, name: &str) -> f64 {
+        r.design
+            .iter()
+            .find(|v| v.name == name)
+            .map(|v| v.value)
+            .unwrap_or(f64::NAN)
+    }
+
+    fn upper_margin(r: &DesignResult, state: &str) -> f64 {
+        r.margins
+            .iter()
+            .find(|m| m.state == state && m.side == super::super::constraints::BoundSide::Upper)
+            .map_or(f64::NAN, |m| m.margin)
+    }
+
+    #[test]
+    fn ds_optimal_three_tank_fills_tank_one_to_the_robust_bound() {
+        // the paper's shape: u2 at its lower bound, u1 the largest value keeping h1 ≤ 0.75 m over
+        // the ±3σ box (8.18e-5 m³/s by hand, see constraints.rs)
+        let plant = ThreeTank::steady();
+        let r = optimize(&plant, &DesignOptions::new(Criterion::Ds), &Silent).expect("design");
+        assert!(r.feasible && r.prior_used);
+        assert_eq!(r.information.data_rank, 3);
+        assert!(value(&r, "u2") < 1e-7, "u2 = {}", value(&r, "u2"));
+        assert!((value(&r, "u1") - 8.1845e-5).abs() < 0.001e-5, "u1 = {}", value(&r, "u1"));
+        let m = upper_margin(&r, "h1");
+        assert!((0.0..1e-4).contains(&m), "h1 margin {m}");
+    }
+
+    #[test]
+    fn d_optimal_three_tank_sits_on_the_level_bound_with_little_pump_two_flow() {
+        // with the prior, D trades a little u1 for u2 along h1 = 0.75 m (the paper: "the D-optimal
+        // differs slightly"); the scan along the bound peaks near u2 = 1.25e-5 m³/s
+        let plant = ThreeTank::steady();
+        let r = optimize(&plant, &DesignOptions::new(Criterion::D), &Silent).expect("design");
+        assert!(r.feasible);
+        assert!(value(&r, "u2") > 0.5e-5 && value(&r, "u2") < 2e-5, "u2 = {}", value(&r, "u2"));
+        assert!((0.0..1e-4).contains(&upper_margin(&r, "h1")));
+    }
+
+    #[test]
+    fn same_seed_same_design_whatever_the_threads() {
+        let plant = ThreeTank::steady();
+        let options = DesignOptions::new(Criterion::Ds);
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| optimize(&plant, &options, &Silent))
+                .expect("design")
+        };
+        assert_eq!(run(1), run(3));
+    }
+
+    #[test]
+    fn reports_no_feasible_design() {
+        // the steady level u / (k + c) ≥ 0.1 / 1.5 always exceeds a bound of 0.01
+        let plant = Decay::new(false, 0.01);
+        let r = optimize(&plant, &DesignOptions::new(Criterion::D), &Silent);
+        assert!(matches!(r, Err(DesignError::NoFeasibleDesign { .. })), "{r:?}");
+    }
+
+    #[test]
+    fn singular_without_prior_is_an_error_not_a_number() {
+        let plant = ThreeTank::steady();
+        let mut options = DesignOptions::new(Criterion::D);
+        options.prior = PriorMode::Off;
+        let r = optimize(&plant, &options, &Silent);
+        assert!(matches!(r, Err(DesignError::CriterionUndefined { .. })), "{r:?}");
+    }
+
+    #[test]
+    fn cancellation_stops_the_search() {
+        let plant = ThreeTank::steady();
+        let tracker = Tracker::default();
+        tracker.cancel();
+        let r = optimize(&plant, &DesignOptions::new(Criterion::E), &tracker);
+        assert_eq!(r, Err(DesignError::Cancelled));
+    }
+
+    #[test]
+    fn evaluates_a_given_design_and_rejects_one_out_of_bounds() {
+        let plant = ThreeTank::steady();
+        let options = DesignOptions::new(Criterion::Ds);
+        let r = evaluate_design(&plant, &[1e-5, 4e-5], &options).expect("evaluates");
+        assert!(matches!(r.value, CriterionValue::Finite { .. }));
+        assert!(evaluate_design(&plant, &[2e-4, 0.0], &options).is_err());
+    }
 }

@@ -8,6 +8,8 @@
 pub mod cases;
 pub mod diesel;
 pub mod simulate;
+#[cfg(test)]
+pub mod test_models;
 pub mod three_tank;
 
 use num_dual::Dual64;

@@ -314,6 +314,47 @@ fn step<D: Scalar, P: Plant + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::test_models::Decay;
+    use num_dual::Dual64;
+
+    #[test]
+    fn matches_the_exact_solution_and_its_derivative() {
+        let plant = Decay::new(true, 10.0);
+        let (k, c, u, x0) = (0.5, 1.0, 1.5, 0.2);
+        let times = [0.5, 1.0, 2.5, 7.0];
+        // derivative with respect to k
+        let xi = [Dual64::new(k, 1.0), Dual64::new(c, 0.0)];
+        let x = [Dual64::from_re(x0)];
+        let traj = integrate(&plant, &[u], &xi, &x, 0.0, &times, &OdeOptions::new(1e-10, 1e-13))
+            .expect("integrates");
+        for (t, state) in times.iter().zip(&traj.states) {
+            let r = k + c;
+            let xs = u / r;
+            let exact = xs + (x0 - xs) * (-r * t).exp();
+            let d_exact = -u / (r * r) * (1.0 - (-r * t).exp()) - (x0 - xs) * t * (-r * t).exp();
+            assert!((state[0].re - exact).abs() < 1e-9, "{} vs {exact}", state[0].re);
+            assert!((state[0].eps - d_exact).abs() < 1e-8, "{} vs {d_exact}", state[0].eps);
+        }
+        assert!(traj.state_max[0] <= u / (k + c) + 1e-12);
+    }
+
+    #[test]
+    fn takes_few_steps_on_a_stiff_problem() {
+        // rate 1e4 over 100 s: an explicit method would need ~1e6 steps
+        let plant = Decay::new(true, 10.0);
+        let xi = [5e3, 5e3];
+        let traj = integrate(&plant, &[1.0], &xi, &[0.0], 0.0, &[100.0], &OdeOptions::new(1e-6, 1e-10))
+            .expect("integrates");
+        assert!(traj.steps < 200, "{} steps", traj.steps);
+        assert!((traj.states[0][0] - 1e-4).abs() < 1e-10);
+    }
+
+    #[test]
+    fn rejects_decreasing_times() {
+        let plant = Decay::new(true, 10.0);
+        let r = integrate(&plant, &[1.0], &[0.5, 1.0], &[0.0], 1.0, &[0.5], &OdeOptions::new(1e-6, 1e-9));
+        assert!(matches!(r, Err(ModelError::InvalidArgument(_))));
+    }
 
     #[test]
     fn tableau_satisfies_the_order_conditions() {
