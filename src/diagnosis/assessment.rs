@@ -348,11 +348,11 @@ mod tests {
                 fault: None
             }
         );
-        assert_eq!(
-            decide(&[1.0 - third, third, 0.0], 2.0 / 3.0).healthy,
-            true,
-            "1 − 1/3 vs 2/3"
-        );
+        // δ = 1 − 1/3 rounds one ulp above p = 2/3: only the tolerance makes it pass.
+        assert!(2.0 / 3.0 < 1.0 - third);
+        assert!(decide(&[2.0 / 3.0, third, 0.0], 1.0 - third).healthy);
+        // Distinct multiples of 1/k are never confused.
+        assert!(!decide(&[2.0 / 3.0, third, 0.0], 2.0 / 3.0 + 1e-8).healthy);
         // Not healthy: isolate the largest fault probability.
         assert_eq!(
             decide(&p, 1.0),

@@ -19,6 +19,10 @@ use std::cmp::Ordering;
 /// amortise the scan.
 pub const BLOCK: usize = 64;
 
+/// Points per branch-free filter group inside a block: only groups holding a candidate are
+/// scanned point by point.
+const GROUP: usize = 8;
+
 /// One neighbour of a query: its squared Euclidean distance and its row in the training set.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Neighbour {
@@ -140,6 +144,8 @@ fn search_dyn(points: &[f64], dim: usize, query: &[f64], k: usize, out: &mut Vec
 /// since `k ≤ n`, all sentinels are displaced by the end.
 struct Top<'a> {
     list: &'a mut Vec<Neighbour>,
+    /// Distance of the current worst entry (NaN while sentinels remain).
+    worst: f64,
     worst_key: u64,
     worst_index: u32,
 }
@@ -156,6 +162,7 @@ impl<'a> Top<'a> {
         );
         Top {
             list,
+            worst: f64::NAN,
             worst_key: u64::MAX,
             worst_index: u32::MAX,
         }
@@ -165,7 +172,28 @@ impl<'a> Top<'a> {
     /// worst key enters only when the worst is a sentinel).
     #[inline]
     fn scan(&mut self, dists: &[f64], base: usize) {
+        let mut groups = dists.chunks_exact(GROUP);
+        let mut start = base;
+        for group in groups.by_ref() {
+            // Branch-free group filter (vectorised): with a non-NaN worst `w`, only `d <= w` can
+            // enter (a NaN `d` ranks after `w`). While `w` is NaN, look at every point.
+            let w = self.worst;
+            if w.is_nan() || group.iter().fold(false, |any, &d| any | (d <= w)) {
+                self.scan_points(group, start);
+            }
+            start += GROUP;
+        }
+        self.scan_points(groups.remainder(), start);
+    }
+
+    /// The exact per-point test of [`Top::scan`].
+    #[inline]
+    fn scan_points(&mut self, dists: &[f64], base: usize) {
         for (j, &d) in dists.iter().enumerate() {
+            // Quick reject (false for NaN on either side, which the exact test below handles).
+            if d > self.worst {
+                continue;
+            }
             let kd = key(d);
             if kd > self.worst_key {
                 continue;
@@ -182,14 +210,21 @@ impl<'a> Top<'a> {
         }
     }
 
-    #[cold]
+    /// Replaces the worst entry by `nb` and restores the order (one insertion-sort pass from
+    /// the end; `k` is small).
+    #[inline(never)]
     fn insert(&mut self, nb: Neighbour) {
-        self.list.pop();
-        let pos = self
-            .list
-            .partition_point(|x| cmp_neighbours(x, &nb) == Ordering::Less);
-        self.list.insert(pos, nb);
+        let list = &mut self.list[..];
+        let mut i = list.len().saturating_sub(1);
+        while i > 0 && cmp_neighbours(&nb, &list[i - 1]) == Ordering::Less {
+            list[i] = list[i - 1];
+            i -= 1;
+        }
+        if let Some(slot) = list.get_mut(i) {
+            *slot = nb;
+        }
         if let Some(w) = self.list.last() {
+            self.worst = w.distance_sq;
             self.worst_key = key(w.distance_sq);
             self.worst_index = w.index;
         }
@@ -457,7 +492,7 @@ mod tests {
     }
 
     /// Timing note, not a test of speed: 60,000 queries against 6,000 3-D points (a three-tank
-    /// training set). Run with
+    /// training set), plus 10,000 5-D points for a larger model. Run with
     /// `cargo test --release --lib diagnosis::knn::tests::bench_nearest -- --ignored --nocapture`.
     #[test]
     #[ignore]
@@ -469,29 +504,32 @@ mod tests {
             state ^= state << 17;
             (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
         };
-        let pts: Vec<f64> = (0..6_000 * 3).map(|_| next()).collect();
-        let queries: Vec<f64> = (0..60_000 * 3).map(|_| next()).collect();
-        for k in [3usize, 21] {
-            let mut out = Vec::with_capacity(k);
-            let mut checksum = 0.0;
-            let t0 = std::time::Instant::now();
-            for q in queries.chunks_exact(3) {
-                nearest(&pts, 3, q, k, &mut out);
-                checksum += out[0].distance_sq;
+        for (n, dim) in [(6_000usize, 3usize), (10_000, 5)] {
+            let pts: Vec<f64> = (0..n * dim).map(|_| next()).collect();
+            let queries: Vec<f64> = (0..60_000 * dim).map(|_| next()).collect();
+            for k in [3usize, 21] {
+                let mut out = Vec::with_capacity(k);
+                let mut checksum = 0.0;
+                let t0 = std::time::Instant::now();
+                for q in queries.chunks_exact(dim) {
+                    nearest(&pts, dim, q, k, &mut out);
+                    checksum += out[0].distance_sq;
+                }
+                let dt = t0.elapsed();
+                println!(
+                    "n = {n}, dim = {dim}, k = {k}: 60000 queries in {dt:?} \
+                     ({:.2} µs/query, checksum {checksum})",
+                    dt.as_secs_f64() / 60_000.0 * 1e6
+                );
             }
-            let dt = t0.elapsed();
+            let t0 = std::time::Instant::now();
+            for q in queries.chunks_exact(dim).take(2_000) {
+                std::hint::black_box(nearest_naive(&pts, dim, q, 21));
+            }
             println!(
-                "k = {k}: 60000 queries x 6000 3-D points: {dt:?} ({:.2} µs/query, checksum {checksum})",
-                dt.as_secs_f64() / 60_000.0 * 1e6
+                "n = {n}, dim = {dim}, naive, k = 21: {:.2} µs/query",
+                t0.elapsed().as_secs_f64() / 2_000.0 * 1e6
             );
         }
-        let t0 = std::time::Instant::now();
-        for q in queries.chunks_exact(3).take(6_000) {
-            std::hint::black_box(nearest_naive(&pts, 3, q, 21));
-        }
-        println!(
-            "naive, k = 21: {:.2} µs/query",
-            t0.elapsed().as_secs_f64() / 6_000.0 * 1e6
-        );
     }
 }

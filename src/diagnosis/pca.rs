@@ -625,8 +625,8 @@ mod tests {
             prop_assert!((trace - total).abs() < 1e-9 * scale_ref.max(trace));
             // With all components, (y − centre)/scale = Σ_c t_c P_c.
             for (r, tr) in rows.chunks_exact(dim).zip(t.chunks_exact(dim)) {
-                for f in 0..dim {
-                    let z = (r[f] - pca.centre[f]) / pca.scale[f];
+                for (f, (&x, (&c, &s))) in r.iter().zip(pca.centre.iter().zip(&pca.scale)).enumerate() {
+                    let z = (x - c) / s;
                     let back: f64 = (0..dim).map(|k| tr[k] * pca.components[k * dim + f]).sum();
                     prop_assert!((z - back).abs() < 1e-9 * (1.0 + z.abs() + scale_ref.sqrt()));
                 }
