@@ -5,6 +5,7 @@
 //! corner of the ±3σ box of every scenario, and at each scenario's mean. This is exact when the
 //! states are monotone in each element of ξ over the box, as they are in both built-in cases.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::model::simulate::{Fidelity, run_test};
@@ -45,9 +46,21 @@ pub struct Margin {
     pub limit: f64,
     /// The worst value of the state over the parameter points and the test (SI).
     pub worst: f64,
-    /// Slack (SI, ≥ 0 when satisfied): `limit − worst` for an upper bound, `worst − limit` for a
-    /// lower one.
+    /// Slack (SI): `limit − worst` for an upper bound, `worst − limit` for a lower one.
     pub margin: f64,
+    /// Whether the bound is strict (satisfied only when the margin is positive).
+    pub strict: bool,
+}
+
+impl Margin {
+    /// Whether the bound holds.
+    pub fn satisfied(&self) -> bool {
+        if self.strict {
+            self.margin > 0.0
+        } else {
+            self.margin >= 0.0
+        }
+    }
 }
 
 /// The parameter points at which bounds are checked.
@@ -106,8 +119,13 @@ pub fn margins<P: Plant + ?Sized>(
     let n = spec.states.len();
     let mut lo = vec![f64::INFINITY; n];
     let mut hi = vec![f64::NEG_INFINITY; n];
-    for xi in points {
-        let run = run_test(plant, u, xi, Fidelity::Design)?;
+    // Monte Carlo fidelity: state extremes to ~1e-6 relative are ample for a bound
+    let runs: Vec<_> = points
+        .par_iter()
+        .map(|xi| run_test(plant, u, xi, Fidelity::MonteCarlo))
+        .collect();
+    for run in runs {
+        let run = run?;
         for i in 0..n {
             lo[i] = lo[i].min(run.state_min[i]);
             hi[i] = hi[i].max(run.state_max[i]);
@@ -122,6 +140,7 @@ pub fn margins<P: Plant + ?Sized>(
                 limit,
                 worst: lo[i],
                 margin: lo[i] - limit,
+                strict: s.lower_strict,
             });
         }
         if let Some(limit) = s.upper {
@@ -131,6 +150,7 @@ pub fn margins<P: Plant + ?Sized>(
                 limit,
                 worst: hi[i],
                 margin: limit - hi[i],
+                strict: false,
             });
         }
     }
@@ -190,6 +210,13 @@ mod tests {
         assert!(h1.margin.abs() < 1e-3, "{h1:?}");
         let anticipated = parameter_points(plant.spec(), ConstraintMode::Anticipated);
         let m = margins(&plant, &[8.18e-5, 0.0], &anticipated).expect("margins");
-        assert!(m.iter().all(|m| m.margin > 0.0));
+        assert!(m.iter().all(|m| m.margin > 0.0 && m.satisfied()));
+        // empty tanks violate the strict 0 < h
+        let empty = margins(&plant, &[0.0, 0.0], &anticipated).expect("margins");
+        assert!(
+            empty
+                .iter()
+                .any(|m| m.strict && m.margin == 0.0 && !m.satisfied())
+        );
     }
 }

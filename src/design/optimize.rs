@@ -279,7 +279,7 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
             .zip(&self.scales)
             .map(|(m, s)| m.margin / s)
             .collect();
-        let feasible = scaled.iter().all(|&v| v >= 0.0);
+        let feasible = m.iter().all(Margin::satisfied);
         let (score, singular) = match self.information(&u) {
             Ok(info) => match evaluate(self.options.criterion, &info, self.options.pac_pairs) {
                 CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
@@ -358,7 +358,7 @@ fn report<P: Plant + ?Sized>(
         design: spec.named_design(u),
         value: evaluate(options.criterion, &info, options.pac_pairs),
         information: summarise(&info),
-        feasible: margins.iter().all(|m| m.margin >= 0.0),
+        feasible: margins.iter().all(Margin::satisfied),
         margins,
         constraint: options.constraint,
         prior_used: info.prior_used,
@@ -616,7 +616,11 @@ mod tests {
         assert!(r.feasible && r.prior_used);
         assert_eq!(r.information.data_rank, 3);
         assert!(value(&r, "u2") < 1e-7, "u2 = {}", value(&r, "u2"));
-        assert!((value(&r, "u1") - 8.1845e-5).abs() < 0.001e-5, "u1 = {}", value(&r, "u1"));
+        assert!(
+            (value(&r, "u1") - 8.1845e-5).abs() < 0.001e-5,
+            "u1 = {}",
+            value(&r, "u1")
+        );
         let m = upper_margin(&r, "h1");
         assert!((0.0..1e-4).contains(&m), "h1 margin {m}");
     }
@@ -628,7 +632,11 @@ mod tests {
         let plant = ThreeTank::steady();
         let r = optimize(&plant, &DesignOptions::new(Criterion::D), &Silent).expect("design");
         assert!(r.feasible);
-        assert!(value(&r, "u2") > 0.5e-5 && value(&r, "u2") < 2e-5, "u2 = {}", value(&r, "u2"));
+        assert!(
+            value(&r, "u2") > 0.5e-5 && value(&r, "u2") < 2e-5,
+            "u2 = {}",
+            value(&r, "u2")
+        );
         assert!((0.0..1e-4).contains(&upper_margin(&r, "h1")));
     }
 
@@ -652,7 +660,10 @@ mod tests {
         // the steady level u / (k + c) ≥ 0.1 / 1.5 always exceeds a bound of 0.01
         let plant = Decay::new(false, 0.01);
         let r = optimize(&plant, &DesignOptions::new(Criterion::D), &Silent);
-        assert!(matches!(r, Err(DesignError::NoFeasibleDesign { .. })), "{r:?}");
+        assert!(
+            matches!(r, Err(DesignError::NoFeasibleDesign { .. })),
+            "{r:?}"
+        );
     }
 
     #[test]
@@ -661,7 +672,10 @@ mod tests {
         let mut options = DesignOptions::new(Criterion::D);
         options.prior = PriorMode::Off;
         let r = optimize(&plant, &options, &Silent);
-        assert!(matches!(r, Err(DesignError::CriterionUndefined { .. })), "{r:?}");
+        assert!(
+            matches!(r, Err(DesignError::CriterionUndefined { .. })),
+            "{r:?}"
+        );
     }
 
     #[test]

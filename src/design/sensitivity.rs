@@ -174,7 +174,10 @@ mod tests {
 
     #[test]
     fn exact_and_finite_differences_agree_on_the_dynamic_test() {
-        let plant = ThreeTank::dynamic();
+        use crate::numerics::ode::OdeOptions;
+        // tight tolerances: the finite differences see the integration error divided by the step
+        let tight = OdeOptions::new(1e-11, 1e-13);
+        let plant = ThreeTank::dynamic().with_tolerances(tight.clone(), tight);
         let xi = plant.spec().anticipated();
         for u in [[6e-5, 1e-5], [0.0, 1e-4]] {
             let ad = exact(&plant, &u, &xi).expect("exact");

@@ -10,6 +10,10 @@
 //!   threshold `δ`, `TPR` = share of fault-free runs declared healthy, `FPR_j` = share of
 //!   fault-`j` runs declared healthy (missed detections), `CCR_j(δ)` = share of fault-`j` runs
 //!   detected and isolated as `j` (Eq. 22).
+//! - CCR is plotted against the false-alarm rate (share of fault-free runs declared faulty,
+//!   `1 − TPR`): raising δ raises both, so the curve climbs from (0, 0) like an ROC, and its area
+//!   is 1 for a perfect classifier. (Against `FPR_j` it would fall, and its area could not exceed
+//!   ½.)
 
 use serde::{Deserialize, Serialize};
 
@@ -46,7 +50,8 @@ pub struct RocCurve {
     pub points: Vec<RocPoint>,
     /// Area under `TPR` vs `FPR_j` (trapezoid rule over the points sorted by FPR, then TPR).
     pub auc: f64,
-    /// Area under `CCR_j` vs `FPR_j` (trapezoid rule over the points sorted by FPR, then CCR).
+    /// Area under `CCR_j` vs the false-alarm rate (trapezoid rule over the points sorted by
+    /// false-alarm rate, then CCR).
     pub auc_ccr: f64,
 }
 
@@ -61,6 +66,8 @@ pub struct RocPoint {
     pub tpr: f64,
     /// Share of actual fault-`j` runs detected and isolated as `j` (Eq. 22).
     pub ccr: f64,
+    /// Share of actual fault-free runs declared faulty (`1 − TPR`), the false-alarm rate.
+    pub false_alarm: f64,
 }
 
 /// Thresholded decision for one run (Eqs. 21-22).
@@ -240,6 +247,7 @@ pub fn assess(
                 fpr: share(healthy[j], class_size[j]),
                 tpr,
                 ccr: share(isolated[j], class_size[j]),
+                false_alarm: share(class_size[0] - healthy[0], class_size[0]),
             });
         }
     }
@@ -248,8 +256,8 @@ pub fn assess(
         .zip(1..)
         .map(|(points, fault)| RocCurve {
             fault,
-            auc: area(&points, |p| p.tpr),
-            auc_ccr: area(&points, |p| p.ccr),
+            auc: area(&points, |p| (p.fpr, p.tpr)),
+            auc_ccr: area(&points, |p| (p.false_alarm, p.ccr)),
             points,
         })
         .collect();
@@ -323,8 +331,8 @@ fn validate(
 }
 
 /// Trapezoid-rule area under `y(p)` against `p.fpr`, over the points sorted by FPR then `y`.
-fn area(points: &[RocPoint], y: impl Fn(&RocPoint) -> f64) -> f64 {
-    let mut xy: Vec<(f64, f64)> = points.iter().map(|p| (p.fpr, y(p))).collect();
+fn area(points: &[RocPoint], xy: impl Fn(&RocPoint) -> (f64, f64)) -> f64 {
+    let mut xy: Vec<(f64, f64)> = points.iter().map(xy).collect();
     xy.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
     xy.windows(2)
         .map(|w| (w[1].0 - w[0].0) * (w[0].1 + w[1].1) / 2.0)
@@ -442,9 +450,10 @@ mod tests {
         // TPR-vs-FPR points (1,1), (1/2,1), (1/2,1), (0,1/2), (0,0):
         // area = ½·(½ + 1)/2 + ½·(1 + 1)/2 = 0.375 + 0.5 = 0.875.
         assert!((c1.auc - 0.875).abs() < 1e-15, "{}", c1.auc);
-        // CCR-vs-FPR points (1,0), (1/2,1/2), (1/2,1/2), (0,1), (0,1):
-        // area = ½·(0 + ½)/2 + ½·(½ + 1)/2 = 0.125 + 0.375 = 0.5.
-        assert!((c1.auc_ccr - 0.5).abs() < 1e-15, "{}", c1.auc_ccr);
+        // CCR vs false alarm (1 − TPR): points (0,0), (0,1/2), (0,1/2), (1/2,1), (1,1):
+        // area = ½·(½ + 1)/2 + ½·(1 + 1)/2 = 0.375 + 0.5 = 0.875.
+        assert_eq!(c1.points[3].false_alarm, 0.5);
+        assert!((c1.auc_ccr - 0.875).abs() < 1e-15, "{}", c1.auc_ccr);
 
         // Fault 2 at δ = 1/3: healthy: runs 0, 1, 3 and 4 → FPR_2 = 1/2; run 5 is isolated as
         // c1, not c2 → CCR_2 = 0.
@@ -468,9 +477,8 @@ mod tests {
         assert_eq!(a.ccr, vec![1.0; 3]);
         for c in &a.roc {
             assert_eq!(c.auc, 1.0);
-            // CCR reaches 1 at FPR 0, but δ = 0 (everything healthy) pins (FPR 1, CCR 0):
-            // the straight segment between them leaves 1/2.
-            assert_eq!(c.auc_ccr, 0.5);
+            // every fault isolated at no false alarm
+            assert_eq!(c.auc_ccr, 1.0);
         }
         // Random: p(c0) has the same distribution (m/5 for m = 0..=5) in every class, so
         // TPR(δ) = FPR(δ) at every threshold and the ROC is the diagonal.

@@ -132,7 +132,7 @@ pub fn simulate_set<P: Plant + ?Sized>(
             let xi = draw_xi(&spec.scenarios[scenario].xi, &mut rng);
             let result = run_test(plant, u, &xi, Fidelity::MonteCarlo);
             let k = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if k % report_every == 0 {
+            if k.is_multiple_of(report_every) {
                 progress.report(k as f64 / total as f64);
             }
             match result {

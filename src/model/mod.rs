@@ -126,6 +126,9 @@ pub struct StateSpec {
     pub lower: Option<f64>,
     /// Upper bound, if any (SI).
     pub upper: Option<f64>,
+    /// Whether the lower bound is strict (`x > lower`, e.g. the three-tank's `0 < h`).
+    #[serde(default)]
+    pub lower_strict: bool,
 }
 
 /// The distribution of one element of ξ in a scenario (method.md §1).

@@ -2,8 +2,8 @@
 
 use crate::Scalar;
 use crate::model::{
-    Components, DiagnosisDefaults, Distribution, DynamicTest, InitialState, InputSpec,
-    ModelError, OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
+    Components, DiagnosisDefaults, Distribution, DynamicTest, InitialState, InputSpec, ModelError,
+    OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
 use crate::numerics::ode::OdeOptions;
 
@@ -70,6 +70,7 @@ impl Decay {
                     unit: "1".into(),
                     lower: None,
                     upper: Some(upper_bound),
+                    lower_strict: false,
                 }],
                 scenarios: vec![
                     Scenario {

@@ -67,8 +67,9 @@ impl ThreeTank {
                 switch_time_s: 3000.0,
                 sample_times_s: (1..=10).map(|i| 3000.0 + 300.0 * i as f64).collect(),
                 initial: InitialState::SteadyAtNominal,
-                ode: OdeOptions::new(1e-7, 1e-9),
-                ode_design: OdeOptions::new(1e-10, 1e-12),
+                // Monte Carlo: errors below 3e-6 m, under 0.3 % of the sensor noise
+                ode: OdeOptions::new(1e-4, 1e-6),
+                ode_design: OdeOptions::new(1e-8, 1e-10),
             }),
         )
     }
@@ -83,6 +84,16 @@ impl ThreeTank {
             input.nominal = v;
         }
         Ok(self)
+    }
+
+    /// Replaces the integrator settings of a dynamic test (Monte Carlo, and design/sensitivities);
+    /// no effect on a steady-state test.
+    pub fn with_tolerances(mut self, monte_carlo: OdeOptions, design: OdeOptions) -> Self {
+        if let TestSpec::Dynamic(d) = &mut self.spec.test {
+            d.ode = monte_carlo;
+            d.ode_design = design;
+        }
+        self
     }
 
     /// Replaces the state at t = 0 of a dynamic test (e.g. empty tanks, `[0, 0, 0]`).
@@ -135,6 +146,7 @@ impl ThreeTank {
             unit: "m".into(),
             lower: Some(0.0),
             upper: Some(0.75),
+            lower_strict: true,
         };
         let output = |name: &str, tank: u8| OutputSpec {
             name: name.into(),

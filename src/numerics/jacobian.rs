@@ -4,21 +4,44 @@ use num_dual::Dual64;
 
 use crate::model::Plant;
 
-/// `∂f/∂x` at `(x, u, ξ)`, row-major `n × n`, exact to rounding (one `Dual64` pass per column).
-pub fn state_jacobian<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64]) -> Vec<f64> {
+/// Reusable buffers for [`state_jacobian_into`].
+#[derive(Debug, Clone, Default)]
+pub struct JacobianWork {
+    x: Vec<Dual64>,
+    xi: Vec<Dual64>,
+    f: Vec<Dual64>,
+}
+
+/// `∂f/∂x` at `(x, u, ξ)` into `jac` (row-major `n × n`), exact to rounding, allocating nothing
+/// once `work` has grown to size.
+pub fn state_jacobian_into<P: Plant + ?Sized>(
+    plant: &P,
+    x: &[f64],
+    u: &[f64],
+    xi: &[f64],
+    work: &mut JacobianWork,
+    jac: &mut [f64],
+) {
     let n = x.len();
-    let xi_d: Vec<Dual64> = xi.iter().map(|&v| Dual64::from_re(v)).collect();
-    let mut xd: Vec<Dual64> = x.iter().map(|&v| Dual64::from_re(v)).collect();
-    let mut f = vec![Dual64::from_re(0.0); n];
-    let mut jac = vec![0.0; n * n];
+    work.x.clear();
+    work.x.extend(x.iter().map(|&v| Dual64::from_re(v)));
+    work.xi.clear();
+    work.xi.extend(xi.iter().map(|&v| Dual64::from_re(v)));
+    work.f.resize(n, Dual64::from_re(0.0));
     for j in 0..n {
-        xd[j].eps = 1.0;
-        plant.rhs_dual(&xd, u, &xi_d, &mut f);
+        work.x[j].eps = 1.0;
+        plant.rhs_dual(&work.x, u, &work.xi, &mut work.f);
         for i in 0..n {
-            jac[i * n + j] = f[i].eps;
+            jac[i * n + j] = work.f[i].eps;
         }
-        xd[j].eps = 0.0;
+        work.x[j].eps = 0.0;
     }
+}
+
+/// `∂f/∂x` at `(x, u, ξ)`, row-major `n × n`.
+pub fn state_jacobian<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64]) -> Vec<f64> {
+    let mut jac = vec![0.0; x.len() * x.len()];
+    state_jacobian_into(plant, x, u, xi, &mut JacobianWork::default(), &mut jac);
     jac
 }
 

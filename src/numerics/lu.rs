@@ -1,4 +1,6 @@
 //! Dense LU factorisation with partial pivoting, for the tiny systems (n ≤ ~10) of plant models.
+//! Factorising and solving allocate nothing once the factorisation exists, so the integrator can
+//! refactorise in its inner loop.
 
 use crate::Scalar;
 
@@ -7,7 +9,8 @@ use crate::Scalar;
 pub struct DenseLu {
     n: usize,
     lu: Vec<f64>,
-    perm: Vec<usize>,
+    /// Row swapped with row k at elimination step k.
+    swaps: Vec<usize>,
 }
 
 impl DenseLu {
@@ -16,25 +19,41 @@ impl DenseLu {
     /// Returns `None` when a pivot is zero, non-finite or below `1e-14` times the largest entry
     /// (numerically singular).
     pub fn factor(a: &[f64], n: usize) -> Option<Self> {
+        let mut lu = Self {
+            n,
+            lu: vec![0.0; n * n],
+            swaps: vec![0; n],
+        };
+        lu.refactor(a).then_some(lu)
+    }
+
+    /// Factorises `a` (same size) into this value's storage; `false` when singular (the stored
+    /// factorisation is then unusable).
+    pub fn refactor(&mut self, a: &[f64]) -> bool {
+        let n = self.n;
         debug_assert_eq!(a.len(), n * n);
-        let mut lu = a.to_vec();
-        let mut perm: Vec<usize> = (0..n).collect();
+        self.lu.copy_from_slice(a);
+        let lu = &mut self.lu;
         let scale = lu.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         if !scale.is_finite() || scale == 0.0 {
-            return None;
+            return false;
         }
         for k in 0..n {
-            let (p, pivot) = (k..n)
-                .map(|i| (i, lu[i * n + k].abs()))
-                .fold((k, -1.0), |best, c| if c.1 > best.1 { c } else { best });
-            if !pivot.is_finite() || pivot <= 1e-14 * scale {
-                return None;
+            let (mut p, mut pivot) = (k, -1.0);
+            for i in k..n {
+                let v = lu[i * n + k].abs();
+                if v > pivot {
+                    (p, pivot) = (i, v);
+                }
             }
+            if !pivot.is_finite() || pivot <= 1e-14 * scale {
+                return false;
+            }
+            self.swaps[k] = p;
             if p != k {
                 for j in 0..n {
                     lu.swap(k * n + j, p * n + j);
                 }
-                perm.swap(k, p);
             }
             let d = lu[k * n + k];
             for i in k + 1..n {
@@ -45,30 +64,29 @@ impl DenseLu {
                 }
             }
         }
-        Some(Self { n, lu, perm })
+        true
     }
 
     /// Solves `A x = b` in place; `b` may carry derivative parts (the matrix is constant).
     pub fn solve<D: Scalar>(&self, b: &mut [D]) {
         let n = self.n;
         debug_assert_eq!(b.len(), n);
-        let mut y: Vec<D> = self.perm.iter().map(|&p| b[p]).collect();
+        for k in 0..n {
+            b.swap(k, self.swaps[k]);
+        }
         for i in 0..n {
             for j in 0..i {
-                let l = self.lu[i * n + j];
-                let yj = y[j];
-                y[i] -= yj * l;
+                let (l, bj) = (self.lu[i * n + j], b[j]);
+                b[i] -= bj * l;
             }
         }
         for i in (0..n).rev() {
             for j in i + 1..n {
-                let u = self.lu[i * n + j];
-                let yj = y[j];
-                y[i] -= yj * u;
+                let (u, bj) = (self.lu[i * n + j], b[j]);
+                b[i] -= bj * u;
             }
-            y[i] /= self.lu[i * n + i];
+            b[i] /= self.lu[i * n + i];
         }
-        b.copy_from_slice(&y);
     }
 }
 
@@ -79,7 +97,7 @@ mod tests {
 
     #[test]
     fn solves_a_pivoting_system() {
-        // needs a row swap: the (0,0) entry is zero
+        // needs row swaps: the (0,0) entry is zero
         let a = [0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 2.0, 0.0, 3.0];
         let lu = DenseLu::factor(&a, 3).expect("regular");
         let x = [1.0, -2.0, 0.5];
@@ -90,6 +108,16 @@ mod tests {
         for (bi, xi) in b.iter().zip(x) {
             assert!((bi - xi).abs() < 1e-14);
         }
+    }
+
+    #[test]
+    fn refactor_reuses_storage() {
+        let mut lu = DenseLu::factor(&[2.0, 0.0, 0.0, 4.0], 2).expect("regular");
+        assert!(lu.refactor(&[0.0, 1.0, 1.0, 0.0]));
+        let mut b = [3.0, 5.0];
+        lu.solve(&mut b);
+        assert_eq!(b, [5.0, 3.0]);
+        assert!(!lu.refactor(&[1.0, 1.0, 1.0, 1.0]));
     }
 
     #[test]

@@ -11,7 +11,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::jacobian::state_jacobian;
+use super::jacobian::{JacobianWork, state_jacobian_into};
 use super::lu::DenseLu;
 use crate::Scalar;
 use crate::model::{ModelError, Plant};
@@ -77,11 +77,74 @@ pub struct Trajectory<D> {
 }
 
 struct Work<D> {
+    n: usize,
     k: Vec<Vec<D>>,
     base: Vec<D>,
     z: Vec<D>,
     g: Vec<D>,
     f: Vec<D>,
+    x_new: Vec<D>,
+    x_values: Vec<f64>,
+    at: Vec<f64>,
+    scale: Vec<f64>,
+    err: Vec<f64>,
+    jac: Vec<f64>,
+    matrix: Vec<f64>,
+    lu: DenseLu,
+    jac_work: JacobianWork,
+}
+
+impl<D: Scalar> Work<D> {
+    fn new(n: usize) -> Option<Self> {
+        let zero = D::constant(0.0);
+        let mut identity = vec![0.0; n * n];
+        for i in 0..n {
+            identity[i * n + i] = 1.0;
+        }
+        Some(Self {
+            n,
+            k: vec![vec![zero; n]; STAGES],
+            base: vec![zero; n],
+            z: vec![zero; n],
+            g: vec![zero; n],
+            f: vec![zero; n],
+            x_new: vec![zero; n],
+            x_values: vec![0.0; n],
+            at: vec![0.0; n],
+            scale: vec![0.0; n],
+            err: vec![0.0; n],
+            jac: vec![0.0; n * n],
+            matrix: identity.clone(),
+            lu: DenseLu::factor(&identity, n)?,
+            jac_work: JacobianWork::default(),
+        })
+    }
+
+    /// Factorises `I − hγ J(at)` into `lu`; `false` when singular.
+    fn newton_matrix<P: Plant + ?Sized>(
+        &mut self,
+        plant: &P,
+        u: &[f64],
+        xi_values: &[f64],
+        hg: f64,
+    ) -> bool {
+        let n = self.n;
+        state_jacobian_into(
+            plant,
+            &self.at,
+            u,
+            xi_values,
+            &mut self.jac_work,
+            &mut self.jac,
+        );
+        for (m, j) in self.matrix.iter_mut().zip(&self.jac) {
+            *m = -hg * j;
+        }
+        for i in 0..n {
+            self.matrix[i * n + i] += 1.0;
+        }
+        self.lu.refactor(&self.matrix)
+    }
 }
 
 /// Integrates `dx/dt = f(x, u, ξ)` from `(t0, x0)` with constant inputs `u`, returning the state at
@@ -102,7 +165,7 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
     let n = x0.len();
     let mut prev = t0;
     for &t in times {
-        if !(t > prev) || !t.is_finite() {
+        if t.partial_cmp(&prev) != Some(std::cmp::Ordering::Greater) || !t.is_finite() {
             return Err(ModelError::InvalidArgument(
                 "output times must be finite and increase from the start time".into(),
             ));
@@ -110,14 +173,9 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
         prev = t;
     }
     let xi_values: Vec<f64> = xi.iter().map(|v| v.value()).collect();
-    let zero = D::constant(0.0);
-    let mut w = Work {
-        k: vec![vec![zero; n]; STAGES],
-        base: vec![zero; n],
-        z: vec![zero; n],
-        g: vec![zero; n],
-        f: vec![zero; n],
-    };
+    let mut w = Work::new(n).ok_or_else(|| {
+        ModelError::InvalidArgument("the integrator needs at least one state".into())
+    })?;
     let mut x = x0.to_vec();
     let mut traj = Trajectory {
         states: Vec::with_capacity(times.len()),
@@ -155,8 +213,8 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
             });
         }
         match step(plant, u, xi, &xi_values, &x, h_step, options, &mut w) {
-            Some((x_new, err)) if err <= 1.0 => {
-                x = x_new;
+            Some(err) if err <= 1.0 => {
+                std::mem::swap(&mut x, &mut w.x_new);
                 t = if lands { target } else { t + h_step };
                 traj.steps += 1;
                 for (i, v) in x.iter().enumerate() {
@@ -177,7 +235,7 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
                 h = h.max(h_step) * fac.clamp(0.2, fac_max);
                 last_rejected = false;
             }
-            Some((_, err)) => {
+            Some(err) => {
                 traj.rejected += 1;
                 h = h_step * (0.9 * err.powf(-0.25)).clamp(0.1, 0.9);
                 last_rejected = true;
@@ -218,8 +276,8 @@ fn initial_step<D: Scalar, P: Plant + ?Sized>(
     h.clamp(1e-10 * span, span)
 }
 
-/// One SDIRK step of size `h`; returns the new state and the scaled error norm, or `None` when a
-/// stage's Newton iteration fails.
+/// One SDIRK step of size `h` from `x` into `w.x_new`; returns the scaled error norm, or `None`
+/// when a stage's Newton iteration fails.
 #[allow(clippy::too_many_arguments)]
 fn step<D: Scalar, P: Plant + ?Sized>(
     plant: &P,
@@ -230,22 +288,17 @@ fn step<D: Scalar, P: Plant + ?Sized>(
     h: f64,
     options: &OdeOptions,
     w: &mut Work<D>,
-) -> Option<(Vec<D>, f64)> {
+) -> Option<f64> {
     let n = x.len();
     let hg = h * GAMMA;
-    let newton_matrix = |at: &[f64]| {
-        let jac = state_jacobian(plant, at, u, xi_values);
-        let mut m: Vec<f64> = jac.iter().map(|v| -hg * v).collect();
-        for i in 0..n {
-            m[i * n + i] += 1.0;
-        }
-        DenseLu::factor(&m, n)
-    };
-    let x_values: Vec<f64> = x.iter().map(|v| v.value()).collect();
-    let scale: Vec<f64> = (0..n)
-        .map(|i| options.atol(i) + options.rtol * x_values[i].abs())
-        .collect();
-    let mut lu = newton_matrix(&x_values)?;
+    for i in 0..n {
+        w.x_values[i] = x[i].value();
+        w.at[i] = w.x_values[i];
+        w.scale[i] = options.atol(i) + options.rtol * w.x_values[i].abs();
+    }
+    if !w.newton_matrix(plant, u, xi_values, hg) {
+        return None;
+    }
     for s in 0..STAGES {
         for i in 0..n {
             let mut b = x[i];
@@ -258,25 +311,32 @@ fn step<D: Scalar, P: Plant + ?Sized>(
         let mut converged = false;
         let mut previous = f64::INFINITY;
         for iteration in 0..12 {
+            // dual runs need the exact Jacobian at every iterate (see the module docs)
             if D::CARRIES_DERIVATIVE && (iteration > 0 || s > 0) {
-                let at: Vec<f64> = w.z.iter().map(|v| v.value()).collect();
-                lu = newton_matrix(&at)?;
+                for i in 0..n {
+                    w.at[i] = w.z[i].value();
+                }
+                if !w.newton_matrix(plant, u, xi_values, hg) {
+                    return None;
+                }
             }
             D::rhs(plant, &w.z, u, xi, &mut w.f);
             for i in 0..n {
                 w.g[i] = -(w.z[i] - w.base[i] - w.f[i] * hg);
             }
-            lu.solve(&mut w.g);
+            w.lu.solve(&mut w.g);
             let mut norm = 0.0;
             for i in 0..n {
                 w.z[i] += w.g[i];
-                norm += (w.g[i].value() / scale[i]).powi(2);
+                norm += (w.g[i].value() / w.scale[i]).powi(2);
             }
             let norm = (norm / n as f64).sqrt();
             if !norm.is_finite() || norm > 2.0 * previous {
                 return None;
             }
-            if norm < 1e-3 {
+            // values: the usual κ·tol (κ = 0.03); duals: tight, so derivative parts converge too
+            let newton_tol = if D::CARRIES_DERIVATIVE { 1e-3 } else { 0.03 };
+            if norm < newton_tol {
                 converged = true;
                 break;
             }
@@ -289,26 +349,24 @@ fn step<D: Scalar, P: Plant + ?Sized>(
             w.k[s][i] = (w.z[i] - w.base[i]) / hg;
         }
     }
-    let x_new = w.z.clone();
+    w.x_new.copy_from_slice(&w.z);
     // error estimate h Σ (b − b̂) K, filtered through (I − hγJ)⁻¹ for stiff components
-    let mut err: Vec<f64> = (0..n)
-        .map(|i| {
-            (0..STAGES)
-                .map(|j| h * (A[STAGES - 1][j] - B_HAT[j]) * w.k[j][i].value())
-                .sum()
-        })
-        .collect();
-    lu.solve(&mut err);
+    for i in 0..n {
+        w.err[i] = (0..STAGES)
+            .map(|j| h * (A[STAGES - 1][j] - B_HAT[j]) * w.k[j][i].value())
+            .sum();
+    }
+    w.lu.solve(&mut w.err);
     let mut e = 0.0;
     for i in 0..n {
-        let sc = options.atol(i) + options.rtol * x_values[i].abs().max(x_new[i].value().abs());
-        e += (err[i] / sc).powi(2);
+        let sc = options.atol(i) + options.rtol * w.x_values[i].abs().max(w.x_new[i].value().abs());
+        e += (w.err[i] / sc).powi(2);
     }
     let e = (e / n as f64).sqrt();
-    if !e.is_finite() || x_new.iter().any(|v| !v.value().is_finite()) {
+    if !e.is_finite() || w.x_new.iter().any(|v| !v.value().is_finite()) {
         return None;
     }
-    Some((x_new, e))
+    Some(e)
 }
 
 #[cfg(test)]
@@ -325,15 +383,31 @@ mod tests {
         // derivative with respect to k
         let xi = [Dual64::new(k, 1.0), Dual64::new(c, 0.0)];
         let x = [Dual64::from_re(x0)];
-        let traj = integrate(&plant, &[u], &xi, &x, 0.0, &times, &OdeOptions::new(1e-10, 1e-13))
-            .expect("integrates");
+        let traj = integrate(
+            &plant,
+            &[u],
+            &xi,
+            &x,
+            0.0,
+            &times,
+            &OdeOptions::new(1e-10, 1e-13),
+        )
+        .expect("integrates");
         for (t, state) in times.iter().zip(&traj.states) {
             let r = k + c;
             let xs = u / r;
             let exact = xs + (x0 - xs) * (-r * t).exp();
             let d_exact = -u / (r * r) * (1.0 - (-r * t).exp()) - (x0 - xs) * t * (-r * t).exp();
-            assert!((state[0].re - exact).abs() < 1e-9, "{} vs {exact}", state[0].re);
-            assert!((state[0].eps - d_exact).abs() < 1e-8, "{} vs {d_exact}", state[0].eps);
+            assert!(
+                (state[0].re - exact).abs() < 1e-9,
+                "{} vs {exact}",
+                state[0].re
+            );
+            assert!(
+                (state[0].eps - d_exact).abs() < 1e-8,
+                "{} vs {d_exact}",
+                state[0].eps
+            );
         }
         assert!(traj.state_max[0] <= u / (k + c) + 1e-12);
     }
@@ -343,8 +417,16 @@ mod tests {
         // rate 1e4 over 100 s: an explicit method would need ~1e6 steps
         let plant = Decay::new(true, 10.0);
         let xi = [5e3, 5e3];
-        let traj = integrate(&plant, &[1.0], &xi, &[0.0], 0.0, &[100.0], &OdeOptions::new(1e-6, 1e-10))
-            .expect("integrates");
+        let traj = integrate(
+            &plant,
+            &[1.0],
+            &xi,
+            &[0.0],
+            0.0,
+            &[100.0],
+            &OdeOptions::new(1e-6, 1e-10),
+        )
+        .expect("integrates");
         assert!(traj.steps < 200, "{} steps", traj.steps);
         assert!((traj.states[0][0] - 1e-4).abs() < 1e-10);
     }
@@ -352,7 +434,15 @@ mod tests {
     #[test]
     fn rejects_decreasing_times() {
         let plant = Decay::new(true, 10.0);
-        let r = integrate(&plant, &[1.0], &[0.5, 1.0], &[0.0], 1.0, &[0.5], &OdeOptions::new(1e-6, 1e-9));
+        let r = integrate(
+            &plant,
+            &[1.0],
+            &[0.5, 1.0],
+            &[0.0],
+            1.0,
+            &[0.5],
+            &OdeOptions::new(1e-6, 1e-9),
+        );
         assert!(matches!(r, Err(ModelError::InvalidArgument(_))));
     }
 
