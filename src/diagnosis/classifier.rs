@@ -247,3 +247,111 @@ impl Classifier {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
+    use crate::diagnosis::training::{TrainingOptions, train};
+    use crate::model::Plant;
+    use crate::model::simulate::{Fidelity, run_test};
+    use crate::model::three_tank::ThreeTank;
+    use crate::progress::Silent;
+    use rand_distr::{Distribution as _, StandardNormal};
+
+    fn classifier() -> (ThreeTank, Classifier) {
+        let plant = ThreeTank::steady();
+        let options = TrainingOptions {
+            runs_per_scenario: 300,
+            ..TrainingOptions::default()
+        };
+        let c = train(&plant, &[8.18e-5, 0.0], &options, &Silent).expect("trains");
+        (plant, c)
+    }
+
+    /// A noisy measurement of scenario `j` with a draw independent of the training sets.
+    fn measurement(plant: &ThreeTank, j: usize, run: usize) -> Vec<Vec<f64>> {
+        let mut rng = run_rng(99, McSet::Test, j, run);
+        let xi = draw_xi(&plant.spec().scenarios[j].xi, &mut rng);
+        let y = run_test(plant, &[8.18e-5, 0.0], &xi, Fidelity::MonteCarlo).expect("runs");
+        y.samples
+            .chunks(3)
+            .map(|s| {
+                s.iter()
+                    .map(|v| {
+                        let z: f64 = StandardNormal.sample(&mut rng);
+                        v + 0.001 * z
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn diagnoses_simulated_measurements() {
+        let (plant, c) = classifier();
+        let healthy = c.diagnose(&measurement(&plant, 0, 1), 0.5).expect("diagnoses");
+        let total: f64 = healthy.probabilities.iter().sum();
+        assert!((total - 1.0).abs() < 1e-12);
+        // an actuator fault is separable at this design
+        let fault = c.diagnose(&measurement(&plant, 1, 2), 0.5).expect("diagnoses");
+        assert_eq!(fault.majority, 1);
+        assert_eq!(fault.decision, Decision { healthy: false, fault: Some(1) });
+        // δ = 0 declares everything healthy
+        assert!(c.diagnose(&measurement(&plant, 1, 2), 0.0).expect("ok").decision.healthy);
+    }
+
+    #[test]
+    fn rejects_bad_measurements() {
+        let (plant, c) = classifier();
+        let good = measurement(&plant, 0, 3);
+        assert!(matches!(
+            c.diagnose(&good[..9], 0.5),
+            Err(DiagnoseError::SampleCount { expected: 10, got: 9 })
+        ));
+        let mut short = good.clone();
+        short[4].pop();
+        assert!(matches!(c.diagnose(&short, 0.5), Err(DiagnoseError::OutputCount { sample: 4, .. })));
+        let mut nan = good.clone();
+        nan[2][1] = f64::NAN;
+        assert_eq!(
+            c.diagnose(&nan, 0.5),
+            Err(DiagnoseError::NonFinite { sample: 2, output: 1 })
+        );
+        nan[2][1] = f64::INFINITY;
+        assert!(c.diagnose(&nan, 0.5).is_err());
+        assert_eq!(c.diagnose(&good, 1.5), Err(DiagnoseError::Threshold(1.5)));
+        assert!(c.diagnose(&good, f64::NAN).is_err());
+    }
+
+    #[test]
+    fn survives_a_json_round_trip_exactly() {
+        let (plant, c) = classifier();
+        let text = serde_json::to_string(&c).expect("serialises");
+        let back: Classifier = serde_json::from_str(&text).expect("parses");
+        assert_eq!(back, c);
+        back.validate().expect("consistent");
+        let m = measurement(&plant, 2, 4);
+        assert_eq!(back.diagnose(&m, 0.3), c.diagnose(&m, 0.3));
+    }
+
+    #[test]
+    fn validate_catches_inconsistent_files() {
+        let (_, c) = classifier();
+        let mut bad = c.clone();
+        bad.k = 0;
+        assert!(bad.validate().is_err());
+        let mut bad = c.clone();
+        bad.training_labels.pop();
+        assert!(bad.validate().is_err());
+        let mut bad = c.clone();
+        bad.training_labels[0] = 9;
+        assert!(bad.validate().is_err());
+        let mut bad = c.clone();
+        bad.format_version = 99;
+        assert!(bad.validate().is_err());
+        let mut bad = c;
+        bad.pca.centre.pop();
+        assert!(bad.validate().is_err());
+    }
+}

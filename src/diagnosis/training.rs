@@ -389,3 +389,115 @@ pub fn train<P: Plant + ?Sized>(
         },
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::three_tank::ThreeTank;
+    use crate::progress::{Silent, Tracker};
+
+    fn options(runs: usize) -> TrainingOptions {
+        TrainingOptions {
+            runs_per_scenario: runs,
+            ..TrainingOptions::default()
+        }
+    }
+
+    #[test]
+    fn trains_a_consistent_classifier() {
+        let plant = ThreeTank::steady();
+        let c = train(&plant, &[8.18e-5, 0.0], &options(200), &Silent).expect("trains");
+        c.validate().expect("consistent");
+        assert_eq!(c.training_labels.len(), 600);
+        assert_eq!(c.pca.n_components, 3);
+        assert!(c.options.k_candidates.contains(&c.k) && c.k % 2 == 1);
+        assert_eq!(c.validation.len(), 10);
+        // the chosen k has the best validation score
+        let best = c.validation.iter().map(|v| v.ccr_sum).fold(f64::MIN, f64::max);
+        assert!(c.validation.iter().any(|v| v.k == c.k && v.ccr_sum == best));
+        assert_eq!(c.failures.total(), 0);
+        assert!(c.assessment.accuracy > 0.8, "{}", c.assessment.accuracy);
+    }
+
+    #[test]
+    fn bit_identical_with_one_or_many_threads() {
+        let plant = ThreeTank::steady();
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| train(&plant, &[6e-5, 1e-5], &options(150), &Silent))
+                .expect("trains")
+        };
+        let (one, four) = (run(1), run(4));
+        assert_eq!(one, four);
+        // and a different seed gives different draws
+        let other = train(
+            &plant,
+            &[6e-5, 1e-5],
+            &TrainingOptions {
+                seed: 7,
+                ..options(150)
+            },
+            &Silent,
+        )
+        .expect("trains");
+        assert_ne!(one.training_points, other.training_points);
+    }
+
+    #[test]
+    fn rejects_bad_options_and_designs_before_any_work() {
+        let plant = ThreeTank::steady();
+        let u = [5e-5, 5e-5];
+        let field = |r: Result<Classifier, TrainingError>| match r {
+            Err(TrainingError::InvalidOption { field, .. }) => field,
+            other => panic!("expected an invalid option, got {other:?}"),
+        };
+        assert_eq!(field(train(&plant, &u, &options(0), &Silent)), "runs_per_scenario");
+        assert_eq!(field(train(&plant, &u, &options(usize::MAX), &Silent)), "runs_per_scenario");
+        let mut o = options(100);
+        o.k_candidates = vec![];
+        assert_eq!(field(train(&plant, &u, &o, &Silent)), "k_candidates");
+        o.k_candidates = vec![0, 3];
+        assert_eq!(field(train(&plant, &u, &o, &Silent)), "k_candidates");
+        let mut o = options(100);
+        o.components = Some(Components::Fixed { n: 31 });
+        assert_eq!(field(train(&plant, &u, &o, &Silent)), "components");
+        o.components = Some(Components::Select { min: 3, max: 2 });
+        assert_eq!(field(train(&plant, &u, &o, &Silent)), "components");
+        assert!(matches!(
+            train(&plant, &[2e-4, 0.0], &options(100), &Silent),
+            Err(TrainingError::Design(_))
+        ));
+        assert!(matches!(
+            train(&plant, &[f64::NAN, 0.0], &options(100), &Silent),
+            Err(TrainingError::Design(_))
+        ));
+    }
+
+    #[test]
+    fn chooses_components_on_the_validation_set() {
+        let plant = ThreeTank::steady();
+        let mut o = options(100);
+        o.components = Some(Components::Select { min: 1, max: 4 });
+        let c = train(&plant, &[8e-5, 0.0], &o, &Silent).expect("trains");
+        assert_eq!(c.validation.len(), 4 * 10);
+        assert!((1..=4).contains(&c.pca.n_components));
+        let best = c.validation.iter().map(|v| v.ccr_sum).fold(f64::MIN, f64::max);
+        assert!(
+            c.validation
+                .iter()
+                .any(|v| v.components == c.pca.n_components && v.k == c.k && v.ccr_sum == best)
+        );
+    }
+
+    #[test]
+    fn cancellation_is_prompt() {
+        let plant = ThreeTank::steady();
+        let tracker = Tracker::default();
+        tracker.cancel();
+        let r = train(&plant, &[5e-5, 5e-5], &options(2000), &tracker);
+        assert_eq!(r, Err(TrainingError::Cancelled));
+    }
+}

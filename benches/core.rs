@@ -1,0 +1,73 @@
+//! Benchmarks of the numerical core (issue 2): `cargo bench --bench core`.
+//!
+//! Targets on a 2-core machine: one design optimisation < 50 ms, the steady reproduction
+//! < 100 ms, the dynamic one < 1 s, one `diagnose` < 20 µs.
+
+use std::hint::black_box;
+
+use afdi::design::criteria::{Criterion as DesignCriterion, PacPairs, evaluate};
+use afdi::design::information::{Information, prior_information};
+use afdi::design::optimize::{DesignOptions, optimize};
+use afdi::design::sensitivity::{SensitivityMethod, sensitivities};
+use afdi::diagnosis::training::{TrainingOptions, train};
+use afdi::model::Plant;
+use afdi::model::three_tank::ThreeTank;
+use afdi::progress::Silent;
+use afdi::reproduce::reproduce;
+use criterion::{Criterion, criterion_group, criterion_main};
+
+fn small(c: &mut Criterion) {
+    let steady = ThreeTank::steady();
+    let xi = steady.spec().anticipated();
+    let u = [5e-5, 2e-5];
+    c.bench_function("three-tank steady-state solve", |b| {
+        b.iter(|| steady.steady_state(black_box(&u), black_box(&xi)))
+    });
+    let prior = prior_information(steady.spec());
+    c.bench_function("three-tank sensitivities + information + Ds", |b| {
+        b.iter(|| {
+            let s = sensitivities(&steady, black_box(&u), SensitivityMethod::Exact).expect("ok");
+            let info = Information::new(&s.q, &s.row_sd, 2, Some(&prior)).expect("ok");
+            evaluate(DesignCriterion::Ds, &info, PacPairs::default())
+        })
+    });
+    let dynamic = ThreeTank::dynamic();
+    c.bench_function("three-tank-dynamic sensitivities + information + Ds", |b| {
+        b.iter(|| {
+            let s = sensitivities(&dynamic, black_box(&u), SensitivityMethod::Exact).expect("ok");
+            let info = Information::new(&s.q, &s.row_sd, 2, Some(&prior)).expect("ok");
+            evaluate(DesignCriterion::Ds, &info, PacPairs::default())
+        })
+    });
+    c.bench_function("three-tank Ds design optimisation", |b| {
+        b.iter(|| optimize(&steady, &DesignOptions::new(DesignCriterion::Ds), &Silent))
+    });
+    let classifier = train(&steady, &[8.18e-5, 0.0], &TrainingOptions::default(), &Silent)
+        .expect("trains");
+    let sample = vec![vec![0.74, 0.37, 0.55]; 10];
+    c.bench_function("diagnose (three-tank, 6000 training points)", |b| {
+        b.iter(|| classifier.diagnose(black_box(&sample), 0.5))
+    });
+}
+
+fn large(c: &mut Criterion) {
+    let mut group = c.benchmark_group("reproduction");
+    group.sample_size(10);
+    let steady = ThreeTank::steady();
+    let dynamic = ThreeTank::dynamic();
+    let design = DesignOptions::new(DesignCriterion::D);
+    let training = TrainingOptions::default();
+    group.bench_function("three-tank training (3 sets × 3 scenarios × 2000 runs)", |b| {
+        b.iter(|| train(&steady, &[8.18e-5, 0.0], &training, &Silent))
+    });
+    group.bench_function("three-tank steady reproduction (5 designs)", |b| {
+        b.iter(|| reproduce(&steady, &design, &training, &Silent))
+    });
+    group.bench_function("three-tank dynamic reproduction (5 designs)", |b| {
+        b.iter(|| reproduce(&dynamic, &design, &training, &Silent))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, small, large);
+criterion_main!(benches);
