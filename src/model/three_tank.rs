@@ -316,7 +316,8 @@ pub fn leak_confounding_ceiling(spec: &PlantSpec) -> f64 {
     let (c2_mean, c2_sd) = (c2.mean(), c2.sd());
     let (rf_mean, rf_sd) = (rf.mean(), rf.sd());
     let phi = |z: f64| (-0.5 * z * z).exp() / (2.0 * PI).sqrt();
-    let nr = 2001;
+    // trapezoid rules on smooth Gaussian integrands: a few hundred nodes are exact to ~1e-10
+    let nr = 401;
     let r_lo = rf_mean - 8.0 * rf_sd;
     let dr = 16.0 * rf_sd / (nr - 1) as f64;
     let weights: Vec<(f64, f64)> = (0..nr)
@@ -327,7 +328,7 @@ pub fn leak_confounding_ceiling(spec: &PlantSpec) -> f64 {
         })
         .collect();
     let (k_lo, k_hi) = (c2_mean - 8.0 * c2_sd, 4.0 * c2_mean);
-    let nk = 8001;
+    let nk = 4001;
     let dk = (k_hi - k_lo) / (nk - 1) as f64;
     let overlap: f64 = (0..nk)
         .map(|i| {

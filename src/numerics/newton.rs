@@ -114,3 +114,38 @@ pub fn solve_steady_state<P: Plant + ?Sized>(
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::three_tank::ThreeTank;
+
+    #[test]
+    fn converges_and_checks_its_residual() {
+        let plant = ThreeTank::steady();
+        let xi = [1.0, 0.0, 0.95, 0.8, 0.95];
+        let mut options = NewtonOptions::new(3);
+        options.residual_scale = vec![1e-9; 3];
+        options.tolerance = 1e-6;
+        let x = solve_steady_state(&plant, &[5e-5, 5e-5], &xi, &[0.2, 0.2, 0.2], &options)
+            .expect("converges");
+        let mut f = [0.0; 3];
+        plant.rhs(&x, &[5e-5, 5e-5], &xi, &mut f);
+        assert!(f.iter().all(|v| v.abs() <= 1e-15));
+    }
+
+    #[test]
+    fn an_exhausted_budget_is_a_typed_error() {
+        let plant = ThreeTank::steady();
+        let mut options = NewtonOptions::new(3);
+        options.max_iterations = 1;
+        let r = solve_steady_state(
+            &plant,
+            &[5e-5, 5e-5],
+            &[1.0, 0.0, 0.95, 0.8, 0.95],
+            &[0.7, 0.01, 0.7],
+            &options,
+        );
+        assert!(matches!(r, Err(ModelError::SteadyStateNotFound { .. })), "{r:?}");
+    }
+}

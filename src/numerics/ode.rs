@@ -432,6 +432,15 @@ mod tests {
     }
 
     #[test]
+    fn a_step_budget_overrun_is_a_typed_error() {
+        let plant = Decay::new(true, 10.0);
+        let mut options = OdeOptions::new(1e-10, 1e-12);
+        options.max_steps = 3;
+        let r = integrate(&plant, &[1.0], &[0.5, 1.0], &[0.0], 0.0, &[50.0], &options);
+        assert!(matches!(r, Err(ModelError::StepFailed { .. })), "{r:?}");
+    }
+
+    #[test]
     fn rejects_decreasing_times() {
         let plant = Decay::new(true, 10.0);
         let r = integrate(
