@@ -42,8 +42,13 @@ fn small(c: &mut Criterion) {
     c.bench_function("three-tank Ds design optimisation", |b| {
         b.iter(|| optimize(&steady, &DesignOptions::new(DesignCriterion::Ds), &Silent))
     });
-    let classifier = train(&steady, &[8.18e-5, 0.0], &TrainingOptions::default(), &Silent)
-        .expect("trains");
+    let classifier = train(
+        &steady,
+        &[8.18e-5, 0.0],
+        &TrainingOptions::default(),
+        &Silent,
+    )
+    .expect("trains");
     let sample = vec![vec![0.74, 0.37, 0.55]; 10];
     c.bench_function("diagnose (three-tank, 6000 training points)", |b| {
         b.iter(|| classifier.diagnose(black_box(&sample), 0.5))
@@ -57,9 +62,10 @@ fn large(c: &mut Criterion) {
     let dynamic = ThreeTank::dynamic();
     let design = DesignOptions::new(DesignCriterion::D);
     let training = TrainingOptions::default();
-    group.bench_function("three-tank training (3 sets × 3 scenarios × 2000 runs)", |b| {
-        b.iter(|| train(&steady, &[8.18e-5, 0.0], &training, &Silent))
-    });
+    group.bench_function(
+        "three-tank training (3 sets × 3 scenarios × 2000 runs)",
+        |b| b.iter(|| train(&steady, &[8.18e-5, 0.0], &training, &Silent)),
+    );
     group.bench_function("three-tank steady reproduction (5 designs)", |b| {
         b.iter(|| reproduce(&steady, &design, &training, &Silent))
     });

@@ -11,15 +11,25 @@ fn afdi(args: &[&str]) -> std::process::Output {
 }
 
 fn check_reproduction(json: &serde_json::Value, mode: &str, runs: u64) {
-    assert_eq!(json["case"].as_str().map(|s| s.starts_with("three-tank")), Some(true));
+    assert_eq!(
+        json["case"].as_str().map(|s| s.starts_with("three-tank")),
+        Some(true)
+    );
     assert_eq!(json["mode"], mode);
     assert_eq!(json["runs_per_scenario"], runs);
     let results = json["results"].as_array().expect("results");
-    let criteria: Vec<&str> = results.iter().filter_map(|r| r["criterion"].as_str()).collect();
+    let criteria: Vec<&str> = results
+        .iter()
+        .filter_map(|r| r["criterion"].as_str())
+        .collect();
     assert_eq!(criteria, ["nominal", "d", "ds", "e", "pac"]);
     for r in results {
         assert!(r["design"]["u1"].is_f64() && r["design"]["u2"].is_f64());
-        assert!(r["k"].as_u64().is_some_and(|k| k % 2 == 1 && (3..=21).contains(&k)));
+        assert!(
+            r["k"]
+                .as_u64()
+                .is_some_and(|k| k % 2 == 1 && (3..=21).contains(&k))
+        );
         let a = r["accuracy"].as_f64().expect("accuracy");
         assert!((0.0..=1.0).contains(&a));
         assert_eq!(r["ccr"].as_array().map(Vec::len), Some(3));
@@ -32,13 +42,31 @@ fn check_reproduction(json: &serde_json::Value, mode: &str, runs: u64) {
 #[test]
 fn reproduce_json_steady_and_dynamic() {
     let out = afdi(&["reproduce", "three-tank", "--runs", "100", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     check_reproduction(&json, "steady", 100);
-    assert!(String::from_utf8_lossy(&out.stderr).contains('%'), "progress on stderr");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains('%'),
+        "progress on stderr"
+    );
 
-    let out = afdi(&["reproduce", "three-tank", "--dynamic", "--runs", "50", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = afdi(&[
+        "reproduce",
+        "three-tank",
+        "--dynamic",
+        "--runs",
+        "50",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     check_reproduction(&json, "dynamic", 50);
     assert_eq!(json["case"], "three-tank-dynamic");
@@ -46,8 +74,19 @@ fn reproduce_json_steady_and_dynamic() {
 
 #[test]
 fn design_json() {
-    let out = afdi(&["design", "--case", "three-tank", "--criterion", "ds", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = afdi(&[
+        "design",
+        "--case",
+        "three-tank",
+        "--criterion",
+        "ds",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert_eq!(json["criterion"], "ds");
     assert_eq!(json["constraint"], "robust");

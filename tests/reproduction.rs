@@ -4,8 +4,8 @@
 //! The paper's figures that are reached are asserted; where ours differ, the test asserts what we
 //! reach and the message states the paper's figure (see the issue notes for why).
 
-use afdi::design::optimize::DesignOptions;
 use afdi::design::criteria::Criterion;
+use afdi::design::optimize::DesignOptions;
 use afdi::diagnosis::training::TrainingOptions;
 use afdi::model::Plant;
 use afdi::model::three_tank::ThreeTank;
@@ -68,7 +68,10 @@ fn steady_state_table_4() {
     let e = accuracy(&r, "e");
     assert!((e - 0.56).abs() < 0.03, "E accuracy {e} (paper 0.87)");
     // the nominal design (u1 = 1e-5, u2 = 4e-5) is reported, not asserted (paper: 0.65)
-    eprintln!("nominal accuracy {:.3} (paper 0.65)", accuracy(&r, "nominal"));
+    eprintln!(
+        "nominal accuracy {:.3} (paper 0.65)",
+        accuracy(&r, "nominal")
+    );
 }
 
 #[test]
@@ -76,12 +79,20 @@ fn dynamic_table_5() {
     let r = run(&ThreeTank::dynamic());
     let ceiling = r.accuracy_ceiling.expect("three-tank ceiling");
     for e in &r.results {
-        assert!(e.accuracy <= ceiling + CEILING_SLACK, "{}: {}", e.criterion, e.accuracy);
+        assert!(
+            e.accuracy <= ceiling + CEILING_SLACK,
+            "{}: {}",
+            e.criterion,
+            e.accuracy
+        );
     }
     // Table 5b: D and Ds 0.92, above the ceiling; we reach about 0.895, just under it
     for c in ["d", "ds"] {
         let a = accuracy(&r, c);
-        assert!((0.87..=ceiling + CEILING_SLACK).contains(&a), "{c}: {a} (paper 0.92)");
+        assert!(
+            (0.87..=ceiling + CEILING_SLACK).contains(&a),
+            "{c}: {a} (paper 0.92)"
+        );
         eprintln!("dynamic {c}: {a:.3} (paper 0.92, ceiling {ceiling:.3})");
     }
     assert!(accuracy(&r, "pac") < accuracy(&r, "ds"));

@@ -10,7 +10,7 @@ use nalgebra::DMatrix;
 use num_dual::Dual64;
 use serde::{Deserialize, Serialize};
 
-use crate::model::simulate::{Fidelity, run_test};
+use crate::model::simulate::{Fidelity, run_test, run_test_sensitivities};
 use crate::model::{ModelError, Plant};
 
 /// How sensitivities are computed.
@@ -71,11 +71,36 @@ pub fn sensitivities<P: Plant + ?Sized>(
     }
 }
 
-/// Exact normalised sensitivities at `(u, ξ)`: one dual pass per element of ξ.
+/// Exact normalised sensitivities at `(u, ξ)` (see
+/// [`run_test_sensitivities`](crate::model::simulate::run_test_sensitivities)).
 ///
 /// # Errors
 /// [`ModelError`] from the simulation.
 pub fn exact<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+) -> Result<Sensitivity, ModelError> {
+    let rows = plant.spec().measurement_len();
+    let p = xi.len();
+    let run = run_test_sensitivities(plant, u, xi)?;
+    let q = DMatrix::from_fn(rows, p, |r, k| {
+        run.jacobian[r * p + k] * normalisation(xi[k])
+    });
+    Ok(Sensitivity {
+        q,
+        outputs: run.samples,
+        row_sd: row_sd(plant),
+    })
+}
+
+/// Exact normalised sensitivities by one dual-number run per element of ξ (forward AD through
+/// the whole test, including every Newton iteration of the integrator): slower than [`exact`],
+/// kept as its cross-check.
+///
+/// # Errors
+/// [`ModelError`] from the simulation.
+pub fn exact_by_dual_runs<P: Plant + ?Sized>(
     plant: &P,
     u: &[f64],
     xi: &[f64],
@@ -183,6 +208,32 @@ mod tests {
             let ad = exact(&plant, &u, &xi).expect("exact");
             let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
             assert_agree(&ad, &fd, 1e-6);
+        }
+    }
+
+    #[test]
+    fn staggered_sensitivities_match_dual_runs() {
+        use crate::model::InitialState;
+        use crate::numerics::ode::OdeOptions;
+        let tight = OdeOptions::new(1e-11, 1e-13);
+        let plants = [
+            ThreeTank::dynamic().with_tolerances(tight.clone(), tight.clone()),
+            ThreeTank::dynamic()
+                .with_tolerances(tight.clone(), tight)
+                .with_initial_state(InitialState::Given {
+                    state: vec![0.0; 3],
+                })
+                .expect("dynamic"),
+        ];
+        for plant in &plants {
+            let xi = plant.spec().anticipated();
+            for u in [[6e-5, 1e-5], [1e-5, 8e-5]] {
+                let staggered = exact(plant, &u, &xi).expect("staggered");
+                let dual = exact_by_dual_runs(plant, &u, &xi).expect("dual");
+                assert_agree(&staggered, &dual, 1e-7);
+                let fd = finite_difference(plant, &u, &xi, 1e-4).expect("fd");
+                assert_agree(&staggered, &fd, 1e-6);
+            }
         }
     }
 

@@ -290,15 +290,30 @@ mod tests {
     #[test]
     fn diagnoses_simulated_measurements() {
         let (plant, c) = classifier();
-        let healthy = c.diagnose(&measurement(&plant, 0, 1), 0.5).expect("diagnoses");
+        let healthy = c
+            .diagnose(&measurement(&plant, 0, 1), 0.5)
+            .expect("diagnoses");
         let total: f64 = healthy.probabilities.iter().sum();
         assert!((total - 1.0).abs() < 1e-12);
         // an actuator fault is separable at this design
-        let fault = c.diagnose(&measurement(&plant, 1, 2), 0.5).expect("diagnoses");
+        let fault = c
+            .diagnose(&measurement(&plant, 1, 2), 0.5)
+            .expect("diagnoses");
         assert_eq!(fault.majority, 1);
-        assert_eq!(fault.decision, Decision { healthy: false, fault: Some(1) });
+        assert_eq!(
+            fault.decision,
+            Decision {
+                healthy: false,
+                fault: Some(1)
+            }
+        );
         // δ = 0 declares everything healthy
-        assert!(c.diagnose(&measurement(&plant, 1, 2), 0.0).expect("ok").decision.healthy);
+        assert!(
+            c.diagnose(&measurement(&plant, 1, 2), 0.0)
+                .expect("ok")
+                .decision
+                .healthy
+        );
     }
 
     #[test]
@@ -307,16 +322,25 @@ mod tests {
         let good = measurement(&plant, 0, 3);
         assert!(matches!(
             c.diagnose(&good[..9], 0.5),
-            Err(DiagnoseError::SampleCount { expected: 10, got: 9 })
+            Err(DiagnoseError::SampleCount {
+                expected: 10,
+                got: 9
+            })
         ));
         let mut short = good.clone();
         short[4].pop();
-        assert!(matches!(c.diagnose(&short, 0.5), Err(DiagnoseError::OutputCount { sample: 4, .. })));
+        assert!(matches!(
+            c.diagnose(&short, 0.5),
+            Err(DiagnoseError::OutputCount { sample: 4, .. })
+        ));
         let mut nan = good.clone();
         nan[2][1] = f64::NAN;
         assert_eq!(
             c.diagnose(&nan, 0.5),
-            Err(DiagnoseError::NonFinite { sample: 2, output: 1 })
+            Err(DiagnoseError::NonFinite {
+                sample: 2,
+                output: 1
+            })
         );
         nan[2][1] = f64::INFINITY;
         assert!(c.diagnose(&nan, 0.5).is_err());

@@ -413,7 +413,11 @@ mod tests {
         assert!(c.options.k_candidates.contains(&c.k) && c.k % 2 == 1);
         assert_eq!(c.validation.len(), 10);
         // the chosen k has the best validation score
-        let best = c.validation.iter().map(|v| v.ccr_sum).fold(f64::MIN, f64::max);
+        let best = c
+            .validation
+            .iter()
+            .map(|v| v.ccr_sum)
+            .fold(f64::MIN, f64::max);
         assert!(c.validation.iter().any(|v| v.k == c.k && v.ccr_sum == best));
         assert_eq!(c.failures.total(), 0);
         assert!(c.assessment.accuracy > 0.8, "{}", c.assessment.accuracy);
@@ -454,8 +458,14 @@ mod tests {
             Err(TrainingError::InvalidOption { field, .. }) => field,
             other => panic!("expected an invalid option, got {other:?}"),
         };
-        assert_eq!(field(train(&plant, &u, &options(0), &Silent)), "runs_per_scenario");
-        assert_eq!(field(train(&plant, &u, &options(usize::MAX), &Silent)), "runs_per_scenario");
+        assert_eq!(
+            field(train(&plant, &u, &options(0), &Silent)),
+            "runs_per_scenario"
+        );
+        assert_eq!(
+            field(train(&plant, &u, &options(usize::MAX), &Silent)),
+            "runs_per_scenario"
+        );
         let mut o = options(100);
         o.k_candidates = vec![];
         assert_eq!(field(train(&plant, &u, &o, &Silent)), "k_candidates");
@@ -484,7 +494,11 @@ mod tests {
         let c = train(&plant, &[8e-5, 0.0], &o, &Silent).expect("trains");
         assert_eq!(c.validation.len(), 4 * 10);
         assert!((1..=4).contains(&c.pca.n_components));
-        let best = c.validation.iter().map(|v| v.ccr_sum).fold(f64::MIN, f64::max);
+        let best = c
+            .validation
+            .iter()
+            .map(|v| v.ccr_sum)
+            .fold(f64::MIN, f64::max);
         assert!(
             c.validation
                 .iter()

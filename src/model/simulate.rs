@@ -1,9 +1,11 @@
 //! Running a case's test at a design: the noise-free outputs at every sample, and the extremes of
 //! the states over the test (for the state bounds of Eqs. 11-12).
 
+use num_dual::Dual64;
+
 use crate::Scalar;
 use crate::model::{InitialState, ModelError, Plant, TestSpec};
-use crate::numerics::ode::{OdeOptions, integrate};
+use crate::numerics::ode::{OdeOptions, integrate, integrate_with_sensitivities};
 
 /// The noise-free result of one test.
 #[derive(Debug, Clone, PartialEq)]
@@ -121,5 +123,120 @@ fn check_finite<D: Scalar>(y: &[D]) -> Result<(), ModelError> {
         Err(ModelError::NonFinite {
             context: "test outputs".into(),
         })
+    }
+}
+
+/// The test's measured values and their exact derivatives with respect to every element of ξ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestSensitivities {
+    /// Outputs, sample-major (as [`TestRun::samples`]).
+    pub samples: Vec<f64>,
+    /// `∂samples[r]/∂ξ_k` at `jacobian[r * p + k]`.
+    pub jacobian: Vec<f64>,
+}
+
+/// Runs the test at `(u, ξ)` with exact derivatives of every measured value with respect to
+/// every element of ξ (design fidelity): the steady state by dual numbers (closed form or the
+/// implicit function theorem), the dynamic test by the staggered forward sensitivities of
+/// [`integrate_with_sensitivities`].
+///
+/// # Errors
+/// [`ModelError`] from the steady-state solve or the integrator.
+pub fn run_test_sensitivities<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+) -> Result<TestSensitivities, ModelError> {
+    let spec = plant.spec();
+    let p = xi.len();
+    let direction = |k: usize| -> Vec<Dual64> {
+        xi.iter()
+            .enumerate()
+            .map(|(j, &v)| Dual64::new(v, if j == k { 1.0 } else { 0.0 }))
+            .collect()
+    };
+    match &spec.test {
+        TestSpec::Steady { .. } => {
+            let mut samples = Vec::new();
+            let mut columns = Vec::with_capacity(p);
+            for k in 0..p {
+                let run = run_test(plant, u, &direction(k), Fidelity::Design)?;
+                if k == 0 {
+                    samples = run.samples.iter().map(|v| v.re).collect();
+                }
+                columns.push(run.samples.iter().map(|v| v.eps).collect::<Vec<f64>>());
+            }
+            let jacobian = (0..samples.len())
+                .flat_map(|r| columns.iter().map(move |c| c[r]))
+                .collect();
+            Ok(TestSensitivities { samples, jacobian })
+        }
+        TestSpec::Dynamic(test) => {
+            let options = &test.ode_design;
+            let nominal = spec.nominal_design();
+            let n = spec.states.len();
+            let (x_switch, s_switch) = match &test.initial {
+                InitialState::SteadyAtNominal => {
+                    let x = plant.steady_state(&nominal, xi)?;
+                    let mut s = vec![0.0; n * p];
+                    for k in 0..p {
+                        let xd = plant.steady_state_dual(&nominal, &direction(k))?;
+                        for i in 0..n {
+                            s[i * p + k] = xd[i].eps;
+                        }
+                    }
+                    (x, s)
+                }
+                InitialState::Given { state } => {
+                    let pre = integrate_with_sensitivities(
+                        plant,
+                        &nominal,
+                        xi,
+                        state,
+                        &vec![0.0; n * p],
+                        0.0,
+                        &[test.switch_time_s],
+                        options,
+                    )?;
+                    let x = pre.states.into_iter().next();
+                    let s = pre.sensitivities.into_iter().next();
+                    x.zip(s).ok_or_else(|| {
+                        ModelError::InvalidArgument("empty pre-test trajectory".into())
+                    })?
+                }
+            };
+            let run = integrate_with_sensitivities(
+                plant,
+                u,
+                xi,
+                &x_switch,
+                &s_switch,
+                test.switch_time_s,
+                &test.sample_times_s,
+                options,
+            )?;
+            let ny = spec.outputs.len();
+            let mut samples = Vec::with_capacity(run.states.len() * ny);
+            let mut jacobian = vec![0.0; run.states.len() * ny * p];
+            let mut y = vec![Dual64::from_re(0.0); ny];
+            for (t, (x, s)) in run.states.iter().zip(&run.sensitivities).enumerate() {
+                for k in 0..p {
+                    let xd: Vec<Dual64> = (0..n).map(|i| Dual64::new(x[i], s[i * p + k])).collect();
+                    plant.outputs_dual(&xd, u, &direction(k), &mut y);
+                    for (i, v) in y.iter().enumerate() {
+                        jacobian[(t * ny + i) * p + k] = v.eps;
+                        if k == 0 {
+                            samples.push(v.re);
+                        }
+                    }
+                }
+            }
+            if samples.iter().chain(&jacobian).any(|v| !v.is_finite()) {
+                return Err(ModelError::NonFinite {
+                    context: "test sensitivities".into(),
+                });
+            }
+            Ok(TestSensitivities { samples, jacobian })
+        }
     }
 }

@@ -146,6 +146,9 @@ mod tests {
             &[0.7, 0.01, 0.7],
             &options,
         );
-        assert!(matches!(r, Err(ModelError::SteadyStateNotFound { .. })), "{r:?}");
+        assert!(
+            matches!(r, Err(ModelError::SteadyStateNotFound { .. })),
+            "{r:?}"
+        );
     }
 }

@@ -11,6 +11,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use num_dual::Dual64;
+
 use super::jacobian::{JacobianWork, state_jacobian_into};
 use super::lu::DenseLu;
 use crate::Scalar;
@@ -84,6 +86,8 @@ struct Work<D> {
     g: Vec<D>,
     f: Vec<D>,
     x_new: Vec<D>,
+    /// Converged stage values Z_s of the last step.
+    stages: Vec<Vec<f64>>,
     x_values: Vec<f64>,
     at: Vec<f64>,
     scale: Vec<f64>,
@@ -109,6 +113,7 @@ impl<D: Scalar> Work<D> {
             g: vec![zero; n],
             f: vec![zero; n],
             x_new: vec![zero; n],
+            stages: vec![vec![0.0; n]; STAGES],
             x_values: vec![0.0; n],
             at: vec![0.0; n],
             scale: vec![0.0; n],
@@ -162,6 +167,182 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
     times: &[f64],
     options: &OdeOptions,
 ) -> Result<Trajectory<D>, ModelError> {
+    let mut states = Vec::with_capacity(times.len());
+    let run = drive(plant, u, xi, x0, t0, times, options, |_, _, x, landed| {
+        if landed {
+            states.push(x.to_vec());
+        }
+    })?;
+    Ok(Trajectory {
+        states,
+        state_min: run.state_min,
+        state_max: run.state_max,
+        steps: run.steps,
+        rejected: run.rejected,
+    })
+}
+
+/// States and forward sensitivities `S = ∂x/∂p` at the requested times.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensitivityTrajectory {
+    /// The state at each requested time.
+    pub states: Vec<Vec<f64>>,
+    /// `S` at each requested time, row-major `n × p` (`S[i * p + k] = ∂x_i/∂p_k`).
+    pub sensitivities: Vec<Vec<f64>>,
+    /// Smallest value of each state over the initial point and all accepted steps.
+    pub state_min: Vec<f64>,
+    /// Largest value of each state over the initial point and all accepted steps.
+    pub state_max: Vec<f64>,
+}
+
+/// Integrates the states in `f64` and their sensitivities to every element of ξ by the staggered
+/// direct method: after each accepted step, the derivative of every stage equation is solved
+/// exactly at the converged stage values,
+/// `(I − hγ J_s) dZ_s = dx_n + h Σ_{j<s} a_sj dK_j + hγ ∂f/∂ξ|_s`, `dK_s = (dZ_s − dbase_s)/(hγ)`,
+/// with `J_s` and `∂f/∂ξ|_s` by forward AD. This is the derivative of the discrete solution (as a
+/// dual-number run would give) at the cost of one Jacobian and `p` directional derivatives per
+/// stage, whatever the number of Newton iterations.
+///
+/// `s0` is the initial sensitivity, row-major `n × p` with `p = xi.len()`.
+///
+/// # Errors
+/// As [`integrate`]; [`ModelError::SingularJacobian`] if a stage matrix is singular.
+#[allow(clippy::too_many_arguments)]
+pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+    x0: &[f64],
+    s0: &[f64],
+    t0: f64,
+    times: &[f64],
+    options: &OdeOptions,
+) -> Result<SensitivityTrajectory, ModelError> {
+    let n = x0.len();
+    let p = xi.len();
+    if s0.len() != n * p {
+        return Err(ModelError::InvalidArgument(format!(
+            "initial sensitivity has {} entries, expected {}",
+            s0.len(),
+            n * p
+        )));
+    }
+    let mut sens = s0.to_vec();
+    let mut states = Vec::with_capacity(times.len());
+    let mut sensitivities = Vec::with_capacity(times.len());
+    let mut dk = vec![vec![0.0; n * p]; STAGES];
+    let mut jac = vec![0.0; n * n];
+    let mut matrix = vec![0.0; n * n];
+    let mut fp = vec![0.0; n * p];
+    let mut column = vec![0.0; n];
+    let mut dbase = vec![0.0; n * p];
+    let mut jac_work = JacobianWork::default();
+    let mut xd = vec![Dual64::from_re(0.0); n];
+    let mut xid = vec![Dual64::from_re(0.0); p];
+    let mut fd = vec![Dual64::from_re(0.0); n];
+    let mut lu = DenseLu::factor(&identity(n), n).ok_or_else(|| {
+        ModelError::InvalidArgument("the integrator needs at least one state".into())
+    })?;
+    let mut failure: Option<ModelError> = None;
+    let run = drive(plant, u, xi, x0, t0, times, options, |w, h, x, landed| {
+        if failure.is_some() {
+            return;
+        }
+        let hg = h * GAMMA;
+        for s in 0..STAGES {
+            let z = &w.stages[s];
+            state_jacobian_into(plant, z, u, xi, &mut jac_work, &mut jac);
+            for (m, j) in matrix.iter_mut().zip(&jac) {
+                *m = -hg * j;
+            }
+            for i in 0..n {
+                matrix[i * n + i] += 1.0;
+            }
+            if !lu.refactor(&matrix) {
+                failure = Some(ModelError::SingularJacobian {
+                    context: "sensitivity stage matrix".into(),
+                });
+                return;
+            }
+            // ∂f/∂ξ_k at the stage, one dual pass per element
+            for (d, &v) in xd.iter_mut().zip(z.iter()) {
+                *d = Dual64::from_re(v);
+            }
+            for k in 0..p {
+                for (j, d) in xid.iter_mut().enumerate() {
+                    *d = Dual64::new(xi[j], if j == k { 1.0 } else { 0.0 });
+                }
+                plant.rhs_dual(&xd, u, &xid, &mut fd);
+                for i in 0..n {
+                    fp[i * p + k] = fd[i].eps;
+                }
+            }
+            for i in 0..n * p {
+                let mut b = sens[i];
+                for j in 0..s {
+                    b += h * A[s][j] * dk[j][i];
+                }
+                dbase[i] = b;
+            }
+            for k in 0..p {
+                for i in 0..n {
+                    column[i] = dbase[i * p + k] + hg * fp[i * p + k];
+                }
+                lu.solve(&mut column);
+                for i in 0..n {
+                    dk[s][i * p + k] = (column[i] - dbase[i * p + k]) / hg;
+                    if s == STAGES - 1 {
+                        sens[i * p + k] = column[i];
+                    }
+                }
+            }
+        }
+        if landed {
+            states.push(x.to_vec());
+            sensitivities.push(sens.clone());
+        }
+    })?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    Ok(SensitivityTrajectory {
+        states,
+        sensitivities,
+        state_min: run.state_min,
+        state_max: run.state_max,
+    })
+}
+
+fn identity(n: usize) -> Vec<f64> {
+    let mut m = vec![0.0; n * n];
+    for i in 0..n {
+        m[i * n + i] = 1.0;
+    }
+    m
+}
+
+/// What [`drive`] reports besides what its callback collected.
+struct DriveStats {
+    state_min: Vec<f64>,
+    state_max: Vec<f64>,
+    steps: usize,
+    rejected: usize,
+}
+
+/// The adaptive step loop. After every accepted step, `accepted(work, h, x_new, landed)` is
+/// called with the step's stage values in `work.stages`; `landed` when it ended on an output
+/// time.
+#[allow(clippy::too_many_arguments)]
+fn drive<D: Scalar, P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[D],
+    x0: &[D],
+    t0: f64,
+    times: &[f64],
+    options: &OdeOptions,
+    mut accepted: impl FnMut(&Work<D>, f64, &[D], bool),
+) -> Result<DriveStats, ModelError> {
     let n = x0.len();
     let mut prev = t0;
     for &t in times {
@@ -177,15 +358,14 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
         ModelError::InvalidArgument("the integrator needs at least one state".into())
     })?;
     let mut x = x0.to_vec();
-    let mut traj = Trajectory {
-        states: Vec::with_capacity(times.len()),
+    let mut stats = DriveStats {
         state_min: x.iter().map(|v| v.value()).collect(),
         state_max: x.iter().map(|v| v.value()).collect(),
         steps: 0,
         rejected: 0,
     };
     let Some(&t_end) = times.last() else {
-        return Ok(traj);
+        return Ok(stats);
     };
     let span = t_end - t0;
     let mut t = t0;
@@ -193,7 +373,7 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
     let mut next = 0;
     let mut last_rejected = false;
     while next < times.len() {
-        if traj.steps + traj.rejected >= options.max_steps {
+        if stats.steps + stats.rejected >= options.max_steps {
             return Err(ModelError::StepFailed {
                 time_s: t,
                 reason: format!("step budget of {} exhausted", options.max_steps),
@@ -216,13 +396,13 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
             Some(err) if err <= 1.0 => {
                 std::mem::swap(&mut x, &mut w.x_new);
                 t = if lands { target } else { t + h_step };
-                traj.steps += 1;
+                stats.steps += 1;
                 for (i, v) in x.iter().enumerate() {
-                    traj.state_min[i] = traj.state_min[i].min(v.value());
-                    traj.state_max[i] = traj.state_max[i].max(v.value());
+                    stats.state_min[i] = stats.state_min[i].min(v.value());
+                    stats.state_max[i] = stats.state_max[i].max(v.value());
                 }
+                accepted(&w, h_step, &x, lands);
                 if lands {
-                    traj.states.push(x.clone());
                     next += 1;
                 }
                 let fac = if err > 0.0 {
@@ -236,18 +416,18 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
                 last_rejected = false;
             }
             Some(err) => {
-                traj.rejected += 1;
+                stats.rejected += 1;
                 h = h_step * (0.9 * err.powf(-0.25)).clamp(0.1, 0.9);
                 last_rejected = true;
             }
             None => {
-                traj.rejected += 1;
+                stats.rejected += 1;
                 h = h_step * 0.25;
                 last_rejected = true;
             }
         }
     }
-    Ok(traj)
+    Ok(stats)
 }
 
 fn initial_step<D: Scalar, P: Plant + ?Sized>(
@@ -347,6 +527,7 @@ fn step<D: Scalar, P: Plant + ?Sized>(
         }
         for i in 0..n {
             w.k[s][i] = (w.z[i] - w.base[i]) / hg;
+            w.stages[s][i] = w.z[i].value();
         }
     }
     w.x_new.copy_from_slice(&w.z);
@@ -373,7 +554,6 @@ fn step<D: Scalar, P: Plant + ?Sized>(
 mod tests {
     use super::*;
     use crate::model::test_models::Decay;
-    use num_dual::Dual64;
 
     #[test]
     fn matches_the_exact_solution_and_its_derivative() {
