@@ -2,17 +2,19 @@
 
 use std::sync::Arc;
 
+use super::diesel::Diesel;
 use super::three_tank::ThreeTank;
 use super::{ModelError, Plant};
 
 /// Ids of the built-in cases.
-pub const CASE_IDS: [&str; 2] = ["three-tank", "three-tank-dynamic"];
+pub const CASE_IDS: [&str; 3] = ["three-tank", "three-tank-dynamic", "diesel"];
 
 /// The built-in case with this id.
 pub fn builtin(id: &str) -> Option<Arc<dyn Plant>> {
     match id {
         "three-tank" => Some(Arc::new(ThreeTank::steady())),
         "three-tank-dynamic" => Some(Arc::new(ThreeTank::dynamic())),
+        "diesel" => Some(Arc::new(Diesel::new())),
         _ => None,
     }
 }
@@ -50,6 +52,15 @@ pub fn builtin_with_nominal(
     match id {
         "three-tank" => Ok(Arc::new(ThreeTank::steady().with_nominal(pair(nominal)?)?)),
         "three-tank-dynamic" => Ok(Arc::new(ThreeTank::dynamic().with_nominal(pair(nominal)?)?)),
+        "diesel" => {
+            let four: [f64; 4] = nominal.try_into().map_err(|_| {
+                ModelError::InvalidArgument(format!(
+                    "the nominal design needs 4 values, got {}",
+                    nominal.len()
+                ))
+            })?;
+            Ok(Arc::new(Diesel::new().with_nominal(four)?))
+        }
         _ => Err(unknown()),
     }
 }
