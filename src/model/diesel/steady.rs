@@ -42,7 +42,20 @@ const VARIABLE_SCALE: [f64; 3] = [1e5, 1e5, 1e4];
 /// Settings of the steady-state solver.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SteadyOptions {
-    /// Relative tolerance of the trajectory-following backward-Euler steps.
+    /// Relative tolerance of the trajectory-following backward-Euler steps during the initial
+    /// transient (manifold filling, while the turbocharger speed dips or rises quickly): this part
+    /// of the trajectory decides the branch near a separatrix, so it is followed closely.
+    pub transient_rtol: f64,
+    /// Factor by which the transient tolerance is tightened when a trajectory passes near a
+    /// separatrix (1 disables the second pass).
+    pub refinement: f64,
+    /// Whether backward-Euler steps of the initial transient are corrected by their (filtered)
+    /// error estimate, which makes them second order in the slow speed.
+    pub extrapolate: bool,
+    /// Duration of the initial transient [s] (the fast air-path eigenvalues are ≤ −12 1/s).
+    pub transient_time_s: f64,
+    /// Relative tolerance after the initial transient: the remaining motion is along a
+    /// one-dimensional slow manifold (turbocharger speed), whose end does not depend on accuracy.
     pub trajectory_rtol: f64,
     /// First pseudo-time step [s].
     pub initial_step_s: f64,
@@ -59,6 +72,10 @@ pub struct SteadyOptions {
 impl Default for SteadyOptions {
     fn default() -> Self {
         Self {
+            transient_rtol: 0.02,
+            transient_time_s: 1.0,
+            extrapolate: true,
+            refinement: 20.0,
             trajectory_rtol: 0.05,
             initial_step_s: 2e-3,
             max_steps: 400,
@@ -84,6 +101,9 @@ pub struct SteadyPoint {
     pub steps: usize,
     /// Model evaluations (each with its Jacobian).
     pub evaluations: usize,
+    /// Whether the trajectory passed near a separatrix and was followed a second time with a
+    /// tighter tolerance.
+    pub refined: bool,
 }
 
 /// The reference initial state `(p_im, p_em, ω_t)` of the Simulink model.
@@ -228,15 +248,22 @@ fn newton_matrix(jac: &[f64; 9], h: Option<f64>) -> Option<DenseLu> {
 
 struct StepResult {
     w: [f64; 3],
+    /// `f` at the start of the step (the first Newton iterate).
+    f_z: [f64; 3],
+    /// `f` at the last Newton iterate.
     f_w: [f64; 3],
+    /// `∂f/∂z` at the last Newton iterate.
+    jac: [f64; 9],
     lu: DenseLu,
 }
 
 /// One backward-Euler step of size `h` from `z`; `None` when Newton fails.
 fn backward_euler(model: &mut Reduced, z: &[f64; 3], h: f64) -> Option<StepResult> {
     let mut w = *z;
+    let mut f_z = None;
     for _ in 0..12 {
         let (f, jac) = model.eval(&w)?;
+        let f_z = *f_z.get_or_insert(f);
         let lu = newton_matrix(&jac, Some(h))?;
         let mut g = [0.0; 3];
         for i in 0..3 {
@@ -257,20 +284,55 @@ fn backward_euler(model: &mut Reduced, z: &[f64; 3], h: f64) -> Option<StepResul
         }
         model.project(&mut w);
         if small {
-            return Some(StepResult { w, f_w: f, lu });
+            return Some(StepResult {
+                w,
+                f_z,
+                f_w: f,
+                jac,
+                lu,
+            });
         }
     }
     None
 }
 
+/// Whether the equilibrium with Jacobian `jac` is asymptotically stable (Routh–Hurwitz for the
+/// characteristic polynomial `λ³ + a₂λ² + a₁λ + a₀` of a 3×3 matrix).
+pub fn is_stable(jac: &[f64; 9]) -> bool {
+    let j = |r: usize, c: usize| jac[3 * r + c];
+    let trace = j(0, 0) + j(1, 1) + j(2, 2);
+    let minors = j(0, 0) * j(1, 1) - j(0, 1) * j(1, 0) + j(0, 0) * j(2, 2) - j(0, 2) * j(2, 0)
+        + j(1, 1) * j(2, 2)
+        - j(1, 2) * j(2, 1);
+    let det = j(0, 0) * (j(1, 1) * j(2, 2) - j(1, 2) * j(2, 1))
+        - j(0, 1) * (j(1, 0) * j(2, 2) - j(1, 2) * j(2, 0))
+        + j(0, 2) * (j(1, 0) * j(2, 1) - j(1, 1) * j(2, 0));
+    let (a2, a1, a0) = (-trace, minors, -det);
+    a2 > 0.0 && a0 > 0.0 && a2 * a1 > a0
+}
+
+/// Relative change of ω_t below which a backward-Euler step may reverse the direction of motion
+/// (at a genuine turning point of the initial transient).
+const REVERSAL_THRESHOLD: f64 = 1e-7;
+
+/// Backward-Euler steps shorter than this [s] may reverse the direction of motion of ω_t.
+const REVERSAL_MIN_STEP_S: f64 = 0.05;
+
+/// Largest relative change of ω_t that polishing may make: a point further away is left to the
+/// trajectory following, so that polishing cannot jump to another branch.
+const POLISH_REACH: f64 = 0.03;
+
 /// Newton's method on `f = 0` from `z`, with bounded steps and a backtracking line search on the
-/// scaled residual; `None` when it stalls.
+/// scaled residual. Succeeds only at a stable equilibrium close to `z` and ahead of it in the
+/// direction of motion of ω_t.
 fn polish(model: &mut Reduced, z: &[f64; 3], tolerance: f64) -> Option<([f64; 3], f64)> {
     let mut x = *z;
     let (mut f, mut jac) = model.eval(&x)?;
+    let f_z_speed = f[2];
     let mut norm = scaled_norm3(&f);
     let mut extra = 0;
-    for _ in 0..30 {
+    let mut first_step: Option<f64> = None;
+    for _ in 0..12 {
         if norm <= tolerance {
             // one or two more full steps take the point to rounding level
             extra += 1;
@@ -289,12 +351,13 @@ fn polish(model: &mut Reduced, z: &[f64; 3], tolerance: f64) -> Option<([f64; 3]
             dz[i] = g[i] * VARIABLE_SCALE[i];
         }
         limit_step(&x, &mut dz);
+        first_step.get_or_insert(dz[2]);
         if dz.iter().zip(&x).all(|(d, v)| d.abs() <= 1e-15 * v.abs()) {
             break;
         }
         let mut lambda = 1.0;
         let mut accepted = false;
-        for _ in 0..12 {
+        for _ in 0..8 {
             let mut trial = [0.0; 3];
             for i in 0..3 {
                 trial[i] = x[i] + lambda * dz[i];
@@ -312,14 +375,25 @@ fn polish(model: &mut Reduced, z: &[f64; 3], tolerance: f64) -> Option<([f64; 3]
             }
             lambda *= 0.5;
         }
-        if !accepted {
-            break;
+        if !accepted || (x[2] - z[2]).abs() > POLISH_REACH * z[2] {
+            return None;
         }
     }
-    (norm <= tolerance).then_some((x, norm))
+    // The end of the trajectory lies in its direction of motion, and the point reached must be
+    // the one the linearisation at z predicts: near a turning point of the transient or near a
+    // separatrix, f(z) is small without z being close to the trajectory's end.
+    let dw = x[2] - z[2];
+    let ahead = dw * f_z_speed >= 0.0 || dw.abs() <= 1e-6 * z[2];
+    let predicted = (dw - first_step.unwrap_or(0.0)).abs() <= 0.1 * dw.abs() + 1e-9 * z[2];
+    (norm <= tolerance && ahead && predicted && is_stable(&jac)).then_some((x, norm))
 }
 
 /// The steady state reached from the reference initial state at the operating conditions `op`.
+///
+/// A trajectory that passes close to a separatrix (it creeps through a region where the slow
+/// motion is locally unstable, i.e. near a saddle or the ghost of one) is followed a second time
+/// with the initial transient's tolerance divided by [`SteadyOptions::refinement`], because the
+/// branch it ends on then depends on small errors of the transient.
 ///
 /// # Errors
 /// [`ModelError::SteadyStateNotFound`] when the trajectory does not settle within the step
@@ -330,60 +404,129 @@ pub fn solve(
     options: &SteadyOptions,
 ) -> Result<SteadyPoint, ModelError> {
     let mut model = Reduced::new(engine, op);
-    let mut z = reference_start(engine);
+    match follow(&mut model, options, options.transient_rtol, options.refinement > 1.0) {
+        Followed::Done(point) => Ok(point),
+        Followed::Failed(e) => Err(e),
+        Followed::NearSeparatrix => {
+            let rtol = options.transient_rtol / options.refinement;
+            model.memory = CylinderMemory::initial(&engine.params);
+            match follow(&mut model, options, rtol, false) {
+                Followed::Done(mut point) => {
+                    point.refined = true;
+                    Ok(point)
+                }
+                Followed::Failed(e) => Err(e),
+                Followed::NearSeparatrix => unreachable!("detection is off"),
+            }
+        }
+    }
+}
+
+enum Followed {
+    Done(SteadyPoint),
+    Failed(ModelError),
+    NearSeparatrix,
+}
+
+/// Scaled residual below which a locally unstable slow motion marks a trajectory as passing near
+/// a separatrix.
+const SEPARATRIX_RESIDUAL: f64 = 1e-2;
+
+fn follow(
+    model: &mut Reduced,
+    options: &SteadyOptions,
+    transient_rtol: f64,
+    detect: bool,
+) -> Followed {
+    let mut z = reference_start(model.engine);
     model.project(&mut z);
-    let not_found = |reason: &str, residual: f64| ModelError::SteadyStateNotFound {
-        reason: reason.into(),
-        residual,
+    let not_found = |reason: &str, residual: f64| {
+        Followed::Failed(ModelError::SteadyStateNotFound {
+            reason: reason.into(),
+            residual,
+        })
     };
-    let Some((mut f_z, _)) = model.eval(&z) else {
-        return Err(not_found("model not finite at the reference start", f64::INFINITY));
+    let Some((f_0, _)) = model.eval(&z) else {
+        return not_found("model not finite at the reference start", f64::INFINITY);
     };
     let mut h = options.initial_step_s;
     let mut t = 0.0;
     let mut steps = 0;
-    let mut norm = scaled_norm3(&f_z);
+    let mut norm = scaled_norm3(&f_0);
     let floor = [0.5e5, 0.5e5, 1000.0];
+    // polishing is retried only after the residual has fallen tenfold since a failed attempt
+    let mut polish_below = options.polish_residual;
     while steps < options.max_steps {
-        if norm <= options.polish_residual {
-            if let Some((x, residual)) = polish(&mut model, &z, options.tolerance) {
-                return Ok(finish(&mut model, x, residual, t, steps));
+        if norm <= polish_below && t >= options.transient_time_s {
+            if let Some((x, residual)) = polish(model, &z, options.tolerance) {
+                return Followed::Done(finish(model, x, residual, t, steps));
             }
+            polish_below = 0.1 * norm;
         }
         steps += 1;
-        let Some(step) = backward_euler(&mut model, &z, h) else {
+        let Some(step) = backward_euler(model, &z, h) else {
             h *= 0.25;
             if h < 1e-9 {
-                return Err(not_found("pseudo-time step underflow", norm));
+                return not_found("pseudo-time step underflow", norm);
             }
             continue;
         };
         // local error of backward Euler against the trapezoidal rule, stiffly filtered
+        let f_z = step.f_z;
         let mut e = [0.0; 3];
         for i in 0..3 {
             e[i] = 0.5 * h * (step.f_w[i] - f_z[i]) / VARIABLE_SCALE[i];
         }
         step.lu.solve(&mut e);
+        let transient = t < options.transient_time_s;
+        let rtol = if transient {
+            transient_rtol
+        } else {
+            options.trajectory_rtol
+        };
         let mut err = 0.0_f64;
         for i in 0..3 {
-            let sc = options.trajectory_rtol * step.w[i].abs().max(floor[i]);
+            let sc = rtol * step.w[i].abs().max(floor[i]);
             err = err.max((e[i] * VARIABLE_SCALE[i] / sc).abs());
         }
         if !err.is_finite() {
             h *= 0.25;
             continue;
         }
+        // The slow motion is one-dimensional (turbocharger speed), so ω_t never turns back along
+        // it. A backward-Euler step with h·λ > 1 near an unstable equilibrium (a separatrix)
+        // would: it maps the point to the other side. Such a step is rejected. The slow
+        // eigenvalues are |λ| ≲ 3 1/s, so short steps are exempt: genuine turning points of the
+        // initial transient pass.
+        let dw = step.w[2] - z[2];
+        if h > REVERSAL_MIN_STEP_S
+            && f_z[2] * step.f_w[2] < 0.0
+            && dw.abs() > REVERSAL_THRESHOLD * z[2]
+        {
+            h *= 0.25;
+            continue;
+        }
         if err <= 1.0 {
             z = step.w;
-            f_z = step.f_w;
+            if options.extrapolate && transient {
+                // local extrapolation towards the trapezoidal rule (second order for the slow
+                // speed; the filter keeps the stiff pressures damped)
+                for i in 0..3 {
+                    z[i] -= e[i] * VARIABLE_SCALE[i];
+                }
+                model.project(&mut z);
+            }
             t += h;
-            norm = scaled_norm3(&f_z);
+            norm = scaled_norm3(&step.f_w);
+            if detect && norm < SEPARATRIX_RESIDUAL && !is_stable(&step.jac) {
+                return Followed::NearSeparatrix;
+            }
             h *= (0.9 / err.max(1e-12).sqrt()).clamp(0.2, 4.0);
         } else {
             h *= (0.9 / err.sqrt()).clamp(0.1, 0.9);
         }
     }
-    Err(not_found("trajectory did not settle within the step budget", norm))
+    not_found("trajectory did not settle within the step budget", norm)
 }
 
 fn finish(model: &mut Reduced, x: [f64; 3], residual: f64, t: f64, steps: usize) -> SteadyPoint {
@@ -396,6 +539,7 @@ fn finish(model: &mut Reduced, x: [f64; 3], residual: f64, t: f64, steps: usize)
         pseudo_time_s: t,
         steps,
         evaluations: model.evaluations,
+        refined: false,
     }
 }
 
