@@ -166,7 +166,9 @@ impl Engine {
         let w_egr = egr::flow(p, op.a_egr, p_im, p_em, t_em);
         let turbine = turbine(p, op.a_vgt, op.eta_tmmax, p_em, t_em, omega_t);
         let compressor = compressor(p, op.eta_cmax, p_im, omega_t);
-        let w_leak_im = self.leak_im.flow(op.r_im, p_im, super::real::cst(p.t_im), p.p_amb, p.t_amb);
+        let w_leak_im =
+            self.leak_im
+                .flow(op.r_im, p_im, super::real::cst(p.t_im), p.p_amb, p.t_amb);
         let w_leak_em = self.leak_em.flow(op.r_em, p_em, t_em, p.p_amb, p.t_amb);
         AirPath {
             p_im,

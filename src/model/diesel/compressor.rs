@@ -36,7 +36,10 @@ pub fn compressor<D: Real>(p: &Parameters, eta_cmax: D, p_im: D, omega_t: D) -> 
     let c_psi1 = floor(poly(&p.c_wpsi), 0.0);
     let c_phi1 = floor(poly(&p.c_wphi), C_PHI1_MIN);
     let dpsi = psi - p.c_psi2;
-    let phi = floor(sqrt_pos((-(c_psi1 * dpsi * dpsi) + 1.0) / c_phi1) + p.c_phi2, 0.0);
+    let phi = floor(
+        sqrt_pos((-(c_psi1 * dpsi * dpsi) + 1.0) / c_phi1) + p.c_phi2,
+        0.0,
+    );
     let flow = floor(
         omega_t * phi * (p.p_amb * PI * p.r_c_blade.powi(3) / (p.r_a * p.t_amb)),
         W_C_MIN,
@@ -44,7 +47,8 @@ pub fn compressor<D: Real>(p: &Parameters, eta_cmax: D, p_im: D, omega_t: D) -> 
     // χ = [W_c − W_copt, π_c − π_copt], π_c = (Π_c − 1)^c_pi
     let chi0 = flow - p.w_copt;
     let chi1 = powf_pos(pi_c - 1.0, p.c_pi) - p.pi_copt;
-    let form = chi0 * chi0 * p.q_c[0] + chi0 * chi1 * (p.q_c[1] + p.q_c[2]) + chi1 * chi1 * p.q_c[3];
+    let form =
+        chi0 * chi0 * p.q_c[0] + chi0 * chi1 * (p.q_c[1] + p.q_c[2]) + chi1 * chi1 * p.q_c[3];
     let efficiency = floor(eta_cmax - form, ETA_C_MIN);
     let temperature_rise = head * p.t_amb / efficiency;
     Compressor {

@@ -219,7 +219,14 @@ pub fn exhaust_manifold_temperature<D: Real>(p: &Parameters, t_e: D, w_eo: D) ->
 
 /// Engine torque `M_e = (W_ig − W_p − W_fric) / 4π` [N m] (not used by the air path, §1.11), from
 /// u_δ [mg/cycle], λ_O, p_im, p_em [Pa] and n_e [rpm].
-pub fn torque<D: Real>(p: &Parameters, u_delta_mg: f64, lambda_o: D, p_im: D, p_em: D, n_e: f64) -> D {
+pub fn torque<D: Real>(
+    p: &Parameters,
+    u_delta_mg: f64,
+    lambda_o: D,
+    p_im: D,
+    p_em: D,
+    n_e: f64,
+) -> D {
     let w_ig = super::real::ceil(lambda_o, 1.0)
         * (p.eta_igch
             * (1.0 - p.r_c.powf(-(p.gamma_cyl - 1.0)))
@@ -257,13 +264,35 @@ mod tests {
             cylinder_out(&p, &c, pi, 0.01, w, &mut m)
         };
         let mut m = CylinderMemory::initial(&p);
-        let d = cylinder_out(&p, &c, Dual64::new(1.1, 1.0), 0.01, Dual64::from(0.3), &mut m);
+        let d = cylinder_out(
+            &p,
+            &c,
+            Dual64::new(1.1, 1.0),
+            0.01,
+            Dual64::from(0.3),
+            &mut m,
+        );
         let h = 1e-6;
         let fd = (f(1.1 + h, 0.3).t_e - f(1.1 - h, 0.3).t_e) / (2.0 * h);
-        assert!((d.t_e.eps - fd).abs() < 1e-6 * fd.abs(), "{} vs {fd}", d.t_e.eps);
+        assert!(
+            (d.t_e.eps - fd).abs() < 1e-6 * fd.abs(),
+            "{} vs {fd}",
+            d.t_e.eps
+        );
         let mut m = CylinderMemory::initial(&p);
-        let d = cylinder_out(&p, &c, Dual64::from(1.1), 0.01, Dual64::new(0.3, 1.0), &mut m);
+        let d = cylinder_out(
+            &p,
+            &c,
+            Dual64::from(1.1),
+            0.01,
+            Dual64::new(0.3, 1.0),
+            &mut m,
+        );
         let fd = (f(1.1, 0.3 + h).x_r - f(1.1, 0.3 - h).x_r) / (2.0 * h);
-        assert!((d.x_r.eps - fd).abs() < 1e-6 * fd.abs(), "{} vs {fd}", d.x_r.eps);
+        assert!(
+            (d.x_r.eps - fd).abs() < 1e-6 * fd.abs(),
+            "{} vs {fd}",
+            d.x_r.eps
+        );
     }
 }

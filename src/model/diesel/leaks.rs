@@ -109,7 +109,14 @@ pub struct Leak {
 impl Leak {
     /// A leak of a manifold holding gas with `gamma`/`r_gas` to ambient air with
     /// `gamma_air`/`r_air`, discharge coefficient `discharge`, regularisation width `delta`.
-    pub fn new(gamma: f64, r_gas: f64, gamma_air: f64, r_air: f64, discharge: f64, delta: f64) -> Self {
+    pub fn new(
+        gamma: f64,
+        r_gas: f64,
+        gamma_air: f64,
+        r_air: f64,
+        discharge: f64,
+        delta: f64,
+    ) -> Self {
         Self {
             outflow: Orifice::new(gamma, delta),
             r_gas,

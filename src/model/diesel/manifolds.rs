@@ -51,8 +51,7 @@ pub fn limited<D: Real>(x: f64, limits: (f64, f64), dx: D) -> D {
 /// `dp_em/dt = R_e T_em/V_em (W_eo − W_t − W_egr − W_leak,em)`,
 /// `dω_t/dt = (P_tm − P_c)/(J_t ω_t)`.
 pub fn air_derivatives<D: Real>(p: &Parameters, a: &AirPath<D>) -> [D; 3] {
-    let dp_im =
-        (a.w_c() + a.w_egr - a.w_ei - a.w_leak_im) * (p.r_a * p.t_im / p.v_im);
+    let dp_im = (a.w_c() + a.w_egr - a.w_ei - a.w_leak_im) * (p.r_a * p.t_im / p.v_im);
     let dp_em = (a.w_eo - a.w_t() - a.w_egr - a.w_leak_em) * a.t_em * (p.r_e / p.v_em);
     let domega = (a.turbine.power - a.compressor.power) / (a.omega_t * p.j_t);
     [dp_im, dp_em, domega]
@@ -67,7 +66,8 @@ pub fn cylinder_out_oxygen<D: Real>(p: &Parameters, a: &AirPath<D>, x_oim: D) ->
 pub fn oxygen_derivatives<D: Real>(p: &Parameters, a: &AirPath<D>, x_oim: D, x_oem: D) -> [D; 2] {
     let (fresh_im, fresh_em) = fresh_air_inflows(a);
     let x_oe = cylinder_out_oxygen(p, a, x_oim);
-    let d_im = ((x_oem - x_oim) * a.w_egr + (-x_oim + p.x_oc) * fresh_im) * (p.r_a * p.t_im / p.v_im)
+    let d_im = ((x_oem - x_oim) * a.w_egr + (-x_oim + p.x_oc) * fresh_im)
+        * (p.r_a * p.t_im / p.v_im)
         / a.p_im;
     let d_em = ((x_oe - x_oem) * a.w_eo + (-x_oem + p.x_oc) * fresh_em) * a.t_em * (p.r_e / p.v_em)
         / a.p_em;

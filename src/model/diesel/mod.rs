@@ -68,19 +68,43 @@ pub const CASE_ID: &str = "diesel";
 /// -, -, -, -].
 pub const ANTICIPATED_XI: [f64; 6] = [6.32e-3, 6.32e-3, 0.40, 0.40, 0.736, 0.818];
 /// ξ of the healthy engine with the model's own efficiencies (the published parameter values).
-pub const NOMINAL_XI: [f64; 6] = [0.0, 0.0, 0.0, 0.0, 0.736_360_787_972_458_3, 0.818_002_726_891_074];
+pub const NOMINAL_XI: [f64; 6] = [
+    0.0,
+    0.0,
+    0.0,
+    0.0,
+    0.736_360_787_972_458_3,
+    0.818_002_726_891_074,
+];
 /// Design bounds, lower: fuel [kg/s], EGR [-], VGT [-], speed [rpm] (Palmer & Bollas, Table 7).
 pub const DESIGN_LOWER: [f64; 4] = [0.0010, 0.10, 0.30, 500.0];
 /// Design bounds, upper.
 pub const DESIGN_UPPER: [f64; 4] = [0.0189, 1.00, 1.00, 2000.0];
-/// The nominal design (fuel [kg/s], EGR, VGT, speed [rpm]).
+/// The nominal design (fuel [kg/s], EGR, VGT, speed [rpm]): the operating point whose outputs
+/// Table 6's noise is 5 % of.
 ///
-/// The paper gives the nominal fuel flow, 0.0126 kg/s; the rest of its column is garbled. Table 6's
+/// The paper's Table 7 gives the nominal fuel flow, 0.0126 kg/s; the rest of its column is
+/// garbled, and the nominal "was based on the model validation" of Wahlström & Eriksson. Table 6's
 /// noise is 5 % of the nominal outputs, i.e. p_im 1.523 bar, p_em 1.562 bar, ω_t 60 000 rpm,
-/// W_c 0.253 kg/s, x_egr 0.0415. EGR, VGT and speed were fitted at W_f = 0.0126 kg/s to those
-/// five outputs (least squares in relative errors, healthy engine with the published
-/// efficiencies), see `fit_nominal_design` in the tests.
-pub const DEFAULT_NOMINAL: [f64; 4] = [0.0126, 0.80, 0.75, 1500.0];
+/// W_c 0.253 kg/s, x_egr 0.0415. A least-squares fit (relative errors, healthy engine with the
+/// published efficiencies; `fit_nominal_design*` in the tests) gives:
+/// - at W_f = 0.0126 kg/s, the best (EGR, VGT, speed) is (0.86, 0.30, 804 rpm), and only thanks
+///   to the u_δ saturation (the fuel is cut from 313 to 250 mg/cycle); its residuals are
+///   +26 %, +24 %, +12 %, −31 %, −2 %: no setting reproduces the noise table at this fuel flow
+///   (at 0.0126 kg/s the boost is ≥ 1.75 bar even with the VGT fully open);
+/// - with the fuel free, (0.00817 kg/s, 0.303, 0.745, 1514 rpm), i.e. u_δ = 108 mg/cycle at
+///   1514 rpm with the VGT at 75 %: Wahlström & Eriksson's own reference operating point
+///   (110 mg/cycle, VGT 75 %, 1500 rpm). Rounded as Table 7 rounds, (0.0082, 0.30, 0.75,
+///   1514 rpm) has residuals −0.8 %, −0.004 %, +1.3 %, −0.2 %, −2.5 %.
+///
+/// The fit at the paper's fuel flow is poor, so the nominal is the rounded free fit: it is the
+/// model-validation point the paper names, and the measurement noise is then 5 % of its outputs as
+/// the paper states. (The paper's 0.0126 kg/s is 1.54 times its fuel flow; its fuel convention
+/// may differ.) [`PAPER_NOMINAL_FUEL`] keeps the printed value; use [`Diesel::with_nominal`] for
+/// another nominal.
+pub const DEFAULT_NOMINAL: [f64; 4] = [0.0082, 0.30, 0.75, 1514.0];
+/// The nominal fuel flow printed in the paper's Table 7 [kg/s] (see [`DEFAULT_NOMINAL`]).
+pub const PAPER_NOMINAL_FUEL: f64 = 0.0126;
 
 /// The unit of the additive actuator drifts δ_vgt and δ_egr (ξ elements 3 and 4); the paper does
 /// not state it (diesel-model.md §3.2, §7).
@@ -235,18 +259,28 @@ impl Diesel {
         let limits = manifolds::integrator_limits(self.params());
         let at = |i: usize| real::sat(x[i], limits[i].0, limits[i].1);
         let mut memory = CylinderMemory::initial(self.params());
-        self.engine
-            .evaluate(&op, at(index::P_IM), at(index::P_EM), at(index::OMEGA_T), &mut memory)
+        self.engine.evaluate(
+            &op,
+            at(index::P_IM),
+            at(index::P_EM),
+            at(index::OMEGA_T),
+            &mut memory,
+        )
     }
 
     /// The steady state the engine reaches from the reference initial state, with every
     /// algebraic quantity there (see [`steady`]).
     ///
     /// # Errors
-    /// [`ModelError`] for a design of the wrong length or non-finite values, or when no steady
+    /// [`ModelError::InvalidArgument`] for a design of the wrong length, outside the design box or
+    /// with non-finite values (or ξ likewise), [`ModelError::SteadyStateNotFound`] when no steady
     /// state is reached.
     pub fn steady_point(&self, u: &[f64], xi: &[f64]) -> Result<SteadyPoint, ModelError> {
         check_lengths(u, xi.len())?;
+        self.spec.check_design(u)?;
+        if xi.iter().any(|v| !v.is_finite()) {
+            return Err(ModelError::InvalidArgument("non-finite xi".into()));
+        }
         let op = self.operating(u, xi);
         steady::solve(&self.engine, &op, &self.options.steady)
     }
@@ -257,7 +291,8 @@ impl Diesel {
         let a = self.air_path(x, u, xi);
         let x_o = |i: usize| real::sat(x[i], limits[i].0, limits[i].1);
         let [dp_im, dp_em, domega] = manifolds::air_derivatives(p, &a);
-        let [dx_im, dx_em] = manifolds::oxygen_derivatives(p, &a, x_o(index::X_OIM), x_o(index::X_OEM));
+        let [dx_im, dx_em] =
+            manifolds::oxygen_derivatives(p, &a, x_o(index::X_OIM), x_o(index::X_OEM));
         let lim = |i: usize, d: D| manifolds::limited(x[i].value(), limits[i], d);
         dx[index::P_IM] = lim(index::P_IM, dp_im);
         dx[index::P_EM] = lim(index::P_EM, dp_em);
@@ -284,7 +319,9 @@ fn check_lengths(u: &[f64], n_xi: usize) -> Result<(), ModelError> {
         )));
     }
     if u.iter().any(|v| !v.is_finite()) {
-        return Err(ModelError::InvalidArgument("non-finite design input".into()));
+        return Err(ModelError::InvalidArgument(
+            "non-finite design input".into(),
+        ));
     }
     Ok(())
 }
@@ -297,9 +334,6 @@ impl Plant for Diesel {
     }
 
     fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
-        if xi.iter().any(|v| !v.is_finite()) {
-            return Err(ModelError::InvalidArgument("non-finite xi".into()));
-        }
         let point = self.steady_point(u, xi)?;
         // never return a point that is not a steady state of the public equations
         let mut dx = [0.0; 5];
@@ -364,8 +398,9 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
     let zero = fixed(0.0);
     PlantSpec {
         id: CASE_ID.into(),
-        title: "Diesel engine air path with VGT and EGR (Wahlström & Eriksson 2011), steady-state test"
-            .into(),
+        title:
+            "Diesel engine air path with VGT and EGR (Wahlström & Eriksson 2011), steady-state test"
+                .into(),
         inputs: vec![
             input(0, "fuel", "kg/s", "fuel mass flow W_f"),
             input(1, "egr", "1", "EGR valve position (fraction of fully open)"),
@@ -373,8 +408,20 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
             input(3, "speed", "rpm", "engine speed (rpm, not SI)"),
         ],
         xi: vec![
-            xi(0, "r_im", "m", "intake manifold leak radius (0 = healthy)", Role::Fault),
-            xi(1, "r_em", "m", "exhaust manifold leak radius (0 = healthy)", Role::Fault),
+            xi(
+                0,
+                "r_im",
+                "m",
+                "intake manifold leak radius (0 = healthy)",
+                Role::Fault,
+            ),
+            xi(
+                1,
+                "r_em",
+                "m",
+                "exhaust manifold leak radius (0 = healthy)",
+                Role::Fault,
+            ),
             xi(
                 2,
                 "vgt_drift",
@@ -389,8 +436,20 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
                 "additive EGR actuator drift (fraction of full range; 0 = healthy)",
                 Role::Fault,
             ),
-            xi(4, "eta_c_max", "1", "maximum compressor efficiency", Role::Uncertain),
-            xi(5, "eta_t_max", "1", "maximum turbine efficiency", Role::Uncertain),
+            xi(
+                4,
+                "eta_c_max",
+                "1",
+                "maximum compressor efficiency",
+                Role::Uncertain,
+            ),
+            xi(
+                5,
+                "eta_t_max",
+                "1",
+                "maximum turbine efficiency",
+                Role::Uncertain,
+            ),
         ],
         outputs: vec![
             output("p_im", "Pa", "intake manifold pressure", 5.8e7),
@@ -408,8 +467,16 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
         ],
         scenarios: vec![
             scenario("healthy", "fault-free", [zero, zero, zero, zero]),
-            scenario("intake_leak", "intake manifold leak", [leak, zero, zero, zero]),
-            scenario("exhaust_leak", "exhaust manifold leak", [zero, leak, zero, zero]),
+            scenario(
+                "intake_leak",
+                "intake manifold leak",
+                [leak, zero, zero, zero],
+            ),
+            scenario(
+                "exhaust_leak",
+                "exhaust manifold leak",
+                [zero, leak, zero, zero],
+            ),
             scenario("vgt_drift", "VGT actuator drift", [zero, zero, drift, zero]),
             scenario("egr_drift", "EGR actuator drift", [zero, zero, zero, drift]),
         ],

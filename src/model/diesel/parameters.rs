@@ -201,11 +201,7 @@ impl Parameters {
                 0.598_189_125_972_120_3,
             ],
             a_egrmax: 4.0e-4,
-            c_egr: [
-                -1.110_423_799_234_604_3e-4,
-                1.778_061_228_607_777e-2,
-                0.0,
-            ],
+            c_egr: [-1.110_423_799_234_604_3e-4, 1.778_061_228_607_777e-2, 0.0],
             pi_egropt: 0.650_004_048_326_139_6,
             tau_degr: 0.065,
             tau_egr1: 0.05,
@@ -266,7 +262,11 @@ mod tests {
     fn c_m_branches_meet_at_w_tlin() {
         let p = Parameters::wahlstrom_eriksson();
         let power = p.c_m[0] * (p.w_tlin - p.c_m[1]).powf(p.c_m[2]);
-        assert!((power - p.c_mlin).abs() < 1e-6 * p.c_mlin, "{power} vs {}", p.c_mlin);
+        assert!(
+            (power - p.c_mlin).abs() < 1e-6 * p.c_mlin,
+            "{power} vs {}",
+            p.c_mlin
+        );
     }
 
     #[test]

@@ -207,7 +207,8 @@ impl<'a> Reduced<'a> {
     /// Values only.
     fn eval_values(&mut self, z: &[f64; 3]) -> AirPath<f64> {
         self.evaluations += 1;
-        self.engine.evaluate(&self.op, z[0], z[1], z[2], &mut self.memory)
+        self.engine
+            .evaluate(&self.op, z[0], z[1], z[2], &mut self.memory)
     }
 }
 
@@ -404,7 +405,12 @@ pub fn solve(
     options: &SteadyOptions,
 ) -> Result<SteadyPoint, ModelError> {
     let mut model = Reduced::new(engine, op);
-    match follow(&mut model, options, options.transient_rtol, options.refinement > 1.0) {
+    match follow(
+        &mut model,
+        options,
+        options.transient_rtol,
+        options.refinement > 1.0,
+    ) {
         Followed::Done(point) => Ok(point),
         Followed::Failed(e) => Err(e),
         Followed::NearSeparatrix => {

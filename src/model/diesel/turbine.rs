@@ -39,7 +39,14 @@ pub struct Turbine<D> {
 
 /// The turbine at exhaust pressure `p_em` [Pa], exhaust temperature `t_em` [K] and speed
 /// `omega_t` [rad/s]; `a_vgt` is `A_vgtmax f_vgt` [m²] and `eta_tmmax` the maximum efficiency.
-pub fn turbine<D: Real>(p: &Parameters, a_vgt: D, eta_tmmax: D, p_em: D, t_em: D, omega_t: D) -> Turbine<D> {
+pub fn turbine<D: Real>(
+    p: &Parameters,
+    a_vgt: D,
+    eta_tmmax: D,
+    p_em: D,
+    t_em: D,
+    omega_t: D,
+) -> Turbine<D> {
     let pi_t = super::real::ceil(p_em.recip() * p.p_amb, PI_T_MAX);
     let sqrt_rt = (t_em * p.r_e).sqrt();
     let flow = a_vgt * p_em * sqrt_pos(-pi_t.powf(p.k_t) + 1.0) / sqrt_rt;
@@ -53,7 +60,11 @@ pub fn turbine<D: Real>(p: &Parameters, a_vgt: D, eta_tmmax: D, p_em: D, t_em: D
     );
     let c_m = curvature(p, omega_t);
     let dev = bsr - p.bsr_opt;
-    let efficiency = sat(eta_tmmax - c_m * dev * dev, ETA_TM_LIMITS.0, ETA_TM_LIMITS.1);
+    let efficiency = sat(
+        eta_tmmax - c_m * dev * dev,
+        ETA_TM_LIMITS.0,
+        ETA_TM_LIMITS.1,
+    );
     Turbine {
         flow,
         efficiency,
