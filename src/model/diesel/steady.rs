@@ -1,21 +1,41 @@
 //! The steady state the engine reaches from the reference initial state.
 //!
 //! The model has more than one stable steady state at some inputs and parameters (a second,
-//! low-pressure branch where the compressor efficiency sits on its 0.2 floor; diesel-model.md
-//! §4.1). The steady state is **defined** as the one reached by simulating from the reference
-//! initial state of the Simulink model (p_im = p_em = p_amb, ω_t = 50 000 rpm; §1.12).
+//! low-pressure branch with an efficiency on its 0.2 floor; diesel-model.md §4.1). The steady state
+//! is **defined** as the one reached by simulating from the reference initial state of the Simulink
+//! model (p_im = p_em = p_amb, ω_t = 50 000 rpm; §1.12).
 //!
-//! [`solve`] follows that trajectory with an adaptive backward-Euler (L-stable) integrator on the
-//! reduced air path `z = (p_im, p_em, ω_t)` (the oxygen fractions do not feed back, so the reduced
-//! trajectory is exactly that of the 5-state model): every step solves
-//! `w − z − h f(w) = 0` by Newton's method from `z` (exact Jacobians by forward AD, one pass with
-//! a 3-vector dual number) with bounded updates, and the step size is controlled by the local
-//! error estimate `(h/2)(f(w) − f(z))` (filtered through `(I − hJ)⁻¹` for the stiff pressures)
-//! with a loose relative tolerance: accuracy is not the aim, staying in the basin of attraction
-//! of the trajectory's end is. Steps grow geometrically as the engine settles, and once the scaled
-//! residual is small, Newton's method on `f = 0` polishes the point to rounding level. The oxygen
-//! fractions then follow in closed form. The result is always checked against the residual
-//! tolerance; failures are [`ModelError::SteadyStateNotFound`].
+//! [`solve`] follows that trajectory, cheaply, on the reduced air path `z = (p_im, p_em, ω_t)`
+//! (the oxygen fractions do not feed back, so this is exactly the 5-state trajectory; they follow
+//! in closed form at the end):
+//!
+//! - **Adaptive backward Euler** (L-stable): each step solves `w − z − h f(w) = 0` by Newton's
+//!   method from `z`, with exact Jacobians by forward AD (one pass with a 3-vector dual number) and
+//!   updates bounded to 30 % of a pressure and 15 % of the speed per iteration. The step size is
+//!   controlled by the local error estimate `(h/2)(f(w) − f(z))`, filtered through `(I − hJ)⁻¹`
+//!   for the stiff pressures.
+//! - **Initial transient** (the first [`SteadyOptions::transient_time_s`]): the manifolds fill
+//!   within ~0.3 s while the turbocharger speed dips or rises by a few hundred rad/s. Where the
+//!   trajectory ends up depends on this part near a separatrix, so it is followed with a tighter
+//!   tolerance and with local extrapolation (the error estimate is subtracted, which makes the
+//!   step second order in the slow speed).
+//! - **Slow phase**: the air path has two fast eigenvalues (−12 to −100 1/s) and one slow one
+//!   (−0.3 to −1 1/s), so the motion is along a one-dimensional slow manifold, and ω_t is monotone
+//!   along it. Steps grow geometrically; a step whose ω_t change contradicts the direction of motion
+//!   (`f_ω(z) f_ω(w) < 0`, which backward Euler produces with `h λ > 1` near a saddle) is rejected.
+//! - **Polishing**: once the scaled residual is below [`SteadyOptions::polish_residual`], Newton's
+//!   method on `f = 0` takes the point to rounding level. It is accepted only if the point reached
+//!   is a stable equilibrium (Routh–Hurwitz), within 3 % of ω_t, ahead in the direction of motion,
+//!   and where the linearisation at the start predicts it (within 10 %); otherwise the trajectory
+//!   following continues.
+//! - **Refinement**: a trajectory that creeps through a locally unstable region (small residual and
+//!   an unstable Jacobian: near a saddle or its ghost) is followed again from the start with the
+//!   transient tolerance divided by [`SteadyOptions::refinement`] (< 1 % of Monte Carlo draws).
+//!
+//! The result is always checked against the residual tolerance; failures are
+//! [`ModelError::SteadyStateNotFound`]. The tests compare it with long SDIRK4 simulations of the
+//! full model from the reference start over design grids, the ±3σ corners of every scenario and
+//! seeded Monte Carlo draws.
 
 use std::cell::RefCell;
 
