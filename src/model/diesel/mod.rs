@@ -51,8 +51,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::Scalar;
 use crate::model::{
-    Distribution, InputSpec, ModelError, OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec,
-    TestSpec, XiSpec,
+    Components, DiagnosisDefaults, Distribution, InputSpec, ModelError, OutputSpec, Plant,
+    PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
 
 pub use air_path::{AirPath, Engine, Operating};
@@ -339,7 +339,7 @@ impl Plant for Diesel {
         let mut dx = [0.0; 5];
         self.rhs(&point.state, u, xi, &mut dx);
         let residual = steady::scaled_norm5(&dx);
-        if !(residual <= self.options.steady.acceptance) {
+        if residual.is_nan() || residual > self.options.steady.acceptance {
             return Err(ModelError::SteadyStateNotFound {
                 reason: "solution fails the residual check of the full model".into(),
                 residual,
@@ -384,6 +384,7 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
         unit: unit.into(),
         lower: None,
         upper,
+        lower_strict: false,
     };
     let rpm = PI / 30.0;
     // η_cmp ~ N(0.736, 1.2e-3), η_t ~ N(0.818, 5.8e-4) in every scenario (Table 6)
@@ -481,6 +482,13 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
             scenario("egr_drift", "EGR actuator drift", [zero, zero, zero, drift]),
         ],
         test: TestSpec::Steady { samples: 10 },
+        // Five outputs in different units: features are standardised, and N' is chosen with k on
+        // the validation set over 1..=10 (the paper does not say how many it kept; the 10 repeated
+        // samples of 5 steady outputs carry at most 5 directions of signal, the rest is noise).
+        diagnosis: DiagnosisDefaults {
+            components: Components::Select { min: 1, max: 10 },
+            standardise: true,
+        },
     }
 }
 

@@ -431,7 +431,7 @@ pub fn solve(
         options.transient_rtol,
         options.refinement > 1.0,
     ) {
-        Followed::Done(point) => Ok(point),
+        Followed::Done(point) => Ok(*point),
         Followed::Failed(e) => Err(e),
         Followed::NearSeparatrix => {
             let rtol = options.transient_rtol / options.refinement;
@@ -439,7 +439,7 @@ pub fn solve(
             match follow(&mut model, options, rtol, false) {
                 Followed::Done(mut point) => {
                     point.refined = true;
-                    Ok(point)
+                    Ok(*point)
                 }
                 Followed::Failed(e) => Err(e),
                 Followed::NearSeparatrix => unreachable!("detection is off"),
@@ -449,7 +449,7 @@ pub fn solve(
 }
 
 enum Followed {
-    Done(SteadyPoint),
+    Done(Box<SteadyPoint>),
     Failed(ModelError),
     NearSeparatrix,
 }
@@ -485,7 +485,7 @@ fn follow(
     while steps < options.max_steps {
         if norm <= polish_below && t >= options.transient_time_s {
             if let Some((x, residual)) = polish(model, &z, options.tolerance) {
-                return Followed::Done(finish(model, x, residual, t, steps));
+                return Followed::Done(Box::new(finish(model, x, residual, t, steps)));
             }
             polish_below = 0.1 * norm;
         }

@@ -170,7 +170,8 @@ fn fault_table_at_the_mid_point() {
     };
     let (nominal, _) = outputs_at(&d, &u, &NOMINAL_XI);
     // (ξ, [p_im, p_em, ω_t, W_c, x_egr], W_egr, W_leak)
-    let rows: [([f64; 6], [f64; 5], f64, Option<f64>); 7] = [
+    type Row = ([f64; 6], [f64; 5], f64, Option<f64>);
+    let rows: [Row; 7] = [
         (
             with(0, 6.32e-3),
             [1.420, 1.669, 5825.0, 0.2197, 0.226],
@@ -786,6 +787,23 @@ fn options_change_what_they_say() {
 }
 
 #[test]
+fn fixed_step_rk4_reference_agrees_with_the_solver() {
+    let d = plant();
+    for u in [
+        design_from_model_inputs(110.0, 80.0, 75.0, 1500.0),
+        [0.0100, 0.80, 0.40, 1500.0],
+    ] {
+        let op = d.operating(&u, &NOMINAL_XI);
+        let (z, t) = steady::simulate(d.engine(), &op, reference_start(), 1e-3, 100.0, 1e-10);
+        assert!(t < 100.0, "{u:?}: not settled");
+        let x = d.steady_state(&u, &NOMINAL_XI).expect("steady");
+        for (a, b) in [(z[0], x[0]), (z[1], x[1]), (z[2], x[4])] {
+            assert!((a / b - 1.0).abs() < 1e-8, "{u:?}: {z:?} vs {x:?}");
+        }
+    }
+}
+
+#[test]
 fn the_low_branch_exists_and_is_not_returned() {
     // design D with an intake leak and low efficiencies: two stable steady states
     let d = plant();
@@ -1093,62 +1111,6 @@ fn fit_nominal_design_free_fuel() {
         println!(
             "{u:?}: outputs {y:?}, residuals {:?}",
             relative_misfit(&d, &u)
-        );
-    }
-}
-
-#[test]
-#[ignore]
-fn explore_cases() {
-    let d = plant();
-    let mut best = (f64::INFINITY, [0.0; 4]);
-    for u in grid(7) {
-        let xi = [6.32e-3, 0.0, 0.0, 0.0, 0.736, 0.818];
-        if let Ok(x) = d.steady_state(&u, &xi) {
-            if x[0] < best.0 {
-                best = (x[0], u);
-            }
-        }
-    }
-    println!("lowest p_im with an intake leak: {best:?}");
-    let xi = ANTICIPATED_XI;
-    for u in [
-        [0.0060, 0.35, 0.35, 1200.0],
-        [0.0080, 0.30, 0.35, 1300.0],
-        [0.0120, 0.25, 0.45, 1600.0],
-    ] {
-        let p = d.steady_point(&u, &xi).unwrap();
-        let a = &p.air_path;
-        println!(
-            "{u:?}: p {:.0} {:.0} w_egr {:.4} ratio {:.3} eta_c {:.3} eta_t {:.3} bsr {:.3}",
-            a.p_im,
-            a.p_em,
-            a.w_egr,
-            a.p_im / a.p_em,
-            a.compressor.efficiency,
-            a.turbine.efficiency,
-            a.turbine.bsr
-        );
-    }
-    let u = [0.0162, 0.83, 0.51, 1193.0];
-    let xi = [
-        0.0,
-        0.004927922829099271,
-        0.0,
-        0.0,
-        0.7124012002199014,
-        0.7865872734667271,
-    ];
-    let high = reference_simulation(&d, &u, &xi, reference_start());
-    let low = reference_simulation(&d, &u, &xi, LOW_START);
-    for z in [high, low] {
-        let a = d.air_path(&[z[0], z[1], 0.0, 0.0, z[2]], &u, &xi);
-        println!(
-            "{z:?}: eta_c {:.3} eta_t {:.3} W_c {:.3} pi {:.3}",
-            a.compressor.efficiency,
-            a.turbine.efficiency,
-            a.w_c(),
-            a.p_im / 101111.0
         );
     }
 }
