@@ -143,7 +143,11 @@ fn case_id(case: &str, dynamic: bool) -> String {
 
 fn plant(case: &str, dynamic: bool, nominal: Option<&[f64]>) -> Result<Arc<dyn Plant>, String> {
     let id = case_id(case, dynamic);
-    cases::builtin_with_nominal(&id, nominal).map_err(|e| e.to_string())
+    let overrides = cases::CaseOverrides {
+        nominal: nominal.map(<[f64]>::to_vec),
+        ..cases::CaseOverrides::default()
+    };
+    cases::builtin_with(&id, &overrides).map_err(|e| e.to_string())
 }
 
 fn write_json<T: serde::Serialize>(value: &T) -> Result<(), String> {

@@ -97,3 +97,36 @@ fn dynamic_table_5() {
     }
     assert!(accuracy(&r, "pac") < accuracy(&r, "ds"));
 }
+
+#[test]
+fn diesel_table_8() {
+    let plant = afdi::model::cases::builtin("diesel").expect("diesel case");
+    let r = run(plant.as_ref());
+    for e in &r.results {
+        eprintln!(
+            "diesel {}: accuracy {:.3} (paper {:?}), N' = {}, k = {}, failed runs {}",
+            e.criterion, e.accuracy, e.paper_accuracy, e.components, e.k, e.failed_runs
+        );
+        assert!(
+            e.failed_runs == 0,
+            "{} failed runs at {}",
+            e.failed_runs,
+            e.criterion
+        );
+    }
+    // The paper's Table 8: nominal 0.58, D 0.58, Ds 0.73, E 0.66, PAC 0.37 (Ds best).
+    // We reach Ds ≈ E ≈ 0.99 > nominal ≈ 0.64 > PAC ≈ 0.52 > D ≈ 0.49: Ds best, as in the paper.
+    let (nominal, d, ds, e, pac) = (
+        accuracy(&r, "nominal"),
+        accuracy(&r, "d"),
+        accuracy(&r, "ds"),
+        accuracy(&r, "e"),
+        accuracy(&r, "pac"),
+    );
+    let best = [nominal, d, e, pac].into_iter().fold(ds, f64::max);
+    assert!(ds >= best - 0.005, "Ds {ds} is not the best ({best})");
+    assert!(
+        ds.min(e) > nominal && nominal > d.max(pac),
+        "{nominal} {d} {ds} {e} {pac}"
+    );
+}

@@ -2,9 +2,9 @@
 
 use std::sync::Arc;
 
-use super::diesel::Diesel;
+use super::diesel::{Diesel, DieselOptions};
 use super::three_tank::ThreeTank;
-use super::{ModelError, Plant};
+use super::{InitialState, ModelError, Plant};
 
 /// Ids of the built-in cases.
 pub const CASE_IDS: [&str; 3] = ["three-tank", "three-tank-dynamic", "diesel"];
@@ -24,43 +24,66 @@ pub fn all() -> Vec<Arc<dyn Plant>> {
     CASE_IDS.iter().filter_map(|id| builtin(id)).collect()
 }
 
-/// The built-in case with this id, with its nominal design replaced when `nominal` is given.
+/// Changes to a built-in case: the open modelling choices and the nominal design.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CaseOverrides {
+    /// Nominal design, in the case's input order (SI; rpm for the diesel speed).
+    pub nominal: Option<Vec<f64>>,
+    /// State at t = 0 of a dynamic test.
+    pub initial_state: Option<InitialState>,
+    /// The diesel case's modelling options.
+    pub diesel: Option<DieselOptions>,
+}
+
+/// The built-in case with this id, with the given overrides.
 ///
 /// # Errors
-/// [`ModelError::InvalidArgument`] for an unknown case or an inadmissible nominal design.
-pub fn builtin_with_nominal(
-    id: &str,
-    nominal: Option<&[f64]>,
-) -> Result<Arc<dyn Plant>, ModelError> {
-    let unknown = || {
-        ModelError::InvalidArgument(format!(
+/// [`ModelError::InvalidArgument`] for an unknown case, an override the case does not have, or
+/// an inadmissible nominal design.
+pub fn builtin_with(id: &str, overrides: &CaseOverrides) -> Result<Arc<dyn Plant>, ModelError> {
+    let invalid = |m: String| Err(ModelError::InvalidArgument(m));
+    let sized = |n: usize| -> Result<Option<&[f64]>, ModelError> {
+        match &overrides.nominal {
+            Some(v) if v.len() != n => Err(ModelError::InvalidArgument(format!(
+                "the nominal design of {id} needs {n} values, got {}",
+                v.len()
+            ))),
+            v => Ok(v.as_deref()),
+        }
+    };
+    if overrides.diesel.is_some() && id != "diesel" {
+        return invalid(format!("diesel options do not apply to {id}"));
+    }
+    if overrides.initial_state.is_some() && id != "three-tank-dynamic" {
+        return invalid(format!(
+            "{id} has no initial state to set (it is not a dynamic test)"
+        ));
+    }
+    match id {
+        "three-tank" | "three-tank-dynamic" => {
+            let mut plant = if id == "three-tank" {
+                ThreeTank::steady()
+            } else {
+                ThreeTank::dynamic()
+            };
+            if let Some(v) = sized(2)? {
+                plant = plant.with_nominal([v[0], v[1]])?;
+            }
+            if let Some(initial) = &overrides.initial_state {
+                plant = plant.with_initial_state(initial.clone())?;
+            }
+            Ok(Arc::new(plant))
+        }
+        "diesel" => {
+            let mut plant = Diesel::with_options(overrides.diesel.clone().unwrap_or_default());
+            if let Some(v) = sized(4)? {
+                plant = plant.with_nominal([v[0], v[1], v[2], v[3]])?;
+            }
+            Ok(Arc::new(plant))
+        }
+        _ => invalid(format!(
             "unknown case {id:?}; the cases are {}",
             CASE_IDS.join(", ")
-        ))
-    };
-    let Some(nominal) = nominal else {
-        return builtin(id).ok_or_else(unknown);
-    };
-    let pair = |v: &[f64]| -> Result<[f64; 2], ModelError> {
-        v.try_into().map_err(|_| {
-            ModelError::InvalidArgument(format!(
-                "the nominal design needs 2 values, got {}",
-                v.len()
-            ))
-        })
-    };
-    match id {
-        "three-tank" => Ok(Arc::new(ThreeTank::steady().with_nominal(pair(nominal)?)?)),
-        "three-tank-dynamic" => Ok(Arc::new(ThreeTank::dynamic().with_nominal(pair(nominal)?)?)),
-        "diesel" => {
-            let four: [f64; 4] = nominal.try_into().map_err(|_| {
-                ModelError::InvalidArgument(format!(
-                    "the nominal design needs 4 values, got {}",
-                    nominal.len()
-                ))
-            })?;
-            Ok(Arc::new(Diesel::new().with_nominal(four)?))
-        }
-        _ => Err(unknown()),
+        )),
     }
 }
