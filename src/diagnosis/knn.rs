@@ -6,17 +6,31 @@
 //! squared distance, ties broken by the lower training index; a NaN distance (only possible from
 //! non-finite inputs) ranks after every number.
 //!
-//! [`nearest`] is the hot path (tens of thousands of queries per training, and every
-//! `POST /diagnose`): it computes distances for blocks of [`BLOCK`] points into a stack buffer
-//! with a loop specialised on the dimension (so the compiler unrolls and vectorises it), then
-//! scans the block against the current k-th best, inserting the rare winners into a small sorted
-//! list. [`nearest_naive`] computes every distance the same way, sorts and truncates; it exists to
-//! test [`nearest`], which must return exactly the same neighbours.
+//! [`Columns`] is the hot path (tens of thousands of queries per training, and every
+//! `POST /diagnose`): the training points stored column by column, so that the distances of a
+//! block of [`BLOCK`] points are computed with contiguous vector loads, in a loop specialised on
+//! the dimension and compiled for AVX2 when the CPU has it (runtime dispatch). Every point is
+//! still compared with the query (brute force); what is saved is the bookkeeping:
+//!
+//! 1. blocks are visited in interleaved rounds, so the first ones sample every class of the
+//!    training set (its rows come grouped by class);
+//! 2. every point with `d² ≤ t` is kept, unsorted, where the bound `t` starts at `+∞`; a
+//!    vectorised compare over groups of [`GROUP`] points skips the rest; when the kept points pile
+//!    up, a linear-time selection keeps the `k` best and lowers `t` to the k-th best distance so
+//!    far (exact: `k` points already lie within `t`, so no point beyond it can be among the `k`
+//!    nearest);
+//! 3. the kept points are sorted by (distance², index) and the first `k` returned.
+//!
+//! [`nearest`] does the same from row-major points; [`nearest_naive`] computes every distance
+//! the same way, sorts and truncates; it exists to test the fast path, which must return exactly
+//! the same neighbours (same distances, bit for bit, and same indices).
 
 use std::cmp::Ordering;
 
-/// Points per distance block in [`nearest`]: small enough for a stack buffer, large enough to
-/// amortise the scan.
+use multiversion::multiversion;
+
+/// Points per distance block: small enough for a stack buffer, large enough to amortise the
+/// filter.
 pub const BLOCK: usize = 64;
 
 /// Points per branch-free filter group inside a block: only groups holding a candidate are
@@ -47,28 +61,132 @@ fn cmp_neighbours(a: &Neighbour, b: &Neighbour) -> Ordering {
         .then(a.index.cmp(&b.index))
 }
 
-/// `Σ_j (p_j − q_j)²` in index order: the single definition of `d²` shared by both searches, so
-/// their distances are bit-for-bit equal.
+/// `(p_0 − q_0)² + (p_1 − q_1)² + …` in index order: the single definition of `d²` shared by
+/// every search, so their distances are bit-for-bit equal. (The first term is not added to an
+/// initial `0.0`: since a square is never `−0`, `0.0 + t²` is `t²` bit for bit anyway.)
 #[inline(always)]
 fn dist_sq(p: &[f64], q: &[f64]) -> f64 {
     let mut s = 0.0;
-    for (a, b) in p.iter().zip(q) {
+    for (j, (a, b)) in p.iter().zip(q).enumerate() {
         let t = a - b;
-        s += t * t;
+        s = if j == 0 { t * t } else { s + t * t };
     }
     s
 }
 
-/// Number of whole rows in `points`, limited so every index fits in a `u32` below `u32::MAX`
-/// (which [`nearest`] reserves for its sentinels).
+/// Number of whole rows in `points`, limited so every index fits in a `u32`.
 fn row_count(points: &[f64], dim: usize) -> usize {
     (points.len() / dim).min(u32::MAX as usize)
+}
+
+/// Training points stored column-wise (`data[j * n + i]` is coordinate `j` of point `i`), the
+/// layout the vectorised search reads. Build it once per training set with
+/// [`Columns::from_rows`], then query it any number of times.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Columns {
+    dim: usize,
+    n: usize,
+    data: Vec<f64>,
+}
+
+/// Reusable buffers of a search (pass the same one to successive queries to avoid allocating).
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    /// Candidates `(key << 32) | index`: ordering these integers is the neighbour order.
+    candidates: Vec<u128>,
+}
+
+/// Packs a candidate so that integer order is (key, index) order.
+#[inline(always)]
+fn pack(d: f64, index: usize) -> u128 {
+    (u128::from(key(d)) << 32) | index as u128
+}
+
+impl Columns {
+    /// Transposes row-major `n × dim` points (a trailing partial row is ignored; `dim == 0`
+    /// gives an empty set).
+    pub fn from_rows(points: &[f64], dim: usize) -> Self {
+        if dim == 0 {
+            return Self::default();
+        }
+        let n = row_count(points, dim);
+        let mut data = vec![0.0; n * dim];
+        for (i, row) in points.chunks_exact(dim).take(n).enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                data[j * n + i] = v;
+            }
+        }
+        Self { dim, n, data }
+    }
+
+    /// Dimension of the points.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The `k` nearest points to `query`, exactly as [`nearest`] (sorted ascending by
+    /// (distance², index), `min(k, n)` of them, into `out`, which is cleared first).
+    pub fn nearest(
+        &self,
+        query: &[f64],
+        k: usize,
+        scratch: &mut Scratch,
+        out: &mut Vec<Neighbour>,
+    ) {
+        out.clear();
+        debug_assert!(
+            self.dim == 0 || query.len() == self.dim,
+            "query must have length dim"
+        );
+        if self.dim == 0 || query.len() != self.dim {
+            return;
+        }
+        let k = k.min(self.n);
+        if k == 0 {
+            return;
+        }
+        match self.dim {
+            1 => search::<1>(self, query, k, scratch, out),
+            2 => search::<2>(self, query, k, scratch, out),
+            3 => search::<3>(self, query, k, scratch, out),
+            4 => search::<4>(self, query, k, scratch, out),
+            5 => search::<5>(self, query, k, scratch, out),
+            6 => search::<6>(self, query, k, scratch, out),
+            7 => search::<7>(self, query, k, scratch, out),
+            8 => search::<8>(self, query, k, scratch, out),
+            9 => search::<9>(self, query, k, scratch, out),
+            10 => search::<10>(self, query, k, scratch, out),
+            _ => search_dyn(self, query, k, scratch, out),
+        }
+    }
+
+    /// `d²` of point `i` (same arithmetic as [`dist_sq`]).
+    #[inline(always)]
+    fn dist_of(&self, i: usize, query: &[f64]) -> f64 {
+        let mut s = 0.0;
+        for (j, q) in query.iter().enumerate() {
+            let t = self.data[j * self.n + i] - q;
+            s = if j == 0 { t * t } else { s + t * t };
+        }
+        s
+    }
 }
 
 /// The `k` nearest rows of `points` (row-major `n × dim`) to `query` (Algorithm 1), sorted
 /// ascending by (distance², index): ties in distance go to the lower training index, so the
 /// result is deterministic. Writes `min(k, n)` neighbours into `out`, which is cleared first (pass
-/// the same `Vec` again to avoid allocating).
+/// the same `Vec` again to avoid allocating). For many queries against the same points, build
+/// [`Columns`] once instead (this transposes the points on every call).
 ///
 /// Never panics. Bad input (`dim == 0`, `query.len() != dim`) is `debug_assert`ed and in release
 /// leaves `out` empty; a trailing partial row of `points` is ignored. Non-finite coordinates give
@@ -82,153 +200,197 @@ pub fn nearest(points: &[f64], dim: usize, query: &[f64], k: usize, out: &mut Ve
     if dim == 0 || query.len() != dim {
         return;
     }
-    let n = row_count(points, dim);
-    let k = k.min(n);
-    if k == 0 {
-        return;
-    }
-    let points = &points[..n * dim];
-    // Specialise the distance loop on the usual PCA dimensions.
-    match dim {
-        1 => search::<1>(points, query, k, out),
-        2 => search::<2>(points, query, k, out),
-        3 => search::<3>(points, query, k, out),
-        4 => search::<4>(points, query, k, out),
-        5 => search::<5>(points, query, k, out),
-        6 => search::<6>(points, query, k, out),
-        7 => search::<7>(points, query, k, out),
-        8 => search::<8>(points, query, k, out),
-        9 => search::<9>(points, query, k, out),
-        10 => search::<10>(points, query, k, out),
-        _ => search_dyn(points, dim, query, k, out),
+    Columns::from_rows(points, dim).nearest(query, k, &mut Scratch::default(), out);
+}
+
+/// Keeps the `k` best candidates; returns the new bound (the k-th best distance).
+#[inline(never)]
+fn compact(candidates: &mut Vec<u128>, k: usize) -> f64 {
+    candidates.select_nth_unstable(k - 1);
+    candidates.truncate(k);
+    let worst = candidates.iter().copied().max().unwrap_or(u128::MAX);
+    let bits = (worst >> 32) as u64;
+    if bits == u64::MAX {
+        f64::INFINITY
+    } else {
+        f64::from_bits(bits)
     }
 }
 
-/// Block search with the dimension known at compile time. `points` holds whole rows only and
-/// `1 ≤ k ≤ n`.
-fn search<const D: usize>(points: &[f64], query: &[f64], k: usize, out: &mut Vec<Neighbour>) {
+/// Offers the distances of points `base, base + 1, …`: keeps those with `d ≤ bound`.
+#[inline(always)]
+fn filter(dists: &[f64], base: usize, bound: f64, candidates: &mut Vec<u128>) {
+    for (j, &d) in dists.iter().enumerate() {
+        if d <= bound {
+            candidates.push(pack(d, base + j));
+        }
+    }
+}
+
+/// The last step: NaN distances if fewer than `k` numbers were found (they rank last, by index),
+/// then the sort and the output.
+fn finish(
+    cols: &Columns,
+    query: &[f64],
+    k: usize,
+    candidates: &mut Vec<u128>,
+    out: &mut Vec<Neighbour>,
+) {
+    if candidates.len() < k {
+        // only when fewer than k finite-or-infinite distances exist: the bound stayed +∞, so
+        // every number is already a candidate, and NaNs fill up in index order
+        for i in 0..cols.n {
+            if candidates.len() >= k {
+                break;
+            }
+            if cols.dist_of(i, query).is_nan() {
+                candidates.push(pack(f64::NAN, i));
+            }
+        }
+    }
+    if candidates.len() > k {
+        candidates.select_nth_unstable(k - 1);
+        candidates.truncate(k);
+    }
+    candidates.sort_unstable();
+    out.extend(candidates.iter().map(|&c| {
+        let index = (c & u128::from(u32::MAX)) as usize;
+        let bits = (c >> 32) as u64;
+        let distance_sq = if bits == u64::MAX {
+            cols.dist_of(index, query)
+        } else {
+            f64::from_bits(bits)
+        };
+        Neighbour {
+            distance_sq,
+            index: index as u32,
+        }
+    }));
+}
+
+/// Most candidates kept before a selection tightens the bound.
+fn capacity(k: usize) -> usize {
+    k + (3 * k).max(BLOCK)
+}
+
+/// Blocks are visited in this many interleaved rounds (blocks `0, R, 2R, …`, then `1, R + 1, …`),
+/// so the first ones sample the whole training set, whose rows come grouped by class: the bound
+/// tightens early whatever the order of the data.
+const ROUNDS: usize = 8;
+
+/// The search with the dimension known at compile time (`1 ≤ k ≤ n`).
+fn search<const D: usize>(
+    cols: &Columns,
+    query: &[f64],
+    k: usize,
+    scratch: &mut Scratch,
+    out: &mut Vec<Neighbour>,
+) {
     let Ok(q) = <[f64; D]>::try_from(query) else {
         return;
     };
-    let mut top = Top::new(k, out);
-    let mut buf = [0.0f64; BLOCK];
-    for (b, chunk) in points.chunks(BLOCK * D).enumerate() {
-        let m = chunk.len() / D;
-        for (d, p) in buf.iter_mut().zip(chunk.chunks_exact(D)) {
-            let mut s = 0.0;
-            for j in 0..D {
-                let t = p[j] - q[j];
-                s += t * t;
-            }
-            *d = s;
-        }
-        top.scan(&buf[..m], b * BLOCK);
-    }
+    scratch.candidates.clear();
+    full_pass::<D>(&cols.data, cols.n, &q, k, &mut scratch.candidates);
+    finish(cols, query, k, &mut scratch.candidates, out);
 }
 
-/// Block search for any dimension (same arithmetic as [`search`] and [`dist_sq`]).
-fn search_dyn(points: &[f64], dim: usize, query: &[f64], k: usize, out: &mut Vec<Neighbour>) {
-    let mut top = Top::new(k, out);
-    let mut buf = [0.0f64; BLOCK];
-    for (b, chunk) in points.chunks(BLOCK * dim).enumerate() {
-        let m = chunk.len() / dim;
-        for (d, p) in buf.iter_mut().zip(chunk.chunks_exact(dim)) {
-            *d = dist_sq(p, query);
+/// The pass of [`search`]: distances block by block (rounds of interleaved blocks, then the
+/// partial last block), each group of [`GROUP`] filtered against the bound as it is computed.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn full_pass<const D: usize>(
+    data: &[f64],
+    n: usize,
+    q: &[f64; D],
+    k: usize,
+    candidates: &mut Vec<u128>,
+) {
+    const ZERO: [f64; BLOCK] = [0.0; BLOCK];
+    let cap = capacity(k);
+    let mut bound = f64::INFINITY;
+    let mut dist = [0.0f64; BLOCK];
+    let full = n / BLOCK;
+    for round in 0..ROUNDS.min(full) {
+        for b in (round..full).step_by(ROUNDS) {
+            let start = b * BLOCK;
+            let mut cols = [&ZERO; D];
+            for (j, col) in cols.iter_mut().enumerate() {
+                let Some(Ok(c)) = data
+                    .get(j * n + start..j * n + start + BLOCK)
+                    .map(<&[f64; BLOCK]>::try_from)
+                else {
+                    return;
+                };
+                *col = c;
+            }
+            for (g, group) in dist.chunks_exact_mut(GROUP).enumerate() {
+                let base = g * GROUP;
+                let mut hit = false;
+                for (i, d) in group.iter_mut().enumerate() {
+                    let t = cols[0][base + i] - q[0];
+                    let mut s = t * t;
+                    for j in 1..D {
+                        let t = cols[j][base + i] - q[j];
+                        s += t * t;
+                    }
+                    *d = s;
+                    hit |= s <= bound;
+                }
+                if hit {
+                    for (i, &d) in group.iter().enumerate() {
+                        if d <= bound {
+                            candidates.push(pack(d, start + base + i));
+                        }
+                    }
+                }
+            }
+            if candidates.len() >= cap {
+                bound = compact(candidates, k);
+            }
         }
-        top.scan(&buf[..m], b * BLOCK);
     }
+    let start = full * BLOCK;
+    let m = n - start;
+    for (j, &qj) in q.iter().enumerate() {
+        let Some(col) = data.get(j * n + start..j * n + n) else {
+            return;
+        };
+        for (d, &p) in dist[..m].iter_mut().zip(col) {
+            let t = p - qj;
+            *d = if j == 0 { t * t } else { *d + t * t };
+        }
+    }
+    filter(&dist[..m], start, bound, candidates);
 }
 
-/// The current `k` best neighbours, sorted ascending. Starts full of sentinels (NaN-ranked key,
-/// index `u32::MAX`) that every real point beats, so the scan needs no "not yet full" branch;
-/// since `k ≤ n`, all sentinels are displaced by the end.
-struct Top<'a> {
-    list: &'a mut Vec<Neighbour>,
-    /// Distance of the current worst entry (NaN while sentinels remain).
-    worst: f64,
-    worst_key: u64,
-    worst_index: u32,
-}
-
-impl<'a> Top<'a> {
-    fn new(k: usize, list: &'a mut Vec<Neighbour>) -> Self {
-        list.clear();
-        list.resize(
-            k,
-            Neighbour {
-                distance_sq: f64::NAN,
-                index: u32::MAX,
-            },
-        );
-        Top {
-            list,
-            worst: f64::NAN,
-            worst_key: u64::MAX,
-            worst_index: u32::MAX,
+/// [`search`] for any dimension (same arithmetic and visiting order, not specialised).
+fn search_dyn(
+    cols: &Columns,
+    query: &[f64],
+    k: usize,
+    scratch: &mut Scratch,
+    out: &mut Vec<Neighbour>,
+) {
+    let cap = capacity(k);
+    let mut bound = f64::INFINITY;
+    let candidates = &mut scratch.candidates;
+    candidates.clear();
+    let mut dist = [0.0f64; BLOCK];
+    let full = cols.n / BLOCK;
+    let starts = (0..ROUNDS.min(full))
+        .flat_map(|round| (round..full).step_by(ROUNDS))
+        .map(|b| b * BLOCK)
+        .chain(std::iter::once(full * BLOCK));
+    for start in starts {
+        let m = BLOCK.min(cols.n - start);
+        for (i, d) in dist[..m].iter_mut().enumerate() {
+            *d = cols.dist_of(start + i, query);
+        }
+        filter(&dist[..m], start, bound, candidates);
+        if candidates.len() >= cap {
+            bound = compact(candidates, k);
         }
     }
-
-    /// Offers the distances of rows `base, base+1, …` (indices increase, so a candidate tying the
-    /// worst key enters only when the worst is a sentinel).
-    #[inline]
-    fn scan(&mut self, dists: &[f64], base: usize) {
-        let mut groups = dists.chunks_exact(GROUP);
-        let mut start = base;
-        for group in groups.by_ref() {
-            // Branch-free group filter (vectorised): with a non-NaN worst `w`, only `d <= w` can
-            // enter (a NaN `d` ranks after `w`). While `w` is NaN, look at every point.
-            let w = self.worst;
-            if w.is_nan() || group.iter().fold(false, |any, &d| any | (d <= w)) {
-                self.scan_points(group, start);
-            }
-            start += GROUP;
-        }
-        self.scan_points(groups.remainder(), start);
-    }
-
-    /// The exact per-point test of [`Top::scan`].
-    #[inline]
-    fn scan_points(&mut self, dists: &[f64], base: usize) {
-        for (j, &d) in dists.iter().enumerate() {
-            // Quick reject (false for NaN on either side, which the exact test below handles).
-            if d > self.worst {
-                continue;
-            }
-            let kd = key(d);
-            if kd > self.worst_key {
-                continue;
-            }
-            // Row counts are capped below u32::MAX, so this never saturates.
-            let index = u32::try_from(base + j).unwrap_or(u32::MAX);
-            if kd == self.worst_key && index >= self.worst_index {
-                continue;
-            }
-            self.insert(Neighbour {
-                distance_sq: d,
-                index,
-            });
-        }
-    }
-
-    /// Replaces the worst entry by `nb` and restores the order (one insertion-sort pass from
-    /// the end; `k` is small).
-    #[inline(never)]
-    fn insert(&mut self, nb: Neighbour) {
-        let list = &mut self.list[..];
-        let mut i = list.len().saturating_sub(1);
-        while i > 0 && cmp_neighbours(&nb, &list[i - 1]) == Ordering::Less {
-            list[i] = list[i - 1];
-            i -= 1;
-        }
-        if let Some(slot) = list.get_mut(i) {
-            *slot = nb;
-        }
-        if let Some(w) = self.list.last() {
-            self.worst = w.distance_sq;
-            self.worst_key = key(w.distance_sq);
-            self.worst_index = w.index;
-        }
-    }
+    finish(cols, query, k, candidates, out);
 }
 
 /// Reference k-NN: every distance (computed exactly as in [`nearest`]), a full sort by
@@ -465,6 +627,40 @@ mod tests {
         }
 
         #[test]
+        fn columns_equal_naive_on_large_clustered_sets(
+            dim in 1usize..12,
+            n in 0usize..3000,
+            k in 1usize..40,
+            grid in any::<bool>(),
+            seed in any::<u64>(),
+        ) {
+            // rows grouped in three shifted clusters, as a training set is
+            let mut state = seed | 1;
+            let mut next = move || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let pts: Vec<f64> = (0..n * dim)
+                .map(|i| {
+                    let v = next() + 3.0 * ((i / dim) * 3 / n.max(1)) as f64;
+                    if grid { (v * 4.0).round() } else { v }
+                })
+                .collect();
+            let q: Vec<f64> = (0..dim).map(|_| 3.0 * next() + 1.0).collect();
+            let cols = Columns::from_rows(&pts, dim);
+            let mut out = Vec::new();
+            cols.nearest(&q, k, &mut Scratch::default(), &mut out);
+            let naive = nearest_naive(&pts, dim, &q, k);
+            prop_assert_eq!(out.len(), naive.len());
+            for (a, b) in out.iter().zip(&naive) {
+                prop_assert_eq!(a.index, b.index);
+                prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+            }
+        }
+
+        #[test]
         fn vote_probabilities_sum_to_one(
             (pts, dim, q) in cloud(),
             k in 1usize..25,
@@ -507,12 +703,14 @@ mod tests {
         for (n, dim) in [(6_000usize, 3usize), (10_000, 5)] {
             let pts: Vec<f64> = (0..n * dim).map(|_| next()).collect();
             let queries: Vec<f64> = (0..60_000 * dim).map(|_| next()).collect();
+            let cols = Columns::from_rows(&pts, dim);
+            let mut scratch = Scratch::default();
             for k in [3usize, 21] {
                 let mut out = Vec::with_capacity(k);
                 let mut checksum = 0.0;
                 let t0 = std::time::Instant::now();
                 for q in queries.chunks_exact(dim) {
-                    nearest(&pts, dim, q, k, &mut out);
+                    cols.nearest(q, k, &mut scratch, &mut out);
                     checksum += out[0].distance_sq;
                 }
                 let dt = t0.elapsed();

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::assessment::{Assessment, AssessmentError, assess};
 use super::classifier::{CLASSIFIER_FORMAT_VERSION, ClassInfo, Classifier, MeasurementLayout};
-use super::knn::{Neighbour, nearest, vote};
+use super::knn::{Columns, Neighbour, Scratch, vote};
 use super::monte_carlo::{McData, McSet, simulate_set};
 use super::pca::{Pca, PcaError};
 use crate::model::{Components, ModelError, Plant, TestSpec};
@@ -204,15 +204,14 @@ pub fn resolve_options<P: Plant + ?Sized>(
 
 /// The k nearest training points of every row of `queries` (parallel, in order).
 fn neighbour_lists(points: &[f64], dim: usize, queries: &[f64], k: usize) -> Vec<Vec<Neighbour>> {
+    let columns = Columns::from_rows(points, dim);
     queries
         .par_chunks(dim)
-        .map_init(
-            || Vec::with_capacity(k),
-            |out: &mut Vec<Neighbour>, q| {
-                nearest(points, dim, q, k, out);
-                out.clone()
-            },
-        )
+        .map_init(Scratch::default, |scratch, q| {
+            let mut out = Vec::with_capacity(k);
+            columns.nearest(q, k, scratch, &mut out);
+            out
+        })
         .collect()
 }
 
