@@ -90,6 +90,86 @@ impl DenseLu {
     }
 }
 
+/// [`DenseLu`] for a matrix whose size is known at compile time: the same algorithm and the same
+/// floating-point operations in the same order (so the same results bit for bit), on stack arrays
+/// with no bounds checks left in the loops. The integrator's hot path for small plants.
+#[derive(Debug, Clone, Copy)]
+pub struct FixedLu<const N: usize> {
+    lu: [[f64; N]; N],
+    /// Row swapped with row k at elimination step k.
+    swaps: [usize; N],
+}
+
+impl<const N: usize> Default for FixedLu<N> {
+    fn default() -> Self {
+        Self {
+            lu: [[0.0; N]; N],
+            swaps: [0; N],
+        }
+    }
+}
+
+impl<const N: usize> FixedLu<N> {
+    /// Factorises `a` into this value's storage; `false` when singular, exactly as
+    /// [`DenseLu::refactor`] (the stored factorisation is then unusable).
+    #[inline]
+    pub fn refactor(&mut self, a: &[[f64; N]; N]) -> bool {
+        self.lu = *a;
+        let lu = &mut self.lu;
+        let scale = lu.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
+        if !scale.is_finite() || scale == 0.0 {
+            return false;
+        }
+        for k in 0..N {
+            let (mut p, mut pivot) = (k, -1.0);
+            for i in k..N {
+                let v = lu[i][k].abs();
+                if v > pivot {
+                    (p, pivot) = (i, v);
+                }
+            }
+            if !pivot.is_finite() || pivot <= 1e-14 * scale {
+                return false;
+            }
+            self.swaps[k] = p;
+            if p != k {
+                lu.swap(k, p);
+            }
+            let d = lu[k][k];
+            let pivot_row = lu[k];
+            for row in lu.iter_mut().skip(k + 1) {
+                let f = row[k] / d;
+                row[k] = f;
+                for j in k + 1..N {
+                    row[j] -= f * pivot_row[j];
+                }
+            }
+        }
+        true
+    }
+
+    /// Solves `A x = b` in place (as [`DenseLu::solve`] for `f64`).
+    #[inline]
+    pub fn solve(&self, b: &mut [f64; N]) {
+        for k in 0..N {
+            b.swap(k, self.swaps[k]);
+        }
+        for i in 0..N {
+            for j in 0..i {
+                let (l, bj) = (self.lu[i][j], b[j]);
+                b[i] -= bj * l;
+            }
+        }
+        for i in (0..N).rev() {
+            for j in i + 1..N {
+                let (u, bj) = (self.lu[i][j], b[j]);
+                b[i] -= bj * u;
+            }
+            b[i] /= self.lu[i][i];
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -131,6 +211,38 @@ mod tests {
         assert!((b[1].re - 7.0 / 11.0).abs() < 1e-15);
         assert!((b[0].eps - 7.0 / 11.0).abs() < 1e-15);
         assert!((b[1].eps + 6.0 / 11.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn fixed_size_matches_dense_bit_for_bit() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for _ in 0..200 {
+            let a: Vec<f64> = (0..16).map(|_| next()).collect();
+            let mut fixed = FixedLu::<4>::default();
+            let mut rows = [[0.0; 4]; 4];
+            for (i, row) in rows.iter_mut().enumerate() {
+                row.copy_from_slice(&a[i * 4..i * 4 + 4]);
+            }
+            let dense = DenseLu::factor(&a, 4);
+            assert_eq!(fixed.refactor(&rows), dense.is_some());
+            let Some(dense) = dense else { continue };
+            let mut b1: Vec<f64> = (0..4).map(|_| next()).collect();
+            let mut b2 = [b1[0], b1[1], b1[2], b1[3]];
+            dense.solve(&mut b1);
+            fixed.solve(&mut b2);
+            for (x, y) in b1.iter().zip(&b2) {
+                assert_eq!(x.to_bits(), y.to_bits());
+            }
+        }
+        let mut fixed = FixedLu::<2>::default();
+        assert!(!fixed.refactor(&[[1.0, 2.0], [2.0, 4.0]]));
+        assert!(!fixed.refactor(&[[0.0; 2]; 2]));
     }
 
     #[test]

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use num_dual::Dual64;
 
 use super::jacobian::{JacobianWork, state_jacobian_into};
-use super::lu::DenseLu;
+use super::lu::{DenseLu, FixedLu};
 use crate::Scalar;
 use crate::model::{ModelError, Plant};
 
@@ -152,6 +152,344 @@ impl<D: Scalar> Work<D> {
     }
 }
 
+/// One integrator step's machinery, as [`drive`] uses it: the generic [`Work`] (any state size,
+/// any scalar) or the fixed-size `f64` [`FixedWork`].
+trait Stepper<D> {
+    /// One step of size `h` from `x` into `x_new` (see [`step`]).
+    #[allow(clippy::too_many_arguments)]
+    fn step<P: Plant + ?Sized>(
+        &mut self,
+        plant: &P,
+        u: &[f64],
+        xi: &[D],
+        xi_values: &[f64],
+        x: &[D],
+        x_new: &mut [D],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64>;
+
+    /// The converged value of stage `s` of the last step.
+    fn stage(&self, s: usize) -> &[f64];
+
+    /// Called when the last step is accepted.
+    fn accept(&mut self) {}
+}
+
+impl<D: Scalar> Stepper<D> for Work<D> {
+    fn step<P: Plant + ?Sized>(
+        &mut self,
+        plant: &P,
+        u: &[f64],
+        xi: &[D],
+        xi_values: &[f64],
+        x: &[D],
+        x_new: &mut [D],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64> {
+        let e = step(plant, u, xi, xi_values, x, h, options, self);
+        if e.is_some() {
+            x_new.copy_from_slice(&self.x_new);
+        }
+        e
+    }
+
+    fn stage(&self, s: usize) -> &[f64] {
+        &self.stages[s]
+    }
+}
+
+/// The `f64` step for a state size `N` known at compile time, on stack arrays.
+///
+/// It iterates a simplified Newton method as [`step`] does, with two savings a values-only run
+/// can afford (its steps are controlled by the error estimate whatever the Newton matrix):
+///
+/// - the Jacobian is kept from step to step and re-evaluated only when the Newton iteration
+///   converged slowly (more than [`SLOW_NEWTON`] iterations in a stage) or failed, in which case
+///   the step is retried at once with a fresh Jacobian; `I − hγJ` is refactorised whenever `h`
+///   changes (a 3 × 3 LU costs little next to a Jacobian);
+/// - the first stage starts from `x + hγ f(x)`, with `f(x)` the last stage derivative of the
+///   previous step (the method is stiffly accurate, so that stage is the new state), instead of
+///   from `x`.
+///
+/// The stages still converge to the Newton tolerance, so the result differs from [`step`]'s only
+/// within the integration tolerances.
+struct FixedWork<const N: usize> {
+    k: [[f64; N]; STAGES],
+    stages: [[f64; N]; STAGES],
+    jac: Vec<f64>,
+    lu: FixedLu<N>,
+    jac_work: JacobianWork,
+    /// Whether `jac` holds a Jacobian that may be reused.
+    jac_valid: bool,
+    /// Whether `jac` was evaluated at the current step's start.
+    jac_fresh: bool,
+    /// Re-evaluate the Jacobian at the next step.
+    jac_stale: bool,
+    /// The `hγ` that `lu` factorises `I − hγJ` for (NaN: none).
+    lu_hg: f64,
+    /// `f(x)` at the current state, when known (after an accepted step).
+    fx: Option<[f64; N]>,
+    /// The last convergence measure η = θ/(1 − θ) of the Newton iteration.
+    eta: f64,
+    /// Exactly [`step`]'s iteration: a fresh Jacobian every step, the stages started as [`step`]
+    /// does and iterated until the increment is below κ.
+    strict: bool,
+}
+
+/// Below this relative tolerance the values-only integration iterates strictly (see
+/// [`FixedWork`]): tight tolerances serve finite-difference sensitivities, which need the
+/// solution to depend smoothly on the parameters, so the Newton iteration must not stop at a
+/// point that a perturbation could move.
+pub const STRICT_NEWTON_BELOW_RTOL: f64 = 1e-6;
+
+/// More simplified-Newton iterations than this in a stage mark the Jacobian as stale.
+const SLOW_NEWTON: usize = 2;
+
+/// The Newton tolerance κ, on the scaled norm of the iteration error (the usual 0.03).
+const NEWTON_KAPPA: f64 = 0.03;
+
+impl<const N: usize> FixedWork<N> {
+    fn new(strict: bool) -> Self {
+        Self {
+            strict,
+            k: [[0.0; N]; STAGES],
+            stages: [[0.0; N]; STAGES],
+            jac: vec![0.0; N * N],
+            lu: FixedLu::default(),
+            jac_work: JacobianWork::default(),
+            jac_valid: false,
+            jac_fresh: false,
+            jac_stale: true,
+            lu_hg: f64::NAN,
+            fx: None,
+            eta: 1.0,
+        }
+    }
+
+    /// Factorises `I − hγ J` into `lu`; `false` when singular.
+    fn factor(&mut self, hg: f64) -> bool {
+        let mut matrix = [[0.0; N]; N];
+        for (i, row) in matrix.iter_mut().enumerate() {
+            for (j, m) in row.iter_mut().enumerate() {
+                *m = -hg * self.jac[i * N + j];
+            }
+        }
+        for i in 0..N {
+            matrix[i][i] += 1.0;
+        }
+        let ok = self.lu.refactor(&matrix);
+        self.lu_hg = if ok { hg } else { f64::NAN };
+        ok
+    }
+
+    /// The stages of one step with the current Newton matrix: `Some(slow)` when every stage
+    /// converged (`slow` when one needed more than [`SLOW_NEWTON`] iterations), `None` when one
+    /// did not.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn stages<P: Plant + ?Sized>(
+        &mut self,
+        plant: &P,
+        u: &[f64],
+        xi: &[f64],
+        x: &[f64; N],
+        scale: &[f64; N],
+        h: f64,
+        hg: f64,
+    ) -> Option<bool> {
+        let mut z = [0.0; N];
+        let mut base = [0.0; N];
+        let mut f = [0.0; N];
+        let mut g = [0.0; N];
+        let mut slow = false;
+        for s in 0..STAGES {
+            for i in 0..N {
+                let mut b = x[i];
+                for j in 0..s {
+                    b += self.k[j][i] * (h * A[s][j]);
+                }
+                base[i] = b;
+                z[i] = if s > 0 {
+                    b + self.k[s - 1][i] * hg
+                } else if let (Some(fx), false) = (&self.fx, self.strict) {
+                    b + fx[i] * hg
+                } else {
+                    b
+                };
+            }
+            let mut converged = false;
+            let mut previous = f64::INFINITY;
+            // η = θ/(1 − θ) bounds the error left after an increment by η × the increment (θ the
+            // contraction factor); the first iteration uses the previous stage's (Hairer)
+            let mut eta = if self.strict {
+                f64::INFINITY
+            } else {
+                // η_old^0.75 (Hairer uses the power 0.8)
+                let e = self.eta.max(f64::EPSILON).sqrt();
+                e * e.sqrt()
+            };
+            for iteration in 0..12 {
+                plant.rhs(&z, u, xi, &mut f);
+                for i in 0..N {
+                    g[i] = -(z[i] - base[i] - f[i] * hg);
+                }
+                self.lu.solve(&mut g);
+                let mut norm = 0.0;
+                for i in 0..N {
+                    z[i] += g[i];
+                    norm += (g[i] / scale[i]).powi(2);
+                }
+                let norm = (norm / N as f64).sqrt();
+                if !norm.is_finite() || norm > 2.0 * previous {
+                    return None;
+                }
+                if iteration > 0 && !self.strict {
+                    let theta = norm / previous;
+                    eta = if theta < 0.99 {
+                        theta / (1.0 - theta)
+                    } else {
+                        f64::INFINITY
+                    };
+                }
+                if norm < NEWTON_KAPPA || eta * norm < NEWTON_KAPPA {
+                    converged = true;
+                    slow |= iteration >= SLOW_NEWTON;
+                    break;
+                }
+                previous = norm;
+            }
+            if !self.strict {
+                self.eta = eta;
+            }
+            if !converged {
+                return None;
+            }
+            for i in 0..N {
+                self.k[s][i] = (z[i] - base[i]) / hg;
+            }
+            self.stages[s] = z;
+        }
+        Some(slow)
+    }
+}
+
+impl<const N: usize> Stepper<f64> for FixedWork<N> {
+    #[inline(never)]
+    fn step<P: Plant + ?Sized>(
+        &mut self,
+        plant: &P,
+        u: &[f64],
+        xi: &[f64],
+        _xi_values: &[f64],
+        x: &[f64],
+        x_new: &mut [f64],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64> {
+        let (Ok(x), Ok(x_new)) = (<&[f64; N]>::try_from(x), <&mut [f64; N]>::try_from(x_new))
+        else {
+            return None;
+        };
+        let hg = h * GAMMA;
+        let mut scale = [0.0; N];
+        for i in 0..N {
+            scale[i] = options.atol(i) + options.rtol * x[i].abs();
+        }
+        self.jac_fresh = false;
+        if !self.jac_valid || self.jac_stale || self.strict {
+            state_jacobian_into(plant, x, u, xi, &mut self.jac_work, &mut self.jac);
+            (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
+            self.lu_hg = f64::NAN;
+        }
+        // the exact `!=` on purpose: any change of h needs a new factorisation
+        #[allow(clippy::float_cmp)]
+        if self.lu_hg != hg && !self.factor(hg) {
+            return None;
+        }
+        let slow = match self.stages(plant, u, xi, x, &scale, h, hg) {
+            Some(slow) => slow,
+            None if self.jac_fresh => {
+                self.jac_stale = true;
+                return None;
+            }
+            None => {
+                // retry at once with a fresh Jacobian
+                state_jacobian_into(plant, x, u, xi, &mut self.jac_work, &mut self.jac);
+                (self.jac_fresh, self.jac_stale) = (true, false);
+                if !self.factor(hg) {
+                    return None;
+                }
+                match self.stages(plant, u, xi, x, &scale, h, hg) {
+                    Some(slow) => slow,
+                    None => {
+                        self.jac_stale = true;
+                        return None;
+                    }
+                }
+            }
+        };
+        self.jac_stale |= slow;
+        *x_new = self.stages[STAGES - 1];
+        let mut err = [0.0; N];
+        for i in 0..N {
+            err[i] = (0..STAGES)
+                .map(|j| h * (A[STAGES - 1][j] - B_HAT[j]) * self.k[j][i])
+                .sum();
+        }
+        self.lu.solve(&mut err);
+        let mut e = 0.0;
+        for i in 0..N {
+            let sc = options.atol(i) + options.rtol * x[i].abs().max(x_new[i].abs());
+            e += (err[i] / sc).powi(2);
+        }
+        let e = (e / N as f64).sqrt();
+        if !e.is_finite() || x_new.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(e)
+    }
+
+    fn stage(&self, s: usize) -> &[f64] {
+        &self.stages[s]
+    }
+
+    fn accept(&mut self) {
+        self.fx = Some(self.k[STAGES - 1]);
+    }
+}
+
+/// Runs [`drive`] in `f64` with the fixed-size stepper when the state size has one (1 to 8
+/// states), else with the generic one; `strict` as [`FixedWork`]'s.
+#[allow(clippy::too_many_arguments)]
+fn drive_f64<P: Plant + ?Sized>(
+    strict: bool,
+    plant: &P,
+    u: &[f64],
+    xi: &[f64],
+    x0: &[f64],
+    t0: f64,
+    times: &[f64],
+    options: &OdeOptions,
+    accepted: impl FnMut(&[&[f64]; STAGES], f64, &[f64], bool),
+) -> Result<DriveStats, ModelError> {
+    macro_rules! fixed {
+        ($($n:literal)*) => {
+            match x0.len() {
+                $($n => drive(plant, u, xi, x0, t0, times, options, FixedWork::<$n>::new(strict), accepted),)*
+                n => {
+                    let w = Work::new(n).ok_or_else(|| {
+                        ModelError::InvalidArgument("the integrator needs at least one state".into())
+                    })?;
+                    drive(plant, u, xi, x0, t0, times, options, w, accepted)
+                }
+            }
+        };
+    }
+    fixed!(1 2 3 4 5 6 7 8)
+}
+
 /// Integrates `dx/dt = f(x, u, ξ)` from `(t0, x0)` with constant inputs `u`, returning the state at
 /// each of `times` (increasing, after `t0`).
 ///
@@ -168,11 +506,45 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
     options: &OdeOptions,
 ) -> Result<Trajectory<D>, ModelError> {
     let mut states = Vec::with_capacity(times.len());
-    let run = drive(plant, u, xi, x0, t0, times, options, |_, _, x, landed| {
-        if landed {
-            states.push(x.to_vec());
-        }
-    })?;
+    let run = if D::CARRIES_DERIVATIVE {
+        let w = Work::new(x0.len()).ok_or_else(|| {
+            ModelError::InvalidArgument("the integrator needs at least one state".into())
+        })?;
+        drive(
+            plant,
+            u,
+            xi,
+            x0,
+            t0,
+            times,
+            options,
+            w,
+            |_, _, x, landed| {
+                if landed {
+                    states.push(x.to_vec());
+                }
+            },
+        )?
+    } else {
+        // values only: the fixed-size path (identical arithmetic, converted back losslessly)
+        let xi_values: Vec<f64> = xi.iter().map(|v| v.value()).collect();
+        let x0_values: Vec<f64> = x0.iter().map(|v| v.value()).collect();
+        drive_f64(
+            options.rtol < STRICT_NEWTON_BELOW_RTOL,
+            plant,
+            u,
+            &xi_values,
+            &x0_values,
+            t0,
+            times,
+            options,
+            |_, _, x, landed| {
+                if landed {
+                    states.push(x.iter().map(|&v| D::constant(v)).collect());
+                }
+            },
+        )?
+    };
     Ok(Trajectory {
         states,
         state_min: run.state_min,
@@ -244,64 +616,75 @@ pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
         ModelError::InvalidArgument("the integrator needs at least one state".into())
     })?;
     let mut failure: Option<ModelError> = None;
-    let run = drive(plant, u, xi, x0, t0, times, options, |w, h, x, landed| {
-        if failure.is_some() {
-            return;
-        }
-        let hg = h * GAMMA;
-        for s in 0..STAGES {
-            let z = &w.stages[s];
-            state_jacobian_into(plant, z, u, xi, &mut jac_work, &mut jac);
-            for (m, j) in matrix.iter_mut().zip(&jac) {
-                *m = -hg * j;
-            }
-            for i in 0..n {
-                matrix[i * n + i] += 1.0;
-            }
-            if !lu.refactor(&matrix) {
-                failure = Some(ModelError::SingularJacobian {
-                    context: "sensitivity stage matrix".into(),
-                });
+    // strict: the stage derivatives are exact only at stages solved to convergence
+    let run = drive_f64(
+        true,
+        plant,
+        u,
+        xi,
+        x0,
+        t0,
+        times,
+        options,
+        |stage, h, x, landed| {
+            if failure.is_some() {
                 return;
             }
-            // ∂f/∂ξ_k at the stage, one dual pass per element
-            for (d, &v) in xd.iter_mut().zip(z.iter()) {
-                *d = Dual64::from_re(v);
-            }
-            for k in 0..p {
-                for (j, d) in xid.iter_mut().enumerate() {
-                    *d = Dual64::new(xi[j], if j == k { 1.0 } else { 0.0 });
+            let hg = h * GAMMA;
+            for s in 0..STAGES {
+                let z = stage[s];
+                state_jacobian_into(plant, z, u, xi, &mut jac_work, &mut jac);
+                for (m, j) in matrix.iter_mut().zip(&jac) {
+                    *m = -hg * j;
                 }
-                plant.rhs_dual(&xd, u, &xid, &mut fd);
                 for i in 0..n {
-                    fp[i * p + k] = fd[i].eps;
+                    matrix[i * n + i] += 1.0;
                 }
-            }
-            for i in 0..n * p {
-                let mut b = sens[i];
-                for j in 0..s {
-                    b += h * A[s][j] * dk[j][i];
+                if !lu.refactor(&matrix) {
+                    failure = Some(ModelError::SingularJacobian {
+                        context: "sensitivity stage matrix".into(),
+                    });
+                    return;
                 }
-                dbase[i] = b;
-            }
-            for k in 0..p {
-                for i in 0..n {
-                    column[i] = dbase[i * p + k] + hg * fp[i * p + k];
+                // ∂f/∂ξ_k at the stage, one dual pass per element
+                for (d, &v) in xd.iter_mut().zip(z.iter()) {
+                    *d = Dual64::from_re(v);
                 }
-                lu.solve(&mut column);
-                for i in 0..n {
-                    dk[s][i * p + k] = (column[i] - dbase[i * p + k]) / hg;
-                    if s == STAGES - 1 {
-                        sens[i * p + k] = column[i];
+                for k in 0..p {
+                    for (j, d) in xid.iter_mut().enumerate() {
+                        *d = Dual64::new(xi[j], if j == k { 1.0 } else { 0.0 });
+                    }
+                    plant.rhs_dual(&xd, u, &xid, &mut fd);
+                    for i in 0..n {
+                        fp[i * p + k] = fd[i].eps;
+                    }
+                }
+                for i in 0..n * p {
+                    let mut b = sens[i];
+                    for j in 0..s {
+                        b += h * A[s][j] * dk[j][i];
+                    }
+                    dbase[i] = b;
+                }
+                for k in 0..p {
+                    for i in 0..n {
+                        column[i] = dbase[i * p + k] + hg * fp[i * p + k];
+                    }
+                    lu.solve(&mut column);
+                    for i in 0..n {
+                        dk[s][i * p + k] = (column[i] - dbase[i * p + k]) / hg;
+                        if s == STAGES - 1 {
+                            sens[i * p + k] = column[i];
+                        }
                     }
                 }
             }
-        }
-        if landed {
-            states.push(x.to_vec());
-            sensitivities.push(sens.clone());
-        }
-    })?;
+            if landed {
+                states.push(x.to_vec());
+                sensitivities.push(sens.clone());
+            }
+        },
+    )?;
     if let Some(e) = failure {
         return Err(e);
     }
@@ -329,11 +712,11 @@ struct DriveStats {
     rejected: usize,
 }
 
-/// The adaptive step loop. After every accepted step, `accepted(work, h, x_new, landed)` is
-/// called with the step's stage values in `work.stages`; `landed` when it ended on an output
-/// time.
+/// The adaptive step loop. After every accepted step, `accepted(stage, h, x_new, landed)` is
+/// called, where `stage[s]` is the converged value of the step's stage `s`; `landed` when it
+/// ended on an output time.
 #[allow(clippy::too_many_arguments)]
-fn drive<D: Scalar, P: Plant + ?Sized>(
+fn drive<D: Scalar, P: Plant + ?Sized, S: Stepper<D>>(
     plant: &P,
     u: &[f64],
     xi: &[D],
@@ -341,9 +724,9 @@ fn drive<D: Scalar, P: Plant + ?Sized>(
     t0: f64,
     times: &[f64],
     options: &OdeOptions,
-    mut accepted: impl FnMut(&Work<D>, f64, &[D], bool),
+    mut w: S,
+    mut accepted: impl FnMut(&[&[f64]; STAGES], f64, &[D], bool),
 ) -> Result<DriveStats, ModelError> {
-    let n = x0.len();
     let mut prev = t0;
     for &t in times {
         if t.partial_cmp(&prev) != Some(std::cmp::Ordering::Greater) || !t.is_finite() {
@@ -354,10 +737,8 @@ fn drive<D: Scalar, P: Plant + ?Sized>(
         prev = t;
     }
     let xi_values: Vec<f64> = xi.iter().map(|v| v.value()).collect();
-    let mut w = Work::new(n).ok_or_else(|| {
-        ModelError::InvalidArgument("the integrator needs at least one state".into())
-    })?;
     let mut x = x0.to_vec();
+    let mut x_new = x0.to_vec();
     let mut stats = DriveStats {
         state_min: x.iter().map(|v| v.value()).collect(),
         state_max: x.iter().map(|v| v.value()).collect(),
@@ -392,16 +773,17 @@ fn drive<D: Scalar, P: Plant + ?Sized>(
                 reason: "step size underflow".into(),
             });
         }
-        match step(plant, u, xi, &xi_values, &x, h_step, options, &mut w) {
+        match w.step(plant, u, xi, &xi_values, &x, &mut x_new, h_step, options) {
             Some(err) if err <= 1.0 => {
-                std::mem::swap(&mut x, &mut w.x_new);
+                std::mem::swap(&mut x, &mut x_new);
                 t = if lands { target } else { t + h_step };
                 stats.steps += 1;
                 for (i, v) in x.iter().enumerate() {
                     stats.state_min[i] = stats.state_min[i].min(v.value());
                     stats.state_max[i] = stats.state_max[i].max(v.value());
                 }
-                accepted(&w, h_step, &x, lands);
+                w.accept();
+                accepted(&std::array::from_fn(|s| w.stage(s)), h_step, &x, lands);
                 if lands {
                     next += 1;
                 }
