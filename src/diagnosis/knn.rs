@@ -200,7 +200,100 @@ pub fn nearest(points: &[f64], dim: usize, query: &[f64], k: usize, out: &mut Ve
     if dim == 0 || query.len() != dim {
         return;
     }
-    Columns::from_rows(points, dim).nearest(query, k, &mut Scratch::default(), out);
+    let n = row_count(points, dim);
+    let k = k.min(n);
+    if k == 0 {
+        return;
+    }
+    let points = &points[..n * dim];
+    let mut scratch = Scratch::default();
+    macro_rules! rows {
+        ($($d:literal)*) => {
+            match dim {
+                $($d => {
+                    let Ok(q) = <[f64; $d]>::try_from(query) else {
+                        return;
+                    };
+                    rows_pass::<$d>(points, n, &q, k, &mut scratch.candidates);
+                })*
+                _ => {
+                    // any other dimension: through the column layout
+                    Columns::from_rows(points, dim).nearest(query, k, &mut scratch, out);
+                    return;
+                }
+            }
+        };
+    }
+    rows!(1 2 3 4 5 6 7 8 9 10);
+    finish(
+        &|i| dist_sq(&points[i * dim..(i + 1) * dim], query),
+        n,
+        k,
+        &mut scratch.candidates,
+        out,
+    );
+}
+
+/// [`full_pass`] on row-major points: each block is first gathered into columns on the stack
+/// (one query: no transposed copy of the whole set is worth making).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn rows_pass<const D: usize>(
+    points: &[f64],
+    n: usize,
+    q: &[f64; D],
+    k: usize,
+    candidates: &mut Vec<u128>,
+) {
+    let cap = capacity(k);
+    let mut bound = f64::INFINITY;
+    let mut dist = [0.0f64; BLOCK];
+    let mut cols = [[0.0f64; BLOCK]; D];
+    let full = n / BLOCK;
+    for round in 0..ROUNDS.min(full) {
+        for b in (round..full).step_by(ROUNDS) {
+            let start = b * BLOCK;
+            let Some(block) = points.get(start * D..(start + BLOCK) * D) else {
+                return;
+            };
+            for (i, row) in block.chunks_exact(D).enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    cols[j][i] = v;
+                }
+            }
+            for (g, group) in dist.chunks_exact_mut(GROUP).enumerate() {
+                let base = g * GROUP;
+                let mut hit = false;
+                for (i, d) in group.iter_mut().enumerate() {
+                    let t = cols[0][base + i] - q[0];
+                    let mut s = t * t;
+                    for j in 1..D {
+                        let t = cols[j][base + i] - q[j];
+                        s += t * t;
+                    }
+                    *d = s;
+                    hit |= s <= bound;
+                }
+                if hit {
+                    for (i, &d) in group.iter().enumerate() {
+                        if d <= bound {
+                            candidates.push(pack(d, start + base + i));
+                        }
+                    }
+                }
+            }
+            if candidates.len() >= cap {
+                bound = compact(candidates, k);
+            }
+        }
+    }
+    let start = full * BLOCK;
+    let Some(rest) = points.get(start * D..n * D) else {
+        return;
+    };
+    for (i, row) in rest.chunks_exact(D).enumerate() {
+        dist[i] = dist_sq(row, q);
+    }
+    filter(&dist[..n - start], start, bound, candidates);
 }
 
 /// Keeps the `k` best candidates; returns the new bound (the k-th best distance).
@@ -230,8 +323,8 @@ fn filter(dists: &[f64], base: usize, bound: f64, candidates: &mut Vec<u128>) {
 /// The last step: NaN distances if fewer than `k` numbers were found (they rank last, by index),
 /// then the sort and the output.
 fn finish(
-    cols: &Columns,
-    query: &[f64],
+    dist_of: &dyn Fn(usize) -> f64,
+    n: usize,
     k: usize,
     candidates: &mut Vec<u128>,
     out: &mut Vec<Neighbour>,
@@ -239,11 +332,11 @@ fn finish(
     if candidates.len() < k {
         // only when fewer than k finite-or-infinite distances exist: the bound stayed +∞, so
         // every number is already a candidate, and NaNs fill up in index order
-        for i in 0..cols.n {
+        for i in 0..n {
             if candidates.len() >= k {
                 break;
             }
-            if cols.dist_of(i, query).is_nan() {
+            if dist_of(i).is_nan() {
                 candidates.push(pack(f64::NAN, i));
             }
         }
@@ -257,7 +350,7 @@ fn finish(
         let index = (c & u128::from(u32::MAX)) as usize;
         let bits = (c >> 32) as u64;
         let distance_sq = if bits == u64::MAX {
-            cols.dist_of(index, query)
+            dist_of(index)
         } else {
             f64::from_bits(bits)
         };
@@ -291,7 +384,13 @@ fn search<const D: usize>(
     };
     scratch.candidates.clear();
     full_pass::<D>(&cols.data, cols.n, &q, k, &mut scratch.candidates);
-    finish(cols, query, k, &mut scratch.candidates, out);
+    finish(
+        &|i| cols.dist_of(i, query),
+        cols.n,
+        k,
+        &mut scratch.candidates,
+        out,
+    );
 }
 
 /// The pass of [`search`]: distances block by block (rounds of interleaved blocks, then the
@@ -390,7 +489,7 @@ fn search_dyn(
             bound = compact(candidates, k);
         }
     }
-    finish(cols, query, k, candidates, out);
+    finish(&|i| cols.dist_of(i, query), cols.n, k, candidates, out);
 }
 
 /// Reference k-NN: every distance (computed exactly as in [`nearest`]), a full sort by
