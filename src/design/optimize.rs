@@ -477,16 +477,23 @@ pub fn optimize<P: Plant + ?Sized>(
             chosen.push(i);
         }
     }
-    for (n, &i) in chosen.iter().enumerate() {
-        if progress.cancelled() {
-            return Err(DesignError::Cancelled);
-        }
-        let sub = Scaled {
-            parent: progress,
-            start: 0.5 + 0.5 * n as f64 / chosen.len() as f64,
-            width: 0.5 / chosen.len() as f64,
-        };
-        let (local_best, count) = local_search(&problem, &global[i].z, spacing, &sub);
+    // the local searches are independent: run them in parallel, reduce in order
+    let locals: Vec<(Option<Point>, usize)> = chosen
+        .par_iter()
+        .enumerate()
+        .map(|(n, &i)| {
+            let sub = Scaled {
+                parent: progress,
+                start: 0.5 + 0.5 * n as f64 / chosen.len() as f64,
+                width: 0.5 / chosen.len() as f64,
+            };
+            local_search(&problem, &global[i].z, spacing, &sub)
+        })
+        .collect();
+    if progress.cancelled() {
+        return Err(DesignError::Cancelled);
+    }
+    for (local_best, count) in locals {
         evaluations += count;
         if let Some(p) = local_best
             && best.as_ref().is_none_or(|b| better(&p, b))
@@ -565,7 +572,7 @@ fn local_search<P: Plant + ?Sized>(
     let bounds = vec![(0.0, 1.0); d];
     let stop = cobyla::StopTols {
         ftol_rel: 1e-10,
-        xtol_abs: vec![1e-7; d],
+        xtol_abs: vec![1e-6; d],
         ..cobyla::StopTols::default()
     };
     // whatever the outcome status, the best feasible evaluated point is what counts
