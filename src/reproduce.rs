@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::design::criteria::Criterion;
@@ -127,24 +128,25 @@ pub fn reproduce<P: Plant + ?Sized>(
     progress: &dyn Progress,
 ) -> Result<Reproduction, ReproduceError> {
     let spec = plant.spec();
-    let mut results = Vec::new();
-    for (i, name) in REPRODUCED.iter().enumerate() {
-        let slot = |start: f64, width: f64| Scaled {
-            parent: progress,
-            start: (i as f64 + start) / REPRODUCED.len() as f64,
-            width: width / REPRODUCED.len() as f64,
-        };
-        let fail_design = |source| ReproduceError::Design {
-            criterion: (*name).into(),
-            source,
-        };
-        let details = if *name == "nominal" {
-            let options = DesignOptions {
-                criterion: Criterion::D,
-                ..design.clone()
+    let n = REPRODUCED.len() as f64;
+    // the designs are independent: optimise them in parallel (each is deterministic), then
+    // train at each in turn (each training is parallel inside)
+    let designs: Vec<Result<DesignResult, ReproduceError>> = REPRODUCED
+        .par_iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let fail_design = |source| ReproduceError::Design {
+                criterion: (*name).into(),
+                source,
             };
-            evaluate_design(plant, &spec.nominal_design(), &options).map_err(fail_design)?
-        } else {
+            if *name == "nominal" {
+                let options = DesignOptions {
+                    criterion: Criterion::D,
+                    ..design.clone()
+                };
+                return evaluate_design(plant, &spec.nominal_design(), &options)
+                    .map_err(fail_design);
+            }
             let criterion = Criterion::parse(name).ok_or_else(|| {
                 fail_design(DesignError::InvalidOption {
                     field: "criterion",
@@ -155,10 +157,24 @@ pub fn reproduce<P: Plant + ?Sized>(
                 criterion,
                 ..design.clone()
             };
-            optimize(plant, &options, &slot(0.0, 0.2)).map_err(fail_design)?
+            let slot = Scaled {
+                parent: progress,
+                start: 0.25 * i as f64 / n,
+                width: 0.25 / n,
+            };
+            optimize(plant, &options, &slot).map_err(fail_design)
+        })
+        .collect();
+    let mut results = Vec::new();
+    for (i, (name, details)) in REPRODUCED.iter().zip(designs).enumerate() {
+        let details = details?;
+        let slot = Scaled {
+            parent: progress,
+            start: 0.25 + 0.75 * i as f64 / n,
+            width: 0.75 / n,
         };
         let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
-        let classifier = train(plant, &u, training, &slot(0.2, 0.8)).map_err(|source| {
+        let classifier = train(plant, &u, training, &slot).map_err(|source| {
             ReproduceError::Training {
                 criterion: (*name).into(),
                 source,
