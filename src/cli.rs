@@ -1,4 +1,5 @@
-//! The `afdi` command line: `design`, `train` and `reproduce`.
+//! The `afdi` command line: `serve`, `design`, `train`, `reproduce`, and `openapi` and
+//! `healthcheck` for the service.
 
 use std::io::Write;
 use std::process::ExitCode;
@@ -39,6 +40,16 @@ enum PriorArg {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the HTTP service.
+    Serve(crate::service::ServeArgs),
+    /// Print the service's OpenAPI document (the committed openapi/openapi.json).
+    Openapi,
+    /// Check that a local server answers GET /health (exit status 0 when healthy).
+    Healthcheck {
+        /// The server's address (0.0.0.0 means loopback).
+        #[arg(long, env = "AFDI_ADDR", default_value = "127.0.0.1:8080")]
+        addr: std::net::SocketAddr,
+    },
     /// Optimise a test design.
     Design {
         /// Case id (three-tank, three-tank-dynamic, diesel).
@@ -156,8 +167,38 @@ fn write_json<T: serde::Serialize>(value: &T) -> Result<(), String> {
     writeln!(out, "{text}").map_err(|e| e.to_string())
 }
 
+fn init_tracing() {
+    use std::io::IsTerminal;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stdout().is_terminal())
+        .try_init();
+}
+
+fn serve(args: crate::service::ServeArgs) -> Result<(), String> {
+    init_tracing();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("afdi-http")
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    runtime
+        .block_on(crate::service::run(args))
+        .map_err(|e| format!("{e:#}"))
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Serve(args) => serve(args),
+        Command::Openapi => {
+            print!("{}", crate::service::openapi::spec_json());
+            Ok(())
+        }
+        Command::Healthcheck { addr } => {
+            crate::service::healthcheck(addr, std::time::Duration::from_secs(3))
+        }
         Command::Design {
             case,
             criterion,

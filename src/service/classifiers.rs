@@ -1,0 +1,312 @@
+//! The trained classifiers, in memory and in `classifiers/<id>.json`, and the active one of each
+//! case in `active.json`.
+//!
+//! Invariant: a case has an active classifier exactly when it has at least one classifier. A
+//! succeeded training makes its classifier active; deleting the active one hands the role to the
+//! newest remaining classifier of the case. `active.json` only chooses among several; when it is
+//! missing, corrupt or names a classifier that is gone, the newest classifier of the case is
+//! active.
+//!
+//! Readers (`/diagnose`) take the read lock only to clone an `Arc` out; no lock is held while
+//! computing or writing files.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, RwLock, RwLockReadGuard, RwLockWriteGuard};
+
+use serde::{Deserialize, Serialize};
+use uuid::Uuid;
+
+use super::store::{Collection, Store, StoreError};
+use crate::diagnosis::classifier::Classifier;
+use crate::model::Plant;
+
+/// A classifier with its identity, as stored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredClassifier {
+    /// Id.
+    pub id: Uuid,
+    /// Case id.
+    pub case: String,
+    /// Creation time [ms since the epoch].
+    pub created_ms: u64,
+    /// The training job that produced it.
+    pub job_id: Option<Uuid>,
+    /// The classifier.
+    pub classifier: Classifier,
+}
+
+impl StoredClassifier {
+    /// Scenario ids in class order.
+    pub fn class_ids(&self) -> Vec<String> {
+        self.classifier
+            .classes
+            .iter()
+            .map(|c| c.id.clone())
+            .collect()
+    }
+
+    fn check(&self, stem: &str, plant: Option<&Arc<dyn Plant>>) -> Result<(), String> {
+        if self.id.to_string() != stem {
+            return Err(format!("id {} does not match its file name", self.id));
+        }
+        if self.classifier.case != self.case {
+            return Err(format!(
+                "classifier case {:?} differs from the record's {:?}",
+                self.classifier.case, self.case
+            ));
+        }
+        self.classifier.validate().map_err(|e| e.to_string())?;
+        let Some(plant) = plant else {
+            return Err(format!("unknown case {:?}", self.case));
+        };
+        let spec = plant.spec();
+        let outputs: Vec<&str> = spec.outputs.iter().map(|o| o.name.as_str()).collect();
+        let layout = &self.classifier.layout;
+        if layout.samples != spec.test.samples()
+            || layout
+                .outputs
+                .iter()
+                .map(String::as_str)
+                .ne(outputs.iter().copied())
+        {
+            return Err("its measurement layout differs from the case's".into());
+        }
+        let scenarios = spec.scenarios.iter().map(|s| s.id.as_str());
+        if self
+            .classifier
+            .classes
+            .iter()
+            .map(|c| c.id.as_str())
+            .ne(scenarios)
+        {
+            return Err("its classes differ from the case's scenarios".into());
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Default, Serialize, Deserialize)]
+struct ActiveFile {
+    /// Case id → classifier id.
+    active: BTreeMap<String, Uuid>,
+}
+
+#[derive(Default)]
+struct Index {
+    by_id: HashMap<Uuid, Arc<StoredClassifier>>,
+    active: HashMap<String, Uuid>,
+}
+
+impl Index {
+    fn newest_of(&self, case: &str) -> Option<Uuid> {
+        self.by_id
+            .values()
+            .filter(|c| c.case == case)
+            .max_by(|a, b| a.created_ms.cmp(&b.created_ms).then(a.id.cmp(&b.id)))
+            .map(|c| c.id)
+    }
+
+    fn active_file(&self) -> ActiveFile {
+        ActiveFile {
+            active: self.active.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+        }
+    }
+}
+
+/// Why a classifier cannot be chosen.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Lookup {
+    /// No classifier with this id.
+    UnknownId,
+    /// The case has no classifier yet.
+    NoClassifier,
+}
+
+/// The classifier registry.
+pub struct Classifiers {
+    index: RwLock<Index>,
+    store: Arc<Store>,
+}
+
+impl std::fmt::Debug for Classifiers {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Classifiers").finish_non_exhaustive()
+    }
+}
+
+impl Classifiers {
+    /// Loads every valid classifier of the store; bad files are logged and skipped.
+    pub fn load(store: Arc<Store>, cases: &HashMap<String, Arc<dyn Plant>>) -> Self {
+        let mut index = Index::default();
+        for (stem, stored) in store
+            .load_all::<StoredClassifier>(Collection::Classifiers)
+            .items
+        {
+            match stored.check(&stem, cases.get(&stored.case)) {
+                Ok(()) => {
+                    index.by_id.insert(stored.id, Arc::new(stored));
+                }
+                Err(reason) => {
+                    tracing::warn!(file = %stem, %reason, "skipping a classifier file");
+                }
+            }
+        }
+        let file = match store.read_singleton::<ActiveFile>(Collection::Active, "active") {
+            Ok(f) => f.unwrap_or_default(),
+            Err(e) => {
+                tracing::warn!(error = %e, "ignoring the active-classifier file; the newest classifier of each case is active");
+                ActiveFile::default()
+            }
+        };
+        for (case, id) in file.active {
+            if index.by_id.get(&id).is_some_and(|c| c.case == case) {
+                index.active.insert(case, id);
+            }
+        }
+        let cases_with_classifiers: Vec<String> =
+            index.by_id.values().map(|c| c.case.clone()).collect();
+        for case in cases_with_classifiers {
+            if !index.active.contains_key(&case)
+                && let Some(id) = index.newest_of(&case)
+            {
+                index.active.insert(case, id);
+            }
+        }
+        Self {
+            index: RwLock::new(index),
+            store,
+        }
+    }
+
+    fn read(&self) -> RwLockReadGuard<'_, Index> {
+        self.index.read().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn write(&self) -> RwLockWriteGuard<'_, Index> {
+        self.index.write().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Number of classifiers.
+    pub fn len(&self) -> usize {
+        self.read().by_id.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// A classifier by id.
+    pub fn get(&self, id: Uuid) -> Option<Arc<StoredClassifier>> {
+        self.read().by_id.get(&id).cloned()
+    }
+
+    /// The classifier a training job produced.
+    pub fn by_job(&self, job_id: Uuid) -> Option<Arc<StoredClassifier>> {
+        self.read()
+            .by_id
+            .values()
+            .find(|c| c.job_id == Some(job_id))
+            .cloned()
+    }
+
+    /// The active classifier id of a case.
+    pub fn active_id(&self, case: &str) -> Option<Uuid> {
+        self.read().active.get(case).copied()
+    }
+
+    /// The classifier `id`, or else the active one of `case`.
+    ///
+    /// # Errors
+    /// [`Lookup`] when there is none.
+    pub fn resolve(&self, case: &str, id: Option<Uuid>) -> Result<Arc<StoredClassifier>, Lookup> {
+        let index = self.read();
+        let id = match id {
+            Some(id) => id,
+            None => *index.active.get(case).ok_or(Lookup::NoClassifier)?,
+        };
+        index.by_id.get(&id).cloned().ok_or(Lookup::UnknownId)
+    }
+
+    /// Every classifier, newest first.
+    pub fn list(&self) -> Vec<Arc<StoredClassifier>> {
+        let mut v: Vec<_> = self.read().by_id.values().cloned().collect();
+        v.sort_by(|a, b| b.created_ms.cmp(&a.created_ms).then(b.id.cmp(&a.id)));
+        v
+    }
+
+    fn write_active(&self) -> Result<(), StoreError> {
+        self.store.write_latest(Collection::Active, "active", || {
+            Some(self.read().active_file())
+        })
+    }
+
+    /// Writes a new classifier and makes it its case's active one (blocking).
+    ///
+    /// # Errors
+    /// [`StoreError`] when the classifier file cannot be written (nothing changes then). A
+    /// failure to write `active.json` is logged only: the classifier is newest, so it is active
+    /// after a restart anyway.
+    pub fn add_and_activate(
+        &self,
+        stored: StoredClassifier,
+    ) -> Result<Arc<StoredClassifier>, StoreError> {
+        self.store
+            .write(Collection::Classifiers, &stored.id.to_string(), &stored)?;
+        let stored = Arc::new(stored);
+        {
+            let mut index = self.write();
+            index.by_id.insert(stored.id, stored.clone());
+            index.active.insert(stored.case.clone(), stored.id);
+        }
+        if let Err(e) = self.write_active() {
+            tracing::error!(error = %e, "cannot write the active-classifier file");
+        }
+        Ok(stored)
+    }
+
+    /// Makes `id` the active classifier of its case (blocking; used when recovering a training
+    /// interrupted after its classifier was written).
+    pub fn activate(&self, id: Uuid) {
+        {
+            let mut index = self.write();
+            let Some(case) = index.by_id.get(&id).map(|c| c.case.clone()) else {
+                return;
+            };
+            index.active.insert(case, id);
+        }
+        if let Err(e) = self.write_active() {
+            tracing::error!(error = %e, "cannot write the active-classifier file");
+        }
+    }
+
+    /// Removes a classifier (blocking): its file first, so that an acknowledged deletion
+    /// survives a crash, then the active role passes to the newest remaining one.
+    ///
+    /// # Errors
+    /// [`StoreError`] when the file cannot be removed (nothing changes then).
+    pub fn remove(&self, id: Uuid) -> Result<Option<Arc<StoredClassifier>>, StoreError> {
+        if self.get(id).is_none() {
+            return Ok(None);
+        }
+        self.store
+            .remove(Collection::Classifiers, &id.to_string())?;
+        let removed = {
+            let mut index = self.write();
+            let removed = index.by_id.remove(&id);
+            if let Some(c) = &removed
+                && index.active.get(&c.case) == Some(&id)
+            {
+                match index.newest_of(&c.case) {
+                    Some(next) => index.active.insert(c.case.clone(), next),
+                    None => index.active.remove(&c.case),
+                };
+            }
+            removed
+        };
+        if let Err(e) = self.write_active() {
+            tracing::error!(error = %e, "cannot write the active-classifier file");
+        }
+        Ok(removed)
+    }
+}

@@ -1,0 +1,541 @@
+//! The JSON shapes of library values as the API shows them (and as job records store them).
+//!
+//! The library's own serde forms are internal; these types are the contract. They name classes
+//! by scenario id rather than index, give designs as `input name → value` maps, and derive the
+//! OpenAPI schemas. Conversions from the library are exhaustive matches, so a new library variant
+//! fails to compile here instead of leaking an undocumented shape.
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use utoipa::openapi::RefOr;
+use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
+use utoipa::{PartialSchema, ToSchema};
+use uuid::Uuid;
+
+use crate::design::constraints::{BoundSide, ConstraintMode, Margin};
+use crate::design::criteria::{Criterion, CriterionValue, PacPairs};
+use crate::design::information::{InformationSummary, PriorMode};
+use crate::design::optimize::{DesignOptions, DesignResult};
+use crate::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
+use crate::model::{Components, NamedValue, cases};
+
+/// A design: input name → value (SI units, see the case's inputs).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(transparent)]
+#[schema(example = json!({"u1": 8.18e-5, "u2": 0.0}))]
+pub struct DesignValues(pub BTreeMap<String, f64>);
+
+impl std::ops::Deref for DesignValues {
+    type Target = BTreeMap<String, f64>;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
+
+impl FromIterator<(String, f64)> for DesignValues {
+    fn from_iter<I: IntoIterator<Item = (String, f64)>>(iter: I) -> Self {
+        Self(iter.into_iter().collect())
+    }
+}
+
+/// A design as a name → value map.
+pub fn design_values(design: &[NamedValue]) -> DesignValues {
+    design.iter().map(|v| (v.name.clone(), v.value)).collect()
+}
+
+/// Schema of a case id: one of the built-in cases (`GET /cases`).
+pub struct CaseId;
+
+impl PartialSchema for CaseId {
+    fn schema() -> RefOr<Schema> {
+        let ids: Vec<String> = cases::all().iter().map(|p| p.spec().id.clone()).collect();
+        ObjectBuilder::new()
+            .schema_type(Type::String)
+            .description(Some("A case id, as listed by `GET /cases`."))
+            .enum_values(Some(ids))
+            .into()
+    }
+}
+
+impl ToSchema for CaseId {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("CaseId")
+    }
+}
+
+/// Schema of a design criterion id.
+pub struct CriterionId;
+
+impl PartialSchema for CriterionId {
+    fn schema() -> RefOr<Schema> {
+        let description = Criterion::ALL
+            .iter()
+            .map(|c| format!("- `{}`: {}", c.id(), c.description()))
+            .collect::<Vec<_>>()
+            .join("\n");
+        ObjectBuilder::new()
+            .schema_type(Type::String)
+            .description(Some(format!("A design criterion:\n{description}")))
+            .enum_values(Some(Criterion::ALL.iter().map(|c| c.id())))
+            .into()
+    }
+}
+
+impl ToSchema for CriterionId {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("CriterionId")
+    }
+}
+
+/// Where the state bounds are enforced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Constraint {
+    /// Over the ±3σ box of every scenario (the default).
+    #[default]
+    Robust,
+    /// At the anticipated values ξ̃ only.
+    Anticipated,
+}
+
+impl From<Constraint> for ConstraintMode {
+    fn from(c: Constraint) -> Self {
+        match c {
+            Constraint::Robust => Self::Robust,
+            Constraint::Anticipated => Self::Anticipated,
+        }
+    }
+}
+
+impl From<ConstraintMode> for Constraint {
+    fn from(c: ConstraintMode) -> Self {
+        match c {
+            ConstraintMode::Robust => Self::Robust,
+            ConstraintMode::Anticipated => Self::Anticipated,
+        }
+    }
+}
+
+/// Whether the prior information Σ0⁻¹ is added to the Fisher information.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Prior {
+    /// When the data information is singular at the nominal design (the default).
+    #[default]
+    Auto,
+    /// Always.
+    On,
+    /// Never (criteria of a singular information are then reported as singular).
+    Off,
+}
+
+impl From<Prior> for PriorMode {
+    fn from(p: Prior) -> Self {
+        match p {
+            Prior::Auto => Self::Auto,
+            Prior::On => Self::On,
+            Prior::Off => Self::Off,
+        }
+    }
+}
+
+impl From<PriorMode> for Prior {
+    fn from(p: PriorMode) -> Self {
+        match p {
+            PriorMode::Auto => Self::Auto,
+            PriorMode::On => Self::On,
+            PriorMode::Off => Self::Off,
+        }
+    }
+}
+
+/// Which correlation pairs PAC penalises (Eq. 19).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Pac {
+    /// Every pair with at least one fault (the default).
+    #[default]
+    FaultFaultAndFaultUncertain,
+    /// Pairs of two faults or of two uncertain parameters.
+    FaultFaultAndUncertainUncertain,
+}
+
+impl From<Pac> for PacPairs {
+    fn from(p: Pac) -> Self {
+        match p {
+            Pac::FaultFaultAndFaultUncertain => Self::FaultFaultAndFaultUncertain,
+            Pac::FaultFaultAndUncertainUncertain => Self::FaultFaultAndUncertainUncertain,
+        }
+    }
+}
+
+impl From<PacPairs> for Pac {
+    fn from(p: PacPairs) -> Self {
+        match p {
+            PacPairs::FaultFaultAndFaultUncertain => Self::FaultFaultAndFaultUncertain,
+            PacPairs::FaultFaultAndUncertainUncertain => Self::FaultFaultAndUncertainUncertain,
+        }
+    }
+}
+
+/// The settings a design job runs with (the request with its defaults filled in).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DesignSettings {
+    /// The criterion.
+    #[schema(value_type = CriterionId)]
+    pub criterion: Criterion,
+    /// Where the state bounds are enforced.
+    pub constraint: Constraint,
+    /// Whether the prior is added.
+    pub prior: Prior,
+    /// PAC's correlation pairs.
+    pub pac_pairs: Pac,
+    /// Seed of the random starts.
+    pub seed: u64,
+    /// Uniform random starting points besides the grid.
+    pub random_starts: usize,
+    /// Budget of the coarse grid.
+    pub grid_points: usize,
+    /// Local COBYLA searches.
+    pub local_starts: usize,
+    /// Evaluations of each local search.
+    pub max_local_evaluations: usize,
+}
+
+impl DesignSettings {
+    /// The library options (exact sensitivities).
+    pub fn options(&self) -> DesignOptions {
+        let mut o = DesignOptions::new(self.criterion);
+        o.constraint = self.constraint.into();
+        o.prior = self.prior.into();
+        o.pac_pairs = self.pac_pairs.into();
+        o.seed = self.seed;
+        o.random_starts = self.random_starts;
+        o.grid_points = self.grid_points;
+        o.local_starts = self.local_starts;
+        o.max_local_evaluations = self.max_local_evaluations;
+        o
+    }
+}
+
+/// The value of the criterion at a design.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum CriterionValueView {
+    /// A meaningful value.
+    Finite {
+        /// The criterion as reported (maximised or minimised, see the criterion).
+        value: f64,
+        /// The quantity the optimiser maximises (`value` or `-value`).
+        score: f64,
+    },
+    /// The matrix the criterion needs is numerically singular.
+    Singular {
+        /// Its numerical rank.
+        rank: usize,
+        /// Its size.
+        size: usize,
+        /// What is singular and the remedy.
+        reason: String,
+    },
+}
+
+impl From<&CriterionValue> for CriterionValueView {
+    fn from(v: &CriterionValue) -> Self {
+        match v {
+            CriterionValue::Finite { value, score } => Self::Finite {
+                value: *value,
+                score: *score,
+            },
+            CriterionValue::Singular { rank, size, reason } => Self::Singular {
+                rank: *rank,
+                size: *size,
+                reason: reason.clone(),
+            },
+        }
+    }
+}
+
+/// Rank, eigenvalues and correlations of the Fisher information at a design.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct InformationView {
+    /// Numerical rank (with the prior when used).
+    pub rank: usize,
+    /// Numerical rank of the data information alone (Eq. 9).
+    pub data_rank: usize,
+    /// Nξ, the number of parameters.
+    pub size: usize,
+    /// Whether the prior was added.
+    pub prior_used: bool,
+    /// Eigenvalues, descending.
+    pub eigenvalues: Vec<f64>,
+    /// Correlations C_ij (Eq. 18), in ξ order; null when the information is singular.
+    pub correlations: Option<Vec<Vec<f64>>>,
+    /// λ_max / λ_min; null when singular.
+    pub condition_number: Option<f64>,
+}
+
+impl From<&InformationSummary> for InformationView {
+    fn from(s: &InformationSummary) -> Self {
+        Self {
+            rank: s.rank,
+            data_rank: s.data_rank,
+            size: s.size,
+            prior_used: s.prior_used,
+            eigenvalues: s.eigenvalues.clone(),
+            correlations: s.correlations.clone(),
+            condition_number: s.condition_number.filter(|c| c.is_finite()),
+        }
+    }
+}
+
+/// Which side of a state's range a bound is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    /// `x ≥ limit`.
+    Lower,
+    /// `x ≤ limit`.
+    Upper,
+}
+
+/// The slack of one state bound at a design.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MarginView {
+    /// State name.
+    pub state: String,
+    /// Which bound.
+    pub side: Side,
+    /// The bound (SI).
+    pub limit: f64,
+    /// The worst value of the state (SI).
+    pub worst: f64,
+    /// Slack (SI), non-negative when satisfied.
+    pub margin: f64,
+    /// Whether the bound is strict.
+    pub strict: bool,
+    /// Whether the bound holds.
+    pub satisfied: bool,
+}
+
+impl From<&Margin> for MarginView {
+    fn from(m: &Margin) -> Self {
+        Self {
+            state: m.state.clone(),
+            side: match m.side {
+                BoundSide::Lower => Side::Lower,
+                BoundSide::Upper => Side::Upper,
+            },
+            limit: m.limit,
+            worst: m.worst,
+            margin: m.margin,
+            strict: m.strict,
+            satisfied: m.satisfied(),
+        }
+    }
+}
+
+/// The result of a design job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DesignResultView {
+    /// The optimal design: input name → value (SI).
+    pub design: DesignValues,
+    /// The criterion.
+    #[schema(value_type = CriterionId)]
+    pub criterion: Criterion,
+    /// The criterion's value there.
+    pub value: CriterionValueView,
+    /// The information summary there.
+    pub information: InformationView,
+    /// The slack of every state bound.
+    pub margins: Vec<MarginView>,
+    /// Whether every bound holds.
+    pub feasible: bool,
+    /// Where the bounds were enforced.
+    pub constraint: Constraint,
+    /// Whether the prior was added.
+    pub prior_used: bool,
+    /// Designs evaluated.
+    pub evaluations: usize,
+    /// The seed.
+    pub seed: u64,
+}
+
+impl From<&DesignResult> for DesignResultView {
+    fn from(r: &DesignResult) -> Self {
+        Self {
+            design: design_values(&r.design),
+            criterion: r.criterion,
+            value: (&r.value).into(),
+            information: (&r.information).into(),
+            margins: r.margins.iter().map(Into::into).collect(),
+            feasible: r.feasible,
+            constraint: r.constraint.into(),
+            prior_used: r.prior_used,
+            evaluations: r.evaluations,
+            seed: r.seed,
+        }
+    }
+}
+
+/// How many principal components N' the classifier keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ComponentsView {
+    /// Exactly `n`.
+    Fixed {
+        /// N'.
+        #[schema(minimum = 1)]
+        n: usize,
+    },
+    /// Chosen with k on the validation set, over `min..=max`.
+    Select {
+        /// Smallest N' tried.
+        #[schema(minimum = 1)]
+        min: usize,
+        /// Largest N' tried.
+        #[schema(minimum = 1)]
+        max: usize,
+    },
+}
+
+impl From<ComponentsView> for Components {
+    fn from(c: ComponentsView) -> Self {
+        match c {
+            ComponentsView::Fixed { n } => Self::Fixed { n },
+            ComponentsView::Select { min, max } => Self::Select { min, max },
+        }
+    }
+}
+
+impl From<Components> for ComponentsView {
+    fn from(c: Components) -> Self {
+        match c {
+            Components::Fixed { n } => Self::Fixed { n },
+            Components::Select { min, max } => Self::Select { min, max },
+        }
+    }
+}
+
+/// The settings a training job runs with (the request with its defaults filled in).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TrainingSettings {
+    /// The test design: input name → value (SI).
+    pub design: DesignValues,
+    /// The design job it came from, if any.
+    pub design_id: Option<Uuid>,
+    /// Monte Carlo runs per scenario in each of the three sets.
+    pub runs_per_scenario: usize,
+    /// Master seed.
+    pub seed: u64,
+    /// Principal components.
+    pub components: ComponentsView,
+    /// Whether features are standardised before the PCA.
+    pub standardise: bool,
+    /// Candidate k values.
+    pub k_candidates: Vec<usize>,
+}
+
+/// One point of a ROC curve, at threshold δ (Eq. 21).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RocPointView {
+    /// δ: minimum p(healthy) for a run to be declared healthy (the last point lies above 1).
+    pub threshold: f64,
+    /// Share of this fault's runs declared healthy (missed detections).
+    pub fpr: f64,
+    /// Share of fault-free runs declared healthy.
+    pub tpr: f64,
+    /// Share of this fault's runs detected and isolated as this fault (Eq. 22).
+    pub ccr: f64,
+    /// Share of fault-free runs declared faulty (1 − tpr).
+    pub false_alarm: f64,
+}
+
+impl From<&RocPoint> for RocPointView {
+    fn from(p: &RocPoint) -> Self {
+        Self {
+            threshold: p.threshold,
+            fpr: p.fpr,
+            tpr: p.tpr,
+            ccr: p.ccr,
+            false_alarm: p.false_alarm,
+        }
+    }
+}
+
+/// The ROC of one fault against the fault-free scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RocCurveView {
+    /// The fault's scenario id.
+    pub fault: String,
+    /// Points in increasing threshold.
+    pub points: Vec<RocPointView>,
+    /// Area under tpr vs fpr.
+    pub auc: f64,
+    /// Area under ccr vs false_alarm.
+    pub auc_ccr: f64,
+}
+
+/// A classifier's assessment on the independent test set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct AssessmentView {
+    /// Scenario ids, in the order of the rows and columns below.
+    pub classes: Vec<String>,
+    /// Neighbours of the votes.
+    pub k: usize,
+    /// Rates `[predicted][actual]`: rows predicted, columns actual; each column sums to 1.
+    pub confusion: Vec<Vec<f64>>,
+    /// Counts `[predicted][actual]`.
+    pub counts: Vec<Vec<usize>>,
+    /// Correct classification rate per class (the diagonal), in `classes` order.
+    pub ccr: Vec<f64>,
+    /// Correct classifications over all runs.
+    pub accuracy: f64,
+    /// One ROC curve per fault.
+    pub roc: Vec<RocCurveView>,
+}
+
+impl AssessmentView {
+    /// The view of `a`, naming classes by `class_ids` (scenario ids in class order).
+    pub fn new(a: &Assessment, class_ids: &[String]) -> Self {
+        let name = |j: usize| {
+            class_ids
+                .get(j)
+                .cloned()
+                .unwrap_or_else(|| format!("class_{j}"))
+        };
+        Self {
+            classes: class_ids.to_vec(),
+            k: a.k,
+            confusion: a.confusion.clone(),
+            counts: a.counts.clone(),
+            ccr: a.ccr.clone(),
+            accuracy: a.accuracy,
+            roc: a
+                .roc
+                .iter()
+                .map(|c: &RocCurve| RocCurveView {
+                    fault: name(c.fault),
+                    points: c.points.iter().map(Into::into).collect(),
+                    auc: c.auc,
+                    auc_ccr: c.auc_ccr,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The result of a training job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TrainingResultView {
+    /// The classifier it produced (now the case's active one).
+    pub classifier_id: Uuid,
+    /// Its URL.
+    pub classifier_url: String,
+    /// Principal components kept.
+    pub components: usize,
+    /// The assessment.
+    pub assessment: AssessmentView,
+}

@@ -1,0 +1,263 @@
+//! Extractors whose rejections are problems naming the bad member.
+//!
+//! [`ApiJson`] reads the body (bounded by axum's `DefaultBodyLimit`) and maps:
+//! - no JSON `Content-Type` → 415;
+//! - a body over the limit → 413;
+//! - a syntax error or a truncated body → 400;
+//! - a number that does not fit an `f64` (e.g. `1e999`) → 422 naming its path (JSON has no NaN
+//!   or infinity, so such literals are how non-finite values arrive);
+//! - a wrong type, an unknown member (`deny_unknown_fields`), a missing member or a bad enum
+//!   value → 422 naming its path.
+//!
+//! The fast path is plain `serde_json`; only a failing body is parsed a second time with
+//! `serde_path_to_error` to find the path.
+
+use axum::body::Bytes;
+use axum::extract::rejection::{BytesRejection, PathRejection};
+use axum::extract::{FromRequest, FromRequestParts, Request};
+use axum::http::header;
+use axum::http::request::Parts;
+use serde::de::DeserializeOwned;
+
+use super::error::{ApiError, ProblemKind};
+
+/// A JSON body, rejected as problem+json.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ApiJson<T>(pub T);
+
+fn is_json_content_type(value: Option<&header::HeaderValue>) -> bool {
+    let Some(value) = value.and_then(|v| v.to_str().ok()) else {
+        return false;
+    };
+    let essence = value
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match essence.split_once('/') {
+        Some(("application", subtype)) => subtype == "json" || subtype.ends_with("+json"),
+        _ => false,
+    }
+}
+
+impl<S, T> FromRequest<S> for ApiJson<T>
+where
+    T: DeserializeOwned,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        if !is_json_content_type(req.headers().get(header::CONTENT_TYPE)) {
+            return Err(ApiError::new(
+                ProblemKind::UnsupportedMediaType,
+                "the body must be JSON, sent with Content-Type: application/json",
+            ));
+        }
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(bytes_rejection)?;
+        parse_json(&bytes).map(ApiJson)
+    }
+}
+
+fn bytes_rejection(rejection: BytesRejection) -> ApiError {
+    if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::new(ProblemKind::PayloadTooLarge, rejection.body_text())
+    } else {
+        ApiError::new(ProblemKind::MalformedRequest, rejection.body_text())
+    }
+}
+
+/// Parses a JSON body into `T`, or explains what is wrong and where.
+///
+/// # Errors
+/// [`ApiError`] 400 for malformed JSON, 422 for content that does not fit `T`.
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    match serde_json::from_slice(bytes) {
+        Ok(value) => Ok(value),
+        Err(_) => {
+            let mut de = serde_json::Deserializer::from_slice(bytes);
+            let result: Result<T, _> = serde_path_to_error::deserialize(&mut de);
+            match result {
+                // cannot happen (same input, same type), but never panic on input
+                Ok(value) => Ok(value),
+                Err(e) => Err(describe(e)),
+            }
+        }
+    }
+}
+
+fn describe(error: serde_path_to_error::Error<serde_json::Error>) -> ApiError {
+    let path = error.path().to_string();
+    let inner = error.into_inner();
+    let message = strip_position(&inner.to_string());
+    let located = |field: String, message: &str| {
+        let detail = if field.is_empty() {
+            message.to_string()
+        } else {
+            format!("{field}: {message}")
+        };
+        let e = ApiError::new(ProblemKind::Validation, detail);
+        if field.is_empty() {
+            e
+        } else {
+            e.with_field(field)
+        }
+    };
+    let at = if path == "." { String::new() } else { path };
+    match inner.classify() {
+        serde_json::error::Category::Data => {
+            // unknown and missing members are reported at their parent: name the member itself
+            let named = backticked(&message).filter(|_| {
+                message.starts_with("unknown field") || message.starts_with("missing field")
+            });
+            let field = match named {
+                Some(name) if at.is_empty() => name.to_string(),
+                Some(name) => format!("{at}.{name}"),
+                None => at,
+            };
+            located(field, &message)
+        }
+        serde_json::error::Category::Syntax if message.starts_with("number out of range") => {
+            located(
+                at,
+                "number out of range: values must be finite (JSON has no NaN or infinity, and this literal overflows a 64-bit float)",
+            )
+        }
+        _ => {
+            let e = ApiError::new(
+                ProblemKind::MalformedRequest,
+                format!("malformed JSON: {}", inner),
+            );
+            if at.is_empty() { e } else { e.with_field(at) }
+        }
+    }
+}
+
+/// `serde_json` appends " at line L column C"; the path says where, so drop it for data errors.
+fn strip_position(message: &str) -> String {
+    match message.rfind(" at line ") {
+        Some(i) => message[..i].to_string(),
+        None => message.to_string(),
+    }
+}
+
+/// The first `` `name` `` in a serde message.
+fn backticked(message: &str) -> Option<&str> {
+    let start = message.find('`')? + 1;
+    let len = message[start..].find('`')?;
+    Some(&message[start..start + len])
+}
+
+/// A path parameter, rejected as a 400 problem naming the parameter.
+#[derive(Debug, Clone, Copy)]
+pub struct ApiPath<T>(pub T);
+
+impl<S, T> FromRequestParts<S> for ApiPath<T>
+where
+    T: DeserializeOwned + Send,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Path(value)) => Ok(ApiPath(value)),
+            Err(rejection) => Err(path_rejection(rejection)),
+        }
+    }
+}
+
+fn path_rejection(rejection: PathRejection) -> ApiError {
+    use axum::extract::path::ErrorKind;
+    match rejection {
+        PathRejection::FailedToDeserializePathParams(e) => {
+            let field = match e.kind() {
+                ErrorKind::ParseErrorAtKey { key, .. }
+                | ErrorKind::InvalidUtf8InPathParam { key } => Some(key.clone()),
+                ErrorKind::ParseError { .. } | ErrorKind::DeserializeError { .. } => {
+                    Some("id".to_string())
+                }
+                _ => None,
+            };
+            let e = ApiError::new(ProblemKind::MalformedRequest, e.body_text());
+            match field {
+                Some(f) => e.with_field(f),
+                None => e,
+            }
+        }
+        other => ApiError::internal(format!("path extraction: {}", other.body_text())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde::Deserialize;
+
+    use super::*;
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Body {
+        case: String,
+        samples: Vec<Vec<f64>>,
+        #[serde(default)]
+        inner: Option<Inner>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Inner {
+        n: usize,
+    }
+
+    fn err(body: &str) -> ApiError {
+        parse_json::<Body>(body.as_bytes()).expect_err("must fail")
+    }
+
+    #[test]
+    fn syntax_errors_are_400() {
+        let e = err(r#"{"case": "#);
+        assert_eq!(e.kind, ProblemKind::MalformedRequest);
+        let e = err("{not json}");
+        assert_eq!(e.kind, ProblemKind::MalformedRequest);
+    }
+
+    #[test]
+    fn data_errors_name_their_path() {
+        let e = err(r#"{"case": "a", "samples": [[1, "NaN"]]}"#);
+        assert_eq!(e.kind, ProblemKind::Validation);
+        assert_eq!(e.field.as_deref(), Some("samples[0][1]"));
+        let e = err(r#"{"case": "a", "samples": [], "extra": 1}"#);
+        assert_eq!(e.field.as_deref(), Some("extra"));
+        let e = err(r#"{"samples": []}"#);
+        assert_eq!(e.field.as_deref(), Some("case"));
+        let e = err(r#"{"case": "a", "samples": [], "inner": {"n": 1, "m": 2}}"#);
+        assert_eq!(e.field.as_deref(), Some("inner.m"));
+    }
+
+    #[test]
+    fn overflowing_numbers_are_422_at_their_path() {
+        let e = err(r#"{"case": "a", "samples": [[1, 2], [3, 1e999]]}"#);
+        assert_eq!(e.kind, ProblemKind::Validation);
+        assert_eq!(e.field.as_deref(), Some("samples[1][1]"));
+    }
+
+    #[test]
+    fn content_types() {
+        let v = |s: &'static str| header::HeaderValue::from_static(s);
+        assert!(is_json_content_type(Some(&v("application/json"))));
+        assert!(is_json_content_type(Some(&v(
+            "Application/JSON; charset=utf-8"
+        ))));
+        assert!(is_json_content_type(Some(&v(
+            "application/merge-patch+json"
+        ))));
+        assert!(!is_json_content_type(Some(&v("text/plain"))));
+        assert!(!is_json_content_type(None));
+    }
+}

@@ -1,0 +1,397 @@
+//! `GET /cases` and `GET /cases/{case}`: what each built-in case is, what a design and a
+//! measurement look like, and what a training may ask for.
+
+use std::collections::BTreeMap;
+
+use axum::Json;
+use axum::extract::State;
+use serde::Serialize;
+use utoipa::ToSchema;
+use uuid::Uuid;
+
+use crate::design::criteria::{Criterion, Sense};
+use crate::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use crate::model::{Distribution, Plant, Role, TestSpec};
+use crate::service::app::AppState;
+use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
+use crate::service::error::ApiResult;
+use crate::service::extract::ApiPath;
+
+/// A designable input.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct InputView {
+    /// Name (the key in design maps).
+    pub name: String,
+    /// SI unit.
+    pub unit: String,
+    /// What it is.
+    pub description: String,
+    /// Lower bound.
+    pub lower: f64,
+    /// Upper bound.
+    pub upper: f64,
+    /// Value in the nominal design.
+    pub nominal: f64,
+}
+
+/// Fault parameter or uncertain (nuisance) parameter.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RoleView {
+    /// A fault parameter (diagnosed).
+    Fault,
+    /// An uncertain parameter or input (a nuisance).
+    Uncertain,
+}
+
+/// An element of the parameter vector ξ.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct XiView {
+    /// Name.
+    pub name: String,
+    /// SI unit.
+    pub unit: String,
+    /// What it is.
+    pub description: String,
+    /// Fault or uncertain.
+    pub role: RoleView,
+    /// The anticipated value ξ̃ where sensitivities are evaluated.
+    pub anticipated: f64,
+}
+
+/// A measured output.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct OutputView {
+    /// Name.
+    pub name: String,
+    /// SI unit.
+    pub unit: String,
+    /// What it is.
+    pub description: String,
+    /// Standard deviation of the Gaussian measurement noise (SI).
+    pub noise_sd: f64,
+}
+
+/// A state and its bounds (constraints of the design problem).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct StateView {
+    /// Name.
+    pub name: String,
+    /// SI unit.
+    pub unit: String,
+    /// Lower bound, if any.
+    pub lower: Option<f64>,
+    /// Upper bound, if any.
+    pub upper: Option<f64>,
+    /// Whether the lower bound is strict.
+    pub lower_strict: bool,
+}
+
+/// The distribution of one element of ξ in a scenario.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum DistributionView {
+    /// A fixed value.
+    Fixed {
+        /// The value.
+        value: f64,
+    },
+    /// A Gaussian.
+    Normal {
+        /// Mean.
+        mean: f64,
+        /// Variance (not the standard deviation).
+        variance: f64,
+    },
+}
+
+/// A fault scenario.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ScenarioView {
+    /// Stable id: the class names of `/diagnose` answers.
+    pub id: String,
+    /// Human-readable name.
+    pub name: String,
+    /// Whether this is the fault-free scenario.
+    pub fault_free: bool,
+    /// ξ name → its distribution in this scenario.
+    pub xi: BTreeMap<String, DistributionView>,
+}
+
+/// The test whose measurements are diagnosed.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TestView {
+    /// `steady` (repeated samples of the steady state) or `dynamic` (samples of a transient).
+    #[schema(examples("steady", "dynamic"))]
+    pub kind: String,
+    /// Samples of each output.
+    pub samples: usize,
+    /// When the inputs switch from the nominal to the design [s] (dynamic tests).
+    pub switch_time_s: Option<f64>,
+    /// Sampling times [s] (dynamic tests; empty for steady ones).
+    pub sample_times_s: Vec<f64>,
+}
+
+/// What `POST /diagnose` expects in `samples`.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct MeasurementView {
+    /// Number of samples: `samples` holds this many arrays.
+    pub samples: usize,
+    /// Each sample lists these outputs, in this order.
+    pub outputs: Vec<String>,
+    /// Their units.
+    pub units: Vec<String>,
+    /// Sampling times [s] (dynamic tests).
+    pub sample_times_s: Vec<f64>,
+}
+
+/// A design criterion.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct CriterionView {
+    /// Id (`criterion` of `POST /designs`).
+    #[schema(value_type = CriterionId)]
+    pub id: Criterion,
+    /// What it is.
+    pub description: String,
+    /// Whether its value is maximised or minimised.
+    pub sense: SenseView,
+}
+
+/// Whether larger or smaller is better.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SenseView {
+    /// Larger is better.
+    Maximise,
+    /// Smaller is better.
+    Minimise,
+}
+
+/// Default classifier settings of the case.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DiagnosisDefaultsView {
+    /// Principal components.
+    pub components: ComponentsView,
+    /// Whether features are standardised before the PCA.
+    pub standardise: bool,
+}
+
+/// What a training of this case may ask for.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TrainingLimitsView {
+    /// Fewest Monte Carlo runs per scenario.
+    pub min_runs_per_scenario: usize,
+    /// Most runs per scenario on this server: the configured maximum, lowered so that runs ×
+    /// scenarios × measured values stays within 20,000,000 per set.
+    pub max_runs_per_scenario: usize,
+    /// The default.
+    pub default_runs_per_scenario: usize,
+}
+
+/// A case study.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct CaseView {
+    /// Id.
+    pub id: String,
+    /// Title.
+    pub title: String,
+    /// The test.
+    pub test: TestView,
+    /// Design inputs with bounds and units.
+    pub inputs: Vec<InputView>,
+    /// The nominal design.
+    pub nominal_design: DesignValues,
+    /// The parameter vector ξ with roles and anticipated values.
+    pub xi: Vec<XiView>,
+    /// Outputs with units and noise.
+    pub outputs: Vec<OutputView>,
+    /// States with bounds.
+    pub states: Vec<StateView>,
+    /// Scenarios; the first is fault-free.
+    pub scenarios: Vec<ScenarioView>,
+    /// The measurement layout `POST /diagnose` expects.
+    pub measurement: MeasurementView,
+    /// The criteria `POST /designs` accepts.
+    pub criteria: Vec<CriterionView>,
+    /// Default classifier settings.
+    pub diagnosis_defaults: DiagnosisDefaultsView,
+    /// Training limits.
+    pub training_limits: TrainingLimitsView,
+    /// The classifier `POST /diagnose` uses for this case; null until one is trained.
+    pub active_classifier_id: Option<Uuid>,
+}
+
+/// All cases.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct CaseList {
+    /// The cases.
+    pub items: Vec<CaseView>,
+}
+
+/// The most runs per scenario a training of `plant` may ask for on a server allowing
+/// `configured`.
+pub fn max_runs(plant: &dyn Plant, configured: usize) -> usize {
+    let spec = plant.spec();
+    let per_run = spec.scenarios.len().max(1) * spec.measurement_len().max(1);
+    configured.min(MAX_VALUES_PER_SET / per_run)
+}
+
+fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
+    let spec = plant.spec();
+    let (switch_time_s, sample_times_s) = match &spec.test {
+        TestSpec::Steady { .. } => (None, Vec::new()),
+        TestSpec::Dynamic(d) => (Some(d.switch_time_s), d.sample_times_s.clone()),
+    };
+    CaseView {
+        id: spec.id.clone(),
+        title: spec.title.clone(),
+        test: TestView {
+            kind: spec.test.mode().into(),
+            samples: spec.test.samples(),
+            switch_time_s,
+            sample_times_s: sample_times_s.clone(),
+        },
+        inputs: spec
+            .inputs
+            .iter()
+            .map(|i| InputView {
+                name: i.name.clone(),
+                unit: i.unit.clone(),
+                description: i.description.clone(),
+                lower: i.lower,
+                upper: i.upper,
+                nominal: i.nominal,
+            })
+            .collect(),
+        nominal_design: spec
+            .inputs
+            .iter()
+            .map(|i| (i.name.clone(), i.nominal))
+            .collect(),
+        xi: spec
+            .xi
+            .iter()
+            .map(|x| XiView {
+                name: x.name.clone(),
+                unit: x.unit.clone(),
+                description: x.description.clone(),
+                role: match x.role {
+                    Role::Fault => RoleView::Fault,
+                    Role::Uncertain => RoleView::Uncertain,
+                },
+                anticipated: x.anticipated,
+            })
+            .collect(),
+        outputs: spec
+            .outputs
+            .iter()
+            .map(|o| OutputView {
+                name: o.name.clone(),
+                unit: o.unit.clone(),
+                description: o.description.clone(),
+                noise_sd: o.noise_sd,
+            })
+            .collect(),
+        states: spec
+            .states
+            .iter()
+            .map(|s| StateView {
+                name: s.name.clone(),
+                unit: s.unit.clone(),
+                lower: s.lower,
+                upper: s.upper,
+                lower_strict: s.lower_strict,
+            })
+            .collect(),
+        scenarios: spec
+            .scenarios
+            .iter()
+            .enumerate()
+            .map(|(j, s)| ScenarioView {
+                id: s.id.clone(),
+                name: s.name.clone(),
+                fault_free: j == 0,
+                xi: spec
+                    .xi
+                    .iter()
+                    .zip(&s.xi)
+                    .map(|(x, d)| {
+                        let d = match *d {
+                            Distribution::Fixed { value } => DistributionView::Fixed { value },
+                            Distribution::Normal { mean, variance } => {
+                                DistributionView::Normal { mean, variance }
+                            }
+                        };
+                        (x.name.clone(), d)
+                    })
+                    .collect(),
+            })
+            .collect(),
+        measurement: MeasurementView {
+            samples: spec.test.samples(),
+            outputs: spec.outputs.iter().map(|o| o.name.clone()).collect(),
+            units: spec.outputs.iter().map(|o| o.unit.clone()).collect(),
+            sample_times_s,
+        },
+        criteria: Criterion::ALL
+            .iter()
+            .map(|&c| CriterionView {
+                id: c,
+                description: c.description().into(),
+                sense: match c.sense() {
+                    Sense::Maximise => SenseView::Maximise,
+                    Sense::Minimise => SenseView::Minimise,
+                },
+            })
+            .collect(),
+        diagnosis_defaults: DiagnosisDefaultsView {
+            components: spec.diagnosis.components.into(),
+            standardise: spec.diagnosis.standardise,
+        },
+        training_limits: TrainingLimitsView {
+            min_runs_per_scenario: MIN_RUNS_PER_SCENARIO,
+            max_runs_per_scenario: max_runs(
+                plant,
+                state.config.limits.max_runs_per_scenario as usize,
+            ),
+            default_runs_per_scenario: 2000,
+        },
+        active_classifier_id: state.classifiers.active_id(&spec.id),
+    }
+}
+
+/// Lists the cases.
+#[utoipa::path(
+    get,
+    path = "/cases",
+    tag = "cases",
+    responses((status = 200, description = "Every built-in case", body = CaseList))
+)]
+pub async fn list_cases(State(state): State<AppState>) -> Json<CaseList> {
+    Json(CaseList {
+        items: state
+            .cases
+            .iter()
+            .map(|p| view(&state, p.as_ref()))
+            .collect(),
+    })
+}
+
+/// Describes one case.
+#[utoipa::path(
+    get,
+    path = "/cases/{case}",
+    tag = "cases",
+    params(("case" = String, Path, description = "Case id, e.g. `three-tank`")),
+    responses(
+        (status = 200, description = "The case", body = CaseView),
+        (status = 404, description = "No such case", body = crate::service::error::Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn get_case(
+    State(state): State<AppState>,
+    ApiPath(case): ApiPath<String>,
+) -> ApiResult<Json<CaseView>> {
+    let plant = state.case(&case, "case")?;
+    Ok(Json(view(&state, plant.as_ref())))
+}

@@ -1,0 +1,295 @@
+//! `/designs`: optimal test design jobs.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+use uuid::Uuid;
+
+use crate::design::criteria::Criterion;
+use crate::design::optimize::{DesignError, DesignOptions, optimize};
+use crate::service::app::AppState;
+use crate::service::clock::rfc3339 as timestamp;
+use crate::service::dto::{
+    CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior,
+};
+use crate::service::error::{ApiError, ApiResult, Problem};
+use crate::service::extract::{ApiJson, ApiPath};
+use crate::service::jobs::{
+    CancelOutcome, JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
+};
+
+/// A design request. Unset options take their defaults; unknown members are rejected.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"case": "three-tank", "criterion": "ds"}))]
+pub struct DesignRequest {
+    /// The case.
+    #[schema(value_type = CaseId)]
+    pub case: String,
+    /// The criterion to optimise.
+    #[schema(value_type = CriterionId)]
+    pub criterion: Criterion,
+    /// State bounds over the ±3σ box of every scenario (`robust`, default) or at ξ̃.
+    pub constraint: Option<Constraint>,
+    /// Prior information: `auto` (default: when the data information is singular), `on`, `off`.
+    pub prior: Option<Prior>,
+    /// PAC's correlation pairs (PAC only).
+    pub pac_pairs: Option<Pac>,
+    /// Seed of the random starts (default 2019).
+    pub seed: Option<u64>,
+    /// Uniform random starts besides the grid (default 8).
+    #[schema(minimum = 0, maximum = 1000)]
+    pub random_starts: Option<usize>,
+    /// Budget of the coarse grid (default 256).
+    #[schema(minimum = 1, maximum = 20000)]
+    pub grid_points: Option<usize>,
+    /// Local searches (default 3).
+    #[schema(minimum = 0, maximum = 20)]
+    pub local_starts: Option<usize>,
+    /// Evaluations per local search (default 200).
+    #[schema(minimum = 1, maximum = 5000)]
+    pub max_local_evaluations: Option<usize>,
+}
+
+impl DesignRequest {
+    fn settings(&self) -> DesignSettings {
+        let d = DesignOptions::new(self.criterion);
+        DesignSettings {
+            criterion: self.criterion,
+            constraint: self.constraint.unwrap_or_default(),
+            prior: self.prior.unwrap_or_default(),
+            pac_pairs: self.pac_pairs.unwrap_or_default(),
+            seed: self.seed.unwrap_or(d.seed),
+            random_starts: self.random_starts.unwrap_or(d.random_starts),
+            grid_points: self.grid_points.unwrap_or(d.grid_points),
+            local_starts: self.local_starts.unwrap_or(d.local_starts),
+            max_local_evaluations: self
+                .max_local_evaluations
+                .unwrap_or(d.max_local_evaluations),
+        }
+    }
+}
+
+/// A design job.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DesignJob {
+    /// Id.
+    pub id: Uuid,
+    /// This job's URL.
+    pub url: String,
+    /// Its progress events (SSE).
+    pub events_url: String,
+    /// The case.
+    #[schema(value_type = CaseId)]
+    pub case: String,
+    /// Status.
+    pub status: JobStatus,
+    /// Fraction done.
+    #[schema(minimum = 0, maximum = 1)]
+    pub progress: f64,
+    /// When it was submitted (RFC 3339).
+    #[schema(format = DateTime)]
+    pub created_at: String,
+    /// When it started.
+    #[schema(format = DateTime)]
+    pub started_at: Option<String>,
+    /// When it finished.
+    #[schema(format = DateTime)]
+    pub finished_at: Option<String>,
+    /// The settings it runs with.
+    pub settings: DesignSettings,
+    /// The result, once succeeded.
+    pub result: Option<DesignResultView>,
+    /// The error, once failed.
+    pub error: Option<JobError>,
+}
+
+impl DesignJob {
+    /// The view of a design job record (`None` for another kind).
+    pub fn from_record(r: &JobRecord) -> Option<Self> {
+        let JobSpec::Design(settings) = &r.spec else {
+            return None;
+        };
+        let result = match &r.output {
+            Some(JobOutput::Design(d)) => Some(d.clone()),
+            _ => None,
+        };
+        Some(Self {
+            id: r.id,
+            url: format!("/designs/{}", r.id),
+            events_url: format!("/jobs/{}/events", r.id),
+            case: r.case.clone(),
+            status: r.status,
+            progress: r.progress,
+            created_at: timestamp(r.created_ms),
+            started_at: r.started_ms.map(timestamp),
+            finished_at: r.finished_ms.map(timestamp),
+            settings: settings.clone(),
+            result,
+            error: r.error.clone(),
+        })
+    }
+}
+
+/// Design jobs, newest first.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DesignList {
+    /// The jobs.
+    pub items: Vec<DesignJob>,
+}
+
+fn option_error(e: DesignError) -> ApiError {
+    match e {
+        DesignError::InvalidOption { field, message } => {
+            ApiError::validation(field, format!("{field}: {message}"))
+        }
+        other => ApiError::validation("criterion", other.to_string()),
+    }
+}
+
+fn not_found(id: Uuid) -> ApiError {
+    ApiError::not_found(format!("no design job {id}")).with_field("id")
+}
+
+/// Starts a design job.
+#[utoipa::path(
+    post,
+    path = "/designs",
+    tag = "designs",
+    request_body = DesignRequest,
+    responses(
+        (status = 202, description = "Queued; follow `url` or `events_url`", body = DesignJob,
+            headers(("Location" = String, description = "The job's URL"))),
+        (status = 404, description = "Unknown case (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid options; `field` names the member", body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "The job queue is full"),
+    )
+)]
+pub async fn create_design(
+    State(state): State<AppState>,
+    ApiJson(request): ApiJson<DesignRequest>,
+) -> ApiResult<Response> {
+    let plant = state.case(&request.case, "case")?;
+    let settings = request.settings();
+    let options = settings.options();
+    options.validate().map_err(option_error)?;
+    let work: Work =
+        Box::new(
+            move |_id, progress| match optimize(plant.as_ref(), &options, progress) {
+                Ok(r) => Ok(JobOutput::Design(DesignResultView::from(&r))),
+                Err(DesignError::Cancelled) => Err(WorkError::Cancelled),
+                Err(e) => Err(WorkError::Failed(e.to_string())),
+            },
+        );
+    let record = state
+        .jobs
+        .submit(request.case, JobSpec::Design(settings), work)
+        .await?;
+    accepted(&record)
+}
+
+fn accepted(record: &JobRecord) -> ApiResult<Response> {
+    let view = DesignJob::from_record(record)
+        .ok_or_else(|| ApiError::internal("design job of another kind"))?;
+    let location = view.url.clone();
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, location)],
+        Json(view),
+    )
+        .into_response())
+}
+
+/// Lists design jobs, newest first.
+#[utoipa::path(
+    get,
+    path = "/designs",
+    tag = "designs",
+    responses((status = 200, description = "Design jobs", body = DesignList))
+)]
+pub async fn list_designs(State(state): State<AppState>) -> Json<DesignList> {
+    Json(DesignList {
+        items: state
+            .jobs
+            .list(JobKind::Design)
+            .iter()
+            .filter_map(DesignJob::from_record)
+            .collect(),
+    })
+}
+
+/// Shows a design job: status, progress, and the result or error once finished.
+#[utoipa::path(
+    get,
+    path = "/designs/{id}",
+    tag = "designs",
+    params(("id" = Uuid, Path, description = "Design job id")),
+    responses(
+        (status = 200, description = "The job", body = DesignJob),
+        (status = 400, description = "Malformed id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such design job", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn get_design(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<Uuid>,
+) -> ApiResult<Json<DesignJob>> {
+    state
+        .jobs
+        .get(id)
+        .as_ref()
+        .and_then(DesignJob::from_record)
+        .map(Json)
+        .ok_or_else(|| not_found(id))
+}
+
+/// Cancels a design job. A queued job is cancelled at once (200); a running one is asked to
+/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200).
+#[utoipa::path(
+    delete,
+    path = "/designs/{id}",
+    tag = "designs",
+    params(("id" = Uuid, Path, description = "Design job id")),
+    responses(
+        (status = 200, description = "The job is finished (now or before)", body = DesignJob),
+        (status = 202, description = "The running job will stop shortly", body = DesignJob),
+        (status = 400, description = "Malformed id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such design job", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn cancel_design(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<Uuid>,
+) -> ApiResult<Response> {
+    if state
+        .jobs
+        .get(id)
+        .is_none_or(|r| r.kind() != JobKind::Design)
+    {
+        return Err(not_found(id));
+    }
+    let outcome = state.jobs.cancel(id).await?.ok_or_else(|| not_found(id))?;
+    let (status, record) = match outcome {
+        CancelOutcome::Finished(r) => (StatusCode::OK, r),
+        CancelOutcome::Cancelling(r) => (StatusCode::ACCEPTED, r),
+    };
+    let view = DesignJob::from_record(&record).ok_or_else(|| not_found(id))?;
+    Ok((status, Json(view)).into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schema_bounds_match_the_library() {
+        // the literals in the schema attributes above
+        assert_eq!(DesignOptions::MAX_RANDOM_STARTS, 1000);
+        assert_eq!(DesignOptions::MAX_GRID_POINTS, 20000);
+        assert_eq!(DesignOptions::MAX_LOCAL_STARTS, 20);
+        assert_eq!(DesignOptions::MAX_LOCAL_EVALUATIONS, 5000);
+    }
+}

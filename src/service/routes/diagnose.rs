@@ -1,0 +1,166 @@
+//! `POST /diagnose`: classifies one measurement with a case's active classifier (or a given
+//! one). Synchronous: a PCA projection and a brute-force k-NN search, microseconds of compute,
+//! run inline on the async worker while no lock is held (the classifier `Arc` is cloned out of
+//! the registry first).
+
+use std::collections::BTreeMap;
+
+use axum::Json;
+use axum::extract::State;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+use uuid::Uuid;
+
+use crate::diagnosis::classifier::DiagnoseError;
+use crate::service::app::AppState;
+use crate::service::classifiers::Lookup;
+use crate::service::dto::CaseId;
+use crate::service::error::{ApiError, ApiResult, Problem};
+use crate::service::extract::ApiJson;
+
+/// Default decision threshold δ.
+pub const DEFAULT_THRESHOLD: f64 = 0.5;
+
+/// A measurement to diagnose.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({
+    "case": "three-tank",
+    "samples": [[0.402, 0.118, 0.26], [0.401, 0.119, 0.261]],
+    "threshold": 0.5
+}))]
+pub struct DiagnoseRequest {
+    /// The case: its active classifier is used.
+    #[schema(value_type = Option<CaseId>)]
+    pub case: Option<String>,
+    /// Or a classifier by id (if `case` is given too, it must be the classifier's case).
+    pub classifier_id: Option<Uuid>,
+    /// The measurement: `measurement.samples` arrays (see `GET /cases/{case}`), each with one
+    /// finite value per output in `measurement.outputs` order (SI).
+    pub samples: Vec<Vec<f64>>,
+    /// Decision threshold δ in [0, 1] (default 0.5): healthy when p(fault-free) ≥ δ.
+    #[schema(minimum = 0, maximum = 1)]
+    pub threshold: Option<f64>,
+}
+
+/// The thresholded decision (Eqs. 21-22).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DecisionView {
+    /// p(fault-free) ≥ δ: no fault detected.
+    pub healthy: bool,
+    /// When not healthy: the isolated fault's scenario id.
+    pub fault: Option<String>,
+}
+
+/// The diagnosis of one measurement.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DiagnoseResponse {
+    /// The classifier used.
+    pub classifier_id: Uuid,
+    /// Its case.
+    #[schema(value_type = CaseId)]
+    pub case: String,
+    /// Scenario id → vote share p among the k nearest neighbours; sums to 1.
+    pub probabilities: BTreeMap<String, f64>,
+    /// The scenario with the most votes (Eq. 20).
+    pub majority: String,
+    /// The decision at `threshold`.
+    pub decision: DecisionView,
+    /// The threshold δ used.
+    pub threshold: f64,
+}
+
+fn shape_error(e: DiagnoseError) -> ApiError {
+    match e {
+        DiagnoseError::SampleCount { .. } => ApiError::validation("samples", e.to_string()),
+        DiagnoseError::OutputCount { sample, .. } => {
+            ApiError::validation(format!("samples[{sample}]"), e.to_string())
+        }
+        DiagnoseError::NonFinite { sample, output } => {
+            ApiError::validation(format!("samples[{sample}][{output}]"), e.to_string())
+        }
+        DiagnoseError::Threshold(_) => ApiError::validation("threshold", e.to_string()),
+    }
+}
+
+/// Diagnoses a measurement.
+#[utoipa::path(
+    post,
+    path = "/diagnose",
+    tag = "diagnose",
+    request_body = DiagnoseRequest,
+    responses(
+        (status = 200, description = "The diagnosis", body = DiagnoseResponse),
+        (status = 404, description = "Unknown case or classifier (`field`: `case` or `classifier_id`)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The case has no classifier yet (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Wrong number of samples or outputs, a non-finite value, a threshold outside [0, 1], or neither case nor classifier_id; `field` names the member (e.g. `samples[3][1]`)", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn diagnose(
+    State(state): State<AppState>,
+    ApiJson(request): ApiJson<DiagnoseRequest>,
+) -> ApiResult<Json<DiagnoseResponse>> {
+    let threshold = request.threshold.unwrap_or(DEFAULT_THRESHOLD);
+    if !(0.0..=1.0).contains(&threshold) {
+        return Err(ApiError::validation(
+            "threshold",
+            format!("threshold {threshold} is outside [0, 1]"),
+        ));
+    }
+    let classifier = match (&request.case, request.classifier_id) {
+        (_, Some(id)) => {
+            let c = state.classifiers.get(id).ok_or_else(|| {
+                ApiError::not_found(format!("no classifier {id}")).with_field("classifier_id")
+            })?;
+            if let Some(case) = &request.case
+                && *case != c.case
+            {
+                return Err(ApiError::validation(
+                    "case",
+                    format!("classifier {id} is for case {:?}, not {case:?}", c.case),
+                ));
+            }
+            c
+        }
+        (Some(case), None) => {
+            state.case(case, "case")?;
+            state.classifiers.resolve(case, None).map_err(|e| match e {
+                Lookup::NoClassifier | Lookup::UnknownId => ApiError::conflict(format!(
+                    "case {case:?} has no classifier yet; train one with POST /trainings"
+                ))
+                .with_field("case"),
+            })?
+        }
+        (None, None) => {
+            return Err(ApiError::validation(
+                "case",
+                "give a case (its active classifier is used) or a classifier_id",
+            ));
+        }
+    };
+    let k = &classifier.classifier;
+    let d = k
+        .diagnose(&request.samples, threshold)
+        .map_err(shape_error)?;
+    let id_of = |j: usize| {
+        k.classes
+            .get(j)
+            .map_or_else(|| format!("class_{j}"), |c| c.id.clone())
+    };
+    Ok(Json(DiagnoseResponse {
+        classifier_id: classifier.id,
+        case: classifier.case.clone(),
+        probabilities: d
+            .probabilities
+            .iter()
+            .enumerate()
+            .map(|(j, &p)| (id_of(j), p))
+            .collect(),
+        majority: id_of(d.majority),
+        decision: DecisionView {
+            healthy: d.decision.healthy,
+            fault: d.decision.fault.map(id_of),
+        },
+        threshold,
+    }))
+}

@@ -1,0 +1,495 @@
+//! Files in the data directory: atomic, versioned, checksummed.
+//!
+//! Layout:
+//! ```text
+//! <data-dir>/classifiers/<uuid>.json   one trained classifier each
+//! <data-dir>/jobs/<uuid>.json          one design or training job record each
+//! <data-dir>/active.json               the active classifier of each case
+//! ```
+//! Every file is one JSON envelope
+//! `{"format":"afdi-store","version":1,"kind":"classifier","written_at":"…","length":N,
+//! "checksum":"crc32:…","payload":{…}}` whose `checksum` and `length` cover the exact bytes of
+//! `payload` as written (kept verbatim with `serde_json::value::RawValue`).
+//!
+//! A write goes to a temporary file in the same directory (`.tmp-*`), is fsynced, renamed over
+//! the target, and the directory is fsynced: a reader sees the old file or the new one, never a
+//! mix. Temporary files left by a crash are removed at start. A file that cannot be read,
+//! parsed or verified is logged and skipped; it never stops the server. Writes are serialised by
+//! one lock, and [`Store::write_latest`] takes its snapshot under that lock so that the last
+//! write of a record is always its latest state.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use serde_json::value::RawValue;
+
+use super::clock;
+
+/// The `format` member of every file.
+pub const STORE_FORMAT: &str = "afdi-store";
+/// The envelope version this build writes and reads.
+pub const STORE_VERSION: u32 = 1;
+/// Prefix of temporary files.
+const TMP_PREFIX: &str = ".tmp-";
+
+/// A kind of file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Collection {
+    /// `classifiers/<id>.json`.
+    Classifiers,
+    /// `jobs/<id>.json`.
+    Jobs,
+    /// `active.json`.
+    Active,
+}
+
+impl Collection {
+    fn kind(self) -> &'static str {
+        match self {
+            Self::Classifiers => "classifier",
+            Self::Jobs => "job",
+            Self::Active => "active",
+        }
+    }
+
+    fn dir(self) -> Option<&'static str> {
+        match self {
+            Self::Classifiers => Some("classifiers"),
+            Self::Jobs => Some("jobs"),
+            Self::Active => None,
+        }
+    }
+}
+
+/// Why a file could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The file system failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not a valid store file.
+    #[error("{path}: {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+#[derive(Serialize)]
+struct EnvelopeOut<'a> {
+    format: &'static str,
+    version: u32,
+    kind: &'static str,
+    written_at: String,
+    length: usize,
+    checksum: String,
+    payload: &'a RawValue,
+}
+
+#[derive(Deserialize)]
+struct EnvelopeIn {
+    format: String,
+    version: u32,
+    kind: String,
+    length: usize,
+    checksum: String,
+    payload: Box<RawValue>,
+}
+
+fn checksum(bytes: &[u8]) -> String {
+    format!("crc32:{:08x}", crc32fast::hash(bytes))
+}
+
+/// The data directory.
+#[derive(Debug)]
+pub struct Store {
+    root: PathBuf,
+    write_lock: Mutex<()>,
+}
+
+/// What loading a collection found.
+#[derive(Debug)]
+pub struct Loaded<T> {
+    /// Valid files: (file stem, payload).
+    pub items: Vec<(String, T)>,
+    /// Files skipped, with the reason (already logged).
+    pub skipped: Vec<StoreError>,
+}
+
+impl Store {
+    /// Opens (creating if needed) the data directory and removes temporary files left by a
+    /// crash.
+    ///
+    /// # Errors
+    /// [`StoreError::Io`] when a directory cannot be created or read.
+    pub fn open(root: impl Into<PathBuf>) -> Result<Self, StoreError> {
+        let root = root.into();
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| StoreError::Io { path, source }
+        };
+        fs::create_dir_all(&root).map_err(io(&root))?;
+        for collection in [Collection::Classifiers, Collection::Jobs] {
+            if let Some(dir) = collection.dir() {
+                let path = root.join(dir);
+                fs::create_dir_all(&path).map_err(io(&path))?;
+            }
+        }
+        let store = Self {
+            root,
+            write_lock: Mutex::new(()),
+        };
+        for dir in [
+            store.root.clone(),
+            store.root.join("classifiers"),
+            store.root.join("jobs"),
+        ] {
+            store.remove_temporaries(&dir);
+        }
+        Ok(store)
+    }
+
+    /// The data directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    fn dir_of(&self, collection: Collection) -> PathBuf {
+        match collection.dir() {
+            Some(d) => self.root.join(d),
+            None => self.root.clone(),
+        }
+    }
+
+    /// The path of one file.
+    pub fn path_of(&self, collection: Collection, name: &str) -> PathBuf {
+        self.dir_of(collection).join(format!("{name}.json"))
+    }
+
+    fn remove_temporaries(&self, dir: &Path) {
+        let Ok(entries) = fs::read_dir(dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            if name.to_string_lossy().starts_with(TMP_PREFIX) {
+                let path = entry.path();
+                match fs::remove_file(&path) {
+                    Ok(()) => {
+                        tracing::warn!(path = %path.display(), "removed a partial write left by a crash")
+                    }
+                    Err(e) => {
+                        tracing::warn!(path = %path.display(), error = %e, "cannot remove a partial write")
+                    }
+                }
+            }
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, ()> {
+        self.write_lock.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn encode<T: Serialize>(collection: Collection, payload: &T) -> Result<Vec<u8>, String> {
+        let text = serde_json::to_string(payload).map_err(|e| e.to_string())?;
+        let raw = RawValue::from_string(text).map_err(|e| e.to_string())?;
+        let envelope = EnvelopeOut {
+            format: STORE_FORMAT,
+            version: STORE_VERSION,
+            kind: collection.kind(),
+            written_at: clock::rfc3339(clock::now_ms()),
+            length: raw.get().len(),
+            checksum: checksum(raw.get().as_bytes()),
+            payload: &raw,
+        };
+        serde_json::to_vec(&envelope).map_err(|e| e.to_string())
+    }
+
+    fn write_bytes(&self, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+        let dir = path.parent().unwrap_or(&self.root);
+        let io = |source| StoreError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut tmp = tempfile::Builder::new()
+            .prefix(TMP_PREFIX)
+            .tempfile_in(dir)
+            .map_err(io)?;
+        tmp.write_all(bytes).map_err(io)?;
+        tmp.as_file().sync_all().map_err(io)?;
+        tmp.persist(path).map_err(|e| io(e.error))?;
+        sync_dir(dir).map_err(io)
+    }
+
+    /// Writes `payload` as `name` atomically.
+    ///
+    /// # Errors
+    /// [`StoreError`] when it cannot be encoded or written.
+    pub fn write<T: Serialize>(
+        &self,
+        collection: Collection,
+        name: &str,
+        payload: &T,
+    ) -> Result<(), StoreError> {
+        let path = self.path_of(collection, name);
+        let bytes = Self::encode(collection, payload).map_err(|reason| StoreError::Invalid {
+            path: path.clone(),
+            reason,
+        })?;
+        let _guard = self.lock();
+        self.write_bytes(&path, &bytes)
+    }
+
+    /// Writes the latest state of a record: `snapshot` is called under the write lock, so of two
+    /// concurrent calls the later write holds the later state. `None` (the record is gone)
+    /// writes nothing.
+    ///
+    /// # Errors
+    /// [`StoreError`] when it cannot be encoded or written.
+    pub fn write_latest<T: Serialize>(
+        &self,
+        collection: Collection,
+        name: &str,
+        snapshot: impl FnOnce() -> Option<T>,
+    ) -> Result<(), StoreError> {
+        let path = self.path_of(collection, name);
+        let _guard = self.lock();
+        let Some(payload) = snapshot() else {
+            return Ok(());
+        };
+        let bytes = Self::encode(collection, &payload).map_err(|reason| StoreError::Invalid {
+            path: path.clone(),
+            reason,
+        })?;
+        self.write_bytes(&path, &bytes)
+    }
+
+    /// Removes a file (no error if it is already gone).
+    ///
+    /// # Errors
+    /// [`StoreError::Io`] when it exists and cannot be removed.
+    pub fn remove(&self, collection: Collection, name: &str) -> Result<(), StoreError> {
+        let path = self.path_of(collection, name);
+        let _guard = self.lock();
+        match fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(source) => return Err(StoreError::Io { path, source }),
+        }
+        sync_dir(&self.dir_of(collection)).map_err(|source| StoreError::Io { path, source })
+    }
+
+    /// Reads and verifies one file.
+    ///
+    /// # Errors
+    /// [`StoreError`] when it cannot be read, is not a store file of this kind, fails its
+    /// checksum, or its payload does not parse.
+    pub fn read<T: DeserializeOwned>(
+        &self,
+        collection: Collection,
+        path: &Path,
+    ) -> Result<T, StoreError> {
+        let invalid = |reason: String| StoreError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let bytes = fs::read(path).map_err(|source| StoreError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let envelope: EnvelopeIn = serde_json::from_slice(&bytes)
+            .map_err(|e| invalid(format!("not a store envelope ({e}); truncated or corrupt")))?;
+        if envelope.format != STORE_FORMAT {
+            return Err(invalid(format!(
+                "format {:?} is not {STORE_FORMAT:?}",
+                envelope.format
+            )));
+        }
+        if envelope.version != STORE_VERSION {
+            return Err(invalid(format!(
+                "store version {} (this build reads {STORE_VERSION})",
+                envelope.version
+            )));
+        }
+        if envelope.kind != collection.kind() {
+            return Err(invalid(format!(
+                "kind {:?}, expected {:?}",
+                envelope.kind,
+                collection.kind()
+            )));
+        }
+        let payload = envelope.payload.get().as_bytes();
+        if payload.len() != envelope.length {
+            return Err(invalid(format!(
+                "payload has {} bytes, the envelope says {}",
+                payload.len(),
+                envelope.length
+            )));
+        }
+        let actual = checksum(payload);
+        if actual != envelope.checksum {
+            return Err(invalid(format!(
+                "checksum {actual} does not match {}",
+                envelope.checksum
+            )));
+        }
+        serde_json::from_slice(payload).map_err(|e| invalid(format!("payload: {e}")))
+    }
+
+    /// Reads every `*.json` file of a collection directory; bad files are logged and skipped.
+    pub fn load_all<T: DeserializeOwned>(&self, collection: Collection) -> Loaded<T> {
+        let dir = self.dir_of(collection);
+        let mut loaded = Loaded {
+            items: Vec::new(),
+            skipped: Vec::new(),
+        };
+        let entries = match fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(source) => {
+                let e = StoreError::Io { path: dir, source };
+                tracing::warn!(error = %e, "cannot list the data directory");
+                loaded.skipped.push(e);
+                return loaded;
+            }
+        };
+        let mut paths: Vec<PathBuf> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension().is_some_and(|x| x == "json")
+                    && !p
+                        .file_name()
+                        .is_some_and(|n| n.to_string_lossy().starts_with(TMP_PREFIX))
+            })
+            .collect();
+        paths.sort();
+        for path in paths {
+            let Some(stem) = path.file_stem().map(|s| s.to_string_lossy().into_owned()) else {
+                continue;
+            };
+            match self.read::<T>(collection, &path) {
+                Ok(value) => loaded.items.push((stem, value)),
+                Err(e) => {
+                    tracing::warn!(error = %e, "skipping an unreadable file in the data directory");
+                    loaded.skipped.push(e);
+                }
+            }
+        }
+        loaded
+    }
+
+    /// Reads one singleton file (e.g. `active.json`); `Ok(None)` when it does not exist.
+    ///
+    /// # Errors
+    /// As [`Store::read`].
+    pub fn read_singleton<T: DeserializeOwned>(
+        &self,
+        collection: Collection,
+        name: &str,
+    ) -> Result<Option<T>, StoreError> {
+        let path = self.path_of(collection, name);
+        if !path.exists() {
+            return Ok(None);
+        }
+        self.read(collection, &path).map(Some)
+    }
+}
+
+#[cfg(unix)]
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    fs::File::open(dir)?.sync_all()
+}
+
+#[cfg(not(unix))]
+fn sync_dir(_dir: &Path) -> std::io::Result<()> {
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    struct Thing {
+        id: String,
+        values: Vec<f64>,
+    }
+
+    fn thing() -> Thing {
+        Thing {
+            id: "a".into(),
+            values: vec![0.1, 1e-300, -2.5, std::f64::consts::PI],
+        }
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        store.write(Collection::Jobs, "a", &thing()).expect("write");
+        let loaded = store.load_all::<Thing>(Collection::Jobs);
+        assert_eq!(loaded.items, vec![("a".to_string(), thing())]);
+        assert!(loaded.skipped.is_empty());
+    }
+
+    #[test]
+    fn corrupt_truncated_and_tampered_files_are_skipped() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        store
+            .write(Collection::Jobs, "good", &thing())
+            .expect("write");
+        let good = fs::read_to_string(store.path_of(Collection::Jobs, "good")).expect("read");
+        let jobs = dir.path().join("jobs");
+        fs::write(jobs.join("garbage.json"), "{not json").expect("write");
+        fs::write(jobs.join("truncated.json"), &good[..good.len() / 2]).expect("write");
+        fs::write(jobs.join("tampered.json"), good.replace("-2.5", "-2.6")).expect("write");
+        fs::write(jobs.join("empty.json"), "").expect("write");
+        let loaded = store.load_all::<Thing>(Collection::Jobs);
+        assert_eq!(loaded.items.len(), 1);
+        assert_eq!(loaded.skipped.len(), 4);
+        // a classifier file is not accepted as a job
+        fs::copy(
+            jobs.join("good.json"),
+            dir.path().join("classifiers/x.json"),
+        )
+        .expect("copy");
+        assert!(
+            store
+                .load_all::<Thing>(Collection::Classifiers)
+                .items
+                .is_empty()
+        );
+    }
+
+    #[test]
+    fn temporaries_are_removed_at_open() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        drop(Store::open(dir.path()).expect("open"));
+        let tmp = dir.path().join("jobs/.tmp-abc");
+        fs::write(&tmp, "partial").expect("write");
+        drop(Store::open(dir.path()).expect("open"));
+        assert!(!tmp.exists());
+    }
+
+    #[test]
+    fn write_latest_skips_vanished_records() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        store
+            .write_latest::<Thing>(Collection::Jobs, "gone", || None)
+            .expect("no-op");
+        assert!(!store.path_of(Collection::Jobs, "gone").exists());
+    }
+}
