@@ -78,6 +78,15 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     match serde_json::from_slice(bytes) {
         Ok(value) => Ok(value),
         Err(_) => {
+            // malformed anywhere is 400, even if a type error comes first in the text
+            if let Err(e) = serde_json::from_slice::<serde::de::IgnoredAny>(bytes)
+                && (e.is_syntax() || e.is_eof())
+            {
+                return Err(ApiError::new(
+                    ProblemKind::MalformedRequest,
+                    format!("malformed JSON: {e}"),
+                ));
+            }
             let mut de = serde_json::Deserializer::from_slice(bytes);
             let result: Result<T, _> = serde_path_to_error::deserialize(&mut de);
             match result {
@@ -115,6 +124,8 @@ fn describe(error: serde_path_to_error::Error<serde_json::Error>) -> ApiError {
             });
             let field = match named {
                 Some(name) if at.is_empty() => name.to_string(),
+                // serde_path_to_error already ends the path of an unknown member with its name
+                Some(name) if at == name || at.ends_with(&format!(".{name}")) => at,
                 Some(name) => format!("{at}.{name}"),
                 None => at,
             };
@@ -220,7 +231,9 @@ mod tests {
     }
 
     #[test]
-    fn syntax_errors_are_400() {
+    fn syntax_errors_are_400_even_after_a_type_error() {
+        let e = err("[1, 2,]");
+        assert_eq!(e.kind, ProblemKind::MalformedRequest);
         let e = err(r#"{"case": "#);
         assert_eq!(e.kind, ProblemKind::MalformedRequest);
         let e = err("{not json}");

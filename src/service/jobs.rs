@@ -208,12 +208,12 @@ impl JobRecord {
         if !(0.0..=1.0).contains(&self.progress) {
             return Err(format!("progress {} outside [0, 1]", self.progress));
         }
-        let consistent = match (&self.spec, &self.output) {
-            (_, None) => true,
-            (JobSpec::Design(_), Some(JobOutput::Design(_))) => true,
-            (JobSpec::Training(_), Some(JobOutput::Training(_))) => true,
-            _ => false,
-        };
+        let consistent = matches!(
+            (&self.spec, &self.output),
+            (_, None)
+                | (JobSpec::Design(_), Some(JobOutput::Design(_)))
+                | (JobSpec::Training(_), Some(JobOutput::Training(_)))
+        );
         if !consistent {
             return Err("output kind differs from the job kind".into());
         }
@@ -801,5 +801,149 @@ impl Jobs {
         while self.lock().active > 0 && tokio::time::Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::design::criteria::Criterion;
+    use crate::design::optimize::DesignOptions;
+    use crate::service::dto::{Constraint, Pac, Prior};
+
+    fn settings() -> JobSpec {
+        let d = DesignOptions::new(Criterion::D);
+        JobSpec::Design(DesignSettings {
+            criterion: Criterion::D,
+            constraint: Constraint::Robust,
+            prior: Prior::Auto,
+            pac_pairs: Pac::default(),
+            seed: d.seed,
+            random_starts: d.random_starts,
+            grid_points: d.grid_points,
+            local_starts: d.local_starts,
+            max_local_evaluations: d.max_local_evaluations,
+        })
+    }
+
+    fn registry(dir: &std::path::Path, running: usize, queued: usize) -> Arc<Jobs> {
+        let store = Arc::new(Store::open(dir).expect("store"));
+        let limits = JobLimits {
+            max_running: running,
+            max_queued: queued,
+            max_history: 100,
+            retry_after_secs: 3,
+        };
+        Arc::new(Jobs::load(store, limits, |_| None, |_| true).0)
+    }
+
+    async fn wait_terminal(jobs: &Jobs, id: Uuid) -> JobRecord {
+        for _ in 0..500 {
+            if let Some(r) = jobs.get(id)
+                && r.status.is_terminal()
+            {
+                return r;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        panic!("job {id} did not finish");
+    }
+
+    fn failing(message: &'static str) -> Work {
+        Box::new(move |_, _| Err(WorkError::Failed(message.into())))
+    }
+
+    #[tokio::test]
+    async fn a_panicking_job_fails_alone() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let jobs = registry(dir.path(), 1, 4);
+        let boom: Work = Box::new(|_, _| panic!("deliberate test panic"));
+        let a = jobs
+            .submit("three-tank".into(), settings(), boom)
+            .await
+            .expect("queued");
+        let b = jobs
+            .submit(
+                "three-tank".into(),
+                settings(),
+                failing("no feasible design"),
+            )
+            .await
+            .expect("queued");
+        let a = wait_terminal(&jobs, a.id).await;
+        assert_eq!(a.status, JobStatus::Failed);
+        let e = a.error.expect("error");
+        assert_eq!(e.reason, FailureReason::Panicked);
+        assert!(e.message.contains("deliberate test panic"));
+        let b = wait_terminal(&jobs, b.id).await;
+        assert_eq!(b.error.map(|e| e.reason), Some(FailureReason::Failed));
+        // the slot is free and the records are on disk
+        let reloaded = registry(dir.path(), 1, 4);
+        assert_eq!(
+            reloaded.get(a.id).map(|r| r.status),
+            Some(JobStatus::Failed)
+        );
+    }
+
+    #[tokio::test]
+    async fn queued_and_running_records_become_interrupted_on_load() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let jobs = registry(dir.path(), 1, 4);
+        let slow: Work = Box::new(|_, p: &dyn Progress| {
+            while !p.cancelled() {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            Err(WorkError::Cancelled)
+        });
+        let running = jobs
+            .submit("three-tank".into(), settings(), slow)
+            .await
+            .expect("queued");
+        let queued = jobs
+            .submit("three-tank".into(), settings(), failing("never runs"))
+            .await
+            .expect("queued");
+        while jobs.get(running.id).map(|r| r.status) != Some(JobStatus::Running) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        // a second registry on the same directory sees what a crash would leave
+        let after_crash = registry(dir.path(), 1, 4);
+        for id in [running.id, queued.id] {
+            let r = after_crash.get(id).expect("kept");
+            assert_eq!(r.status, JobStatus::Failed);
+            assert_eq!(r.error.map(|e| e.reason), Some(FailureReason::Interrupted));
+        }
+        jobs.shutdown(Duration::from_secs(5)).await;
+        let r = jobs.get(running.id).expect("kept");
+        assert_eq!(r.error.map(|e| e.reason), Some(FailureReason::Interrupted));
+    }
+
+    #[tokio::test]
+    async fn history_is_pruned_oldest_first() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Arc::new(Store::open(dir.path()).expect("store"));
+        let limits = JobLimits {
+            max_running: 2,
+            max_queued: 10,
+            max_history: 3,
+            retry_after_secs: 1,
+        };
+        let jobs = Arc::new(Jobs::load(store, limits, |_| None, |_| true).0);
+        let mut ids = Vec::new();
+        for _ in 0..5 {
+            let r = jobs
+                .submit("three-tank".into(), settings(), failing("x"))
+                .await
+                .expect("queued");
+            wait_terminal(&jobs, r.id).await;
+            ids.push(r.id);
+            tokio::time::sleep(Duration::from_millis(3)).await;
+        }
+        assert_eq!(jobs.list(JobKind::Design).len(), 3);
+        assert!(jobs.get(ids[0]).is_none() && jobs.get(ids[4]).is_some());
+        let files = std::fs::read_dir(dir.path().join("jobs"))
+            .expect("dir")
+            .count();
+        assert_eq!(files, 3);
     }
 }

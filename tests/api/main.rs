@@ -1,0 +1,10 @@
+//! Integration tests of the HTTP service over real HTTP (each test binds its own server on
+//! 127.0.0.1:0 with a temporary data directory).
+
+mod errors;
+mod flow;
+mod helpers;
+mod jobs;
+mod meta;
+mod openapi;
+mod persistence;
