@@ -22,12 +22,13 @@ let cases = [];
 async function loadCases() {
   cases = (await api("/cases")).items;
   const list = $("cases"); list.replaceChildren();
-  const select = $("train-case"); select.replaceChildren();
+  const select = $("train-case"); const chosen = select.value; select.replaceChildren();
   for (const c of cases) {
     list.append(el("li", `${c.id}: ${c.title} (${c.scenarios.map((s) => s.id).join(", ")})`));
     const o = el("option", c.id); o.value = c.id; select.append(o);
   }
-  showDesignInputs();
+  if (cases.some((c) => c.id === chosen)) select.value = chosen;
+  if ($("train-design").childElementCount === 0 || select.value !== chosen) showDesignInputs();
 }
 
 function showDesignInputs() {

@@ -1,7 +1,7 @@
 //! The application state and the router with its middleware.
 //!
-//! Layers, outermost first: panic → 500 problem; request id (`x-request-id`, generated when
-//! absent, echoed back); a tracing span per request; metrics per route template; a time limit
+//! Layers, outermost first: panic → 500 problem; request id (`x-request-id`, kept when the
+//! client sends one, else generated; echoed back); a tracing span per request; metrics per route template; a time limit
 //! to the response head (503 problem); the body size limit (413 problem, enforced by
 //! [`super::extract::ApiJson`]).
 
@@ -19,7 +19,7 @@ use axum::response::{IntoResponse, Response};
 use tokio_util::sync::CancellationToken;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
-use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::request_id::{MakeRequestId, PropagateRequestIdLayer, RequestId, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 use utoipa_swagger_ui::SwaggerUi;
 
@@ -140,6 +140,33 @@ impl AppState {
     }
 }
 
+/// Request ids `<process prefix>-<counter>`: unique per server run, and no random-number
+/// syscall per request (as UUIDs would need).
+#[derive(Clone)]
+struct RequestIds {
+    prefix: u32,
+    next: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl RequestIds {
+    fn new() -> Self {
+        let prefix = uuid::Uuid::new_v4().as_u128() as u32;
+        Self {
+            prefix,
+            next: Arc::new(std::sync::atomic::AtomicU64::new(1)),
+        }
+    }
+}
+
+impl MakeRequestId for RequestIds {
+    fn make_request_id<B>(&mut self, _request: &axum::http::Request<B>) -> Option<RequestId> {
+        let n = self.next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        axum::http::HeaderValue::from_str(&format!("{:08x}-{n:010}", self.prefix))
+            .ok()
+            .map(RequestId::new)
+    }
+}
+
 async fn request_timeout(State(state): State<AppState>, req: Request, next: Next) -> Response {
     let limit: Duration = state.config.limits.request_timeout();
     match tokio::time::timeout(limit, next.run(req)).await {
@@ -159,7 +186,7 @@ pub fn router(state: AppState) -> Router {
     let body_limit = state.config.limits.max_body_bytes as usize;
     let middleware = ServiceBuilder::new()
         .layer(CatchPanicLayer::custom(PanicResponder))
-        .layer(SetRequestIdLayer::new(request_id.clone(), MakeRequestUuid))
+        .layer(SetRequestIdLayer::new(request_id.clone(), RequestIds::new()))
         .layer(PropagateRequestIdLayer::new(request_id))
         .layer(
             TraceLayer::new_for_http()

@@ -30,6 +30,7 @@ use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
 
 use anyhow::Context;
+use axum::serve::ListenerExt;
 use tokio::net::TcpListener;
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
@@ -104,6 +105,12 @@ pub async fn start(args: ServeArgs) -> anyhow::Result<RunningServer> {
     let router = app::router(state.clone());
     let stop = CancellationToken::new();
     let graceful = stop.clone();
+    // answers are small single writes; Nagle's algorithm would only delay them
+    let listener = listener.tap_io(|tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::debug!(error = %e, "cannot set TCP_NODELAY");
+        }
+    });
     let task = tokio::spawn(async move {
         axum::serve(listener, router)
             .with_graceful_shutdown(async move { graceful.cancelled().await })
