@@ -1,0 +1,38 @@
+# syntax=docker/dockerfile:1
+# afdi: the HTTP service.
+#   docker build -t afdi .
+#   docker run -p 8080:8080 -v afdi-data:/data afdi
+
+# --- build -------------------------------------------------------------------------------
+FROM rust:1.95-slim-trixie AS build
+WORKDIR /src
+COPY Cargo.toml Cargo.lock ./
+COPY src ./src
+COPY static ./static
+# the manifest declares the benches, so cargo wants their files even for `--bin`
+COPY benches ./benches
+RUN --mount=type=cache,target=/usr/local/cargo/registry \
+    --mount=type=cache,target=/src/target \
+    cargo build --release --locked --bin afdi \
+ && cp target/release/afdi /usr/local/bin/afdi
+
+# --- run ---------------------------------------------------------------------------------
+FROM debian:trixie-slim
+RUN useradd --system --uid 10001 --user-group --no-create-home --home-dir /nonexistent \
+        --shell /usr/sbin/nologin afdi \
+ && mkdir /data \
+ && chown afdi:afdi /data
+COPY --from=build /usr/local/bin/afdi /usr/local/bin/afdi
+USER afdi:afdi
+ENV AFDI_ADDR=0.0.0.0:8080 \
+    AFDI_DATA_DIR=/data \
+    RUST_LOG=info
+VOLUME ["/data"]
+EXPOSE 8080
+# `afdi healthcheck` calls GET /health on AFDI_ADDR (0.0.0.0 means loopback): no curl needed
+HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
+    CMD ["afdi", "healthcheck"]
+# SIGTERM: stop accepting, end event streams, mark running jobs interrupted, exit 0
+STOPSIGNAL SIGTERM
+ENTRYPOINT ["afdi"]
+CMD ["serve"]
