@@ -58,9 +58,7 @@ fn options() -> Options {
             "--client-threads" => {
                 o.client_threads = value(i).map_or(o.client_threads, |v| v as usize)
             }
-            "--connections" => {
-                o.connections = value(i).map_or(o.connections, |v| v as usize)
-            }
+            "--connections" => o.connections = value(i).map_or(o.connections, |v| v as usize),
             "--background-trainings" => {
                 o.background_trainings = value(i).map_or(o.background_trainings, |v| v as usize)
             }
@@ -86,7 +84,14 @@ impl Drop for Server {
 fn start_server() -> Server {
     let dir = tempfile::tempdir().expect("temporary directory");
     let mut child = Command::new(env!("CARGO_BIN_EXE_afdi"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--max-queued-jobs", "64", "--data-dir"])
+        .args([
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--max-queued-jobs",
+            "64",
+            "--data-dir",
+        ])
         .arg(dir.path())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -139,7 +144,12 @@ async fn post(client: &reqwest::Client, base: &str, path: &str, body: &Value) ->
 }
 
 /// Submits a job and waits for the end of its event stream; returns (wall time, job).
-async fn run_job(client: &reqwest::Client, base: &str, path: &str, body: &Value) -> (Duration, Value) {
+async fn run_job(
+    client: &reqwest::Client,
+    base: &str,
+    path: &str,
+    body: &Value,
+) -> (Duration, Value) {
     let start = Instant::now();
     let job = post(client, base, path, body).await;
     let events = job["events_url"].as_str().expect("events url");
@@ -200,7 +210,12 @@ fn cpu_seconds(pid: u32) -> f64 {
     // fields after the parenthesised command name; utime and stime are fields 14 and 15
     let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
     let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
     (ticks(11) + ticks(12)) / 100.0
 }
 
@@ -214,7 +229,10 @@ struct Load {
 }
 
 /// Reads one HTTP/1.1 response (Content-Length framed) from `stream` into `buf`; true for 200.
-async fn read_response(stream: &mut tokio::net::TcpStream, buf: &mut Vec<u8>) -> std::io::Result<bool> {
+async fn read_response(
+    stream: &mut tokio::net::TcpStream,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<bool> {
     use tokio::io::AsyncReadExt;
     buf.clear();
     let mut chunk = [0u8; 4096];
@@ -322,7 +340,9 @@ async fn load(
     let interval = rate.map(|r| Duration::from_secs_f64(connections as f64 / r));
     let tasks: Vec<_> = (0..connections)
         .map(|i| {
-            let phase = interval.map_or(Duration::ZERO, |step| step.mul_f64(i as f64 / connections as f64));
+            let phase = interval.map_or(Duration::ZERO, |step| {
+                step.mul_f64(i as f64 / connections as f64)
+            });
             tokio::spawn(connection(
                 addr,
                 request.clone(),
@@ -365,7 +385,8 @@ fn report(label: &str, l: &Load, connections: usize) {
         if l.latencies_us.is_empty() {
             return f64::NAN;
         }
-        let i = ((p * l.latencies_us.len() as f64).ceil() as usize).clamp(1, l.latencies_us.len()) - 1;
+        let i =
+            ((p * l.latencies_us.len() as f64).ceil() as usize).clamp(1, l.latencies_us.len()) - 1;
         f64::from(l.latencies_us[i]) / 1000.0
     };
     println!(

@@ -939,11 +939,16 @@ mod tests {
             ids.push(r.id);
             tokio::time::sleep(Duration::from_millis(3)).await;
         }
+        // pruning follows the terminal state by a moment
+        let files = || std::fs::read_dir(dir.path().join("jobs")).map_or(0, |d| d.count());
+        for _ in 0..200 {
+            if jobs.list(JobKind::Design).len() == 3 && files() == 3 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
         assert_eq!(jobs.list(JobKind::Design).len(), 3);
         assert!(jobs.get(ids[0]).is_none() && jobs.get(ids[4]).is_some());
-        let files = std::fs::read_dir(dir.path().join("jobs"))
-            .expect("dir")
-            .count();
-        assert_eq!(files, 3);
+        assert_eq!(files(), 3);
     }
 }

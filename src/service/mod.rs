@@ -65,15 +65,18 @@ impl RunningServer {
         &self.state
     }
 
-    /// Stops accepting, ends event streams, stops running jobs (recorded as failed with reason
-    /// `interrupted`), waits for in-flight requests, and returns.
+    /// Ends event streams, stops accepting, stops running jobs (recorded as failed with reason
+    /// `interrupted`, waiting up to [`SHUTDOWN_GRACE`]), waits for in-flight requests, and
+    /// returns.
     ///
     /// # Errors
     /// When the server task failed.
     pub async fn shutdown(mut self) -> anyhow::Result<()> {
+        // end event streams (they would hold their connections open), stop accepting
         self.state.shutdown.cancel();
-        self.state.jobs.shutdown(SHUTDOWN_GRACE).await;
         self.stop.cancel();
+        // meanwhile in-flight requests finish; stop the jobs and write their records
+        self.state.jobs.shutdown(SHUTDOWN_GRACE).await;
         if let Some(task) = self.task.take() {
             task.await.context("server task")?.context("serving")?;
         }
