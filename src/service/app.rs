@@ -90,6 +90,7 @@ impl AppState {
             max_queued: limits.max_queued_jobs as usize,
             max_history: limits.max_job_history as usize,
             retry_after_secs: limits.retry_after_secs,
+            threads: limits.job_threads(),
         };
         let recover = |record: &super::jobs::JobRecord| -> Option<JobOutput> {
             if record.kind() != JobKind::Training {

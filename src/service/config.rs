@@ -32,6 +32,11 @@ pub struct Limits {
     #[arg(long, env = "AFDI_MAX_RUNNING_JOBS", default_value_t = 2,
           value_parser = clap::value_parser!(u32).range(1..=64))]
     pub max_running_jobs: u32,
+    /// Threads computing jobs (a rayon pool shared by the running jobs); 0 = one less than the
+    /// cores (at least 1), so that one core stays with the HTTP workers and `/diagnose`.
+    #[arg(long, env = "AFDI_JOB_THREADS", default_value_t = 0,
+          value_parser = clap::value_parser!(u32).range(0..=1024))]
+    pub job_threads: u32,
     /// Jobs that may wait for a free slot; beyond them a submission answers 429.
     #[arg(long, env = "AFDI_MAX_QUEUED_JOBS", default_value_t = 16,
           value_parser = clap::value_parser!(u32).range(0..=10_000))]
@@ -67,6 +72,7 @@ impl Default for Limits {
     fn default() -> Self {
         Self {
             max_running_jobs: 2,
+            job_threads: 0,
             max_queued_jobs: 16,
             max_job_history: 1000,
             max_runs_per_scenario: MAX_RUNS_PER_SCENARIO as u32,
@@ -79,6 +85,16 @@ impl Default for Limits {
 }
 
 impl Limits {
+    /// The job threads: [`Self::job_threads`], or one less than the cores (at least 1).
+    pub fn job_threads(&self) -> usize {
+        match self.job_threads {
+            0 => std::thread::available_parallelism()
+                .map_or(1, |n| n.get().saturating_sub(1))
+                .max(1),
+            n => n as usize,
+        }
+    }
+
     /// [`Self::request_timeout_secs`] as a duration.
     pub fn request_timeout(&self) -> Duration {
         Duration::from_secs(self.request_timeout_secs.into())
@@ -116,6 +132,7 @@ mod tests {
         assert_eq!(parsed.args.data_dir, d.data_dir);
         let (a, b) = (parsed.args.limits, d.limits);
         assert_eq!(a.max_running_jobs, b.max_running_jobs);
+        assert_eq!(a.job_threads, b.job_threads);
         assert_eq!(a.max_queued_jobs, b.max_queued_jobs);
         assert_eq!(a.max_job_history, b.max_job_history);
         assert_eq!(a.max_runs_per_scenario, b.max_runs_per_scenario);

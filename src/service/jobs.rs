@@ -3,7 +3,9 @@
 //! - At most `max_running_jobs` run at once (a semaphore) and at most `max_queued_jobs` wait;
 //!   beyond that a submission is refused (429). The record is on disk before the 202 is sent.
 //! - A job runs on tokio's blocking pool (`spawn_blocking`), never on the async workers, so
-//!   `/diagnose` keeps answering; the library parallelises inside it with rayon.
+//!   `/diagnose` keeps answering; the library parallelises inside it with rayon, in a pool of
+//!   its own (`--job-threads`, by default one less than the cores) so that the HTTP workers
+//!   always keep a core.
 //! - Progress and cancellation go through [`Control`], which wraps the library's
 //!   [`Tracker`]: the library polls `cancelled()` between Monte Carlo runs and optimiser
 //!   evaluations, so a cancellation takes effect within one unit of work. A queued job is
@@ -321,6 +323,8 @@ pub struct JobLimits {
     pub max_history: usize,
     /// `Retry-After` of a 429 [s].
     pub retry_after_secs: u32,
+    /// Threads of the job pool.
+    pub threads: usize,
 }
 
 /// What DELETE did.
@@ -336,6 +340,7 @@ pub enum CancelOutcome {
 pub struct Jobs {
     inner: Mutex<Inner>,
     semaphore: Arc<Semaphore>,
+    pool: Option<Arc<rayon::ThreadPool>>,
     store: Arc<Store>,
     limits: JobLimits,
     /// Set once shutdown begins: no new jobs; running ones end as interrupted.
@@ -411,9 +416,17 @@ impl Jobs {
                 },
             );
         }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(limits.threads.max(1))
+            .thread_name(|i| format!("afdi-job-{i}"))
+            .build()
+            .map_err(|e| tracing::warn!(error = %e, "cannot build the job thread pool; jobs use rayon's global pool"))
+            .ok()
+            .map(Arc::new);
         let jobs = Self {
             inner: Mutex::new(inner),
             semaphore: Arc::new(Semaphore::new(limits.max_running)),
+            pool,
             store,
             limits,
             stopping: AtomicBool::new(false),
@@ -564,12 +577,17 @@ impl Jobs {
             return;
         }
         let this = self.clone();
+        let pool = self.pool.clone();
         let span = tracing::info_span!("job", %id);
         let joined = tokio::task::spawn_blocking(move || {
             let _entered = span.enter();
             this.persist_blocking(id);
             tracing::info!("job started");
-            let outcome = match catch_unwind(AssertUnwindSafe(|| work(id, control.as_ref()))) {
+            let compute = || work(id, control.as_ref());
+            let outcome = match catch_unwind(AssertUnwindSafe(|| match &pool {
+                Some(pool) => pool.install(compute),
+                None => compute(),
+            })) {
                 Ok(outcome) => outcome.map_err(|e| (e, false)),
                 Err(payload) => Err((WorkError::Failed(panic_message(payload.as_ref())), true)),
             };
@@ -833,6 +851,7 @@ mod tests {
             max_queued: queued,
             max_history: 100,
             retry_after_secs: 3,
+            threads: 1,
         };
         Arc::new(Jobs::load(store, limits, |_| None, |_| true).0)
     }
@@ -927,6 +946,7 @@ mod tests {
             max_queued: 10,
             max_history: 3,
             retry_after_secs: 1,
+            threads: 1,
         };
         let jobs = Arc::new(Jobs::load(store, limits, |_| None, |_| true).0);
         let mut ids = Vec::new();

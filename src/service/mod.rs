@@ -168,6 +168,7 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
         classifiers = state.classifiers.len(),
         cases = state.cases.len(),
         max_running_jobs = limits.max_running_jobs,
+        job_threads = limits.job_threads(),
         max_queued_jobs = limits.max_queued_jobs,
         max_runs_per_scenario = limits.max_runs_per_scenario,
         max_body_bytes = limits.max_body_bytes,
