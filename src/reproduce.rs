@@ -174,12 +174,11 @@ pub fn reproduce<P: Plant + ?Sized>(
             width: 0.75 / n,
         };
         let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
-        let classifier = train(plant, &u, training, &slot).map_err(|source| {
-            ReproduceError::Training {
+        let classifier =
+            train(plant, &u, training, &slot).map_err(|source| ReproduceError::Training {
                 criterion: (*name).into(),
                 source,
-            }
-        })?;
+            })?;
         let a = &classifier.assessment;
         results.push(ReproducedDesign {
             criterion: (*name).into(),

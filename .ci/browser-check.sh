@@ -1,0 +1,146 @@
+#!/usr/bin/env bash
+# Real-browser check of the web page (issue 3).
+#
+# Starts `afdi serve` on a free loopback port with a temporary data directory, trains a small
+# classifier through the API (curl), opens /#classifier=<id> in headless Chromium and checks that
+# the DOM shows that classifier's confusion matrix with the counts and rates of
+# GET /classifiers/<id> as the page formats them, and its ROC curves with their AUCs. Then checks
+# that an unknown classifier id shows the API's error instead of a blank page, and saves a
+# screenshot for a human. Stops its server and removes its temporary files however it ends.
+#
+# Usage: .ci/browser-check.sh [AFDI_BINARY]      (default $AFDI_BIN, else target/release/afdi)
+# Needs: curl, python3 and Debian's chromium (apt-get install -y chromium).
+# Environment (all optional):
+#   CHROMIUM              the browser (default: chromium on the PATH)
+#   BROWSER_CHECK_OUT     where the screenshot, the dumped DOM and, on failure, the server log go
+#                         (default target/browser-check)
+#   BROWSER_CHECK_CASE    case to train (default three-tank)
+#   BROWSER_CHECK_RUNS    runs per scenario (default 100)
+#   BROWSER_CHECK_TIMEOUT seconds to wait for the training (default 300)
+set -euo pipefail
+
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+root=$(dirname "$here")
+bin=${1:-${AFDI_BIN:-$root/target/release/afdi}}
+out=${BROWSER_CHECK_OUT:-$root/target/browser-check}
+case_id=${BROWSER_CHECK_CASE:-three-tank}
+runs=${BROWSER_CHECK_RUNS:-100}
+train_timeout=${BROWSER_CHECK_TIMEOUT:-300}
+checker="$here/browser_check.py"
+started=$(date +%s.%N)
+
+log() { printf 'browser-check: %s\n' "$*"; }
+fail() {
+  printf 'browser-check: FAIL: %s\n' "$*" >&2
+  if [[ -n ${work:-} && -f $work/server.log ]]; then
+    mkdir -p "$out" && cp "$work/server.log" "$out/server.log" || true
+    printf 'browser-check: the server log is in %s/server.log; its end:\n' "$out" >&2
+    tail -n 20 "$work/server.log" >&2 || true
+  fi
+  exit 1
+}
+
+[[ -x $bin ]] || fail "no afdi binary at $bin (run cargo build --release, or pass the binary's path)"
+chromium=${CHROMIUM:-$(command -v chromium || true)}
+[[ -n $chromium && -x $chromium ]] || fail "chromium not found (Debian: apt-get install -y chromium; or set CHROMIUM)"
+command -v curl >/dev/null || fail "curl not found"
+command -v python3 >/dev/null || fail "python3 not found"
+
+work=$(mktemp -d "${TMPDIR:-/tmp}/afdi-browser-check.XXXXXX")
+# keep Chromium's caches and settings out of the user's home
+export HOME=${HOME:-$work} XDG_CONFIG_HOME="$work/config" XDG_CACHE_HOME="$work/cache"
+server_pid=
+cleanup() {
+  if [[ -n $server_pid ]] && kill -0 "$server_pid" 2>/dev/null; then
+    kill -TERM "$server_pid" 2>/dev/null || true
+    for _ in $(seq 50); do kill -0 "$server_pid" 2>/dev/null || break; sleep 0.1; done
+    kill -KILL "$server_pid" 2>/dev/null || true
+    wait "$server_pid" 2>/dev/null || true
+  fi
+  rm -rf "$work"
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+mkdir -p "$out"
+rm -f "$out/page.png" "$out/dom.html" "$out/missing.html" "$out/classifier.json" "$out/server.log"
+
+# --- the server: port 0, the kernel picks a free port; read it from the start-up log
+RUST_LOG=info "$bin" serve --addr 127.0.0.1:0 --data-dir "$work/data" >"$work/server.log" 2>&1 &
+server_pid=$!
+base=
+for _ in $(seq 300); do
+  kill -0 "$server_pid" 2>/dev/null || fail "the server exited at start"
+  base=$(grep -o 'listening on http://127\.0\.0\.1:[0-9]*' "$work/server.log" | head -n 1 | sed 's/^listening on //' || true)
+  [[ -n $base ]] && break
+  sleep 0.1
+done
+[[ -n $base ]] || fail "the server did not log its address ('listening on http://…') within 30 s"
+curl -fsS --max-time 5 "$base/health" >/dev/null || fail "GET $base/health failed"
+log "server at $base (data in a temporary directory)"
+
+# --- a small training through the API
+api() { # METHOD PATH OUTFILE [BODY] -> prints the HTTP status
+  local args=(-sS --max-time 30 -X "$1" -o "$3" -w '%{http_code}' -H 'Accept: application/json')
+  [[ $# -ge 4 ]] && args+=(-H 'Content-Type: application/json' --data "$4")
+  curl "${args[@]}" "$base$2" || echo "000"
+}
+status=$(api GET "/cases/$case_id" "$work/case.json")
+[[ $status == 200 ]] || fail "GET /cases/$case_id answered $status: $(cat "$work/case.json" 2>/dev/null)"
+design=$(python3 -c 'import json,sys; print(json.dumps(json.load(open(sys.argv[1]))["nominal_design"]))' "$work/case.json")
+body="{\"case\":\"$case_id\",\"design\":$design,\"runs_per_scenario\":$runs,\"seed\":7}"
+status=$(api POST /trainings "$work/job.json" "$body")
+[[ $status == 202 ]] || fail "POST /trainings $body answered $status: $(cat "$work/job.json")"
+job=$(python3 "$checker" json "$work/job.json" id)
+log "training $job: $case_id at the nominal design $design, $runs runs per scenario"
+deadline=$(( $(date +%s) + train_timeout ))
+while :; do
+  status=$(api GET "/trainings/$job" "$work/job.json")
+  [[ $status == 200 ]] || fail "GET /trainings/$job answered $status: $(cat "$work/job.json")"
+  state=$(python3 "$checker" json "$work/job.json" status)
+  case $state in
+    succeeded) break ;;
+    failed | cancelled) fail "training $job $state: $(cat "$work/job.json")" ;;
+  esac
+  (( $(date +%s) < deadline )) || fail "training $job still $state after $train_timeout s"
+  sleep 0.2
+done
+id=$(python3 "$checker" json "$work/job.json" result.classifier_id)
+status=$(api GET "/classifiers/$id" "$out/classifier.json")
+[[ $status == 200 ]] || fail "GET /classifiers/$id answered $status"
+log "classifier $id, accuracy $(python3 "$checker" json "$out/classifier.json" accuracy)"
+
+# --- headless Chromium
+browse() { # MODE(dom|png) URL OUTFILE
+  local profile
+  profile=$(mktemp -d "$work/profile.XXXXXX")
+  local args=(--headless --no-sandbox --disable-gpu --disable-quic --no-first-run
+    --disable-background-networking --disable-component-update --disable-sync --disable-extensions
+    --disable-default-apps --no-default-browser-check --hide-scrollbars --mute-audio
+    "--user-data-dir=$profile" --virtual-time-budget=15000)
+  if [[ $1 == dom ]]; then
+    args+=(--window-size=1366,900 --dump-dom "$2")
+    timeout -k 5 120 "$chromium" "${args[@]}" >"$3" 2>"$work/chromium.log" \
+      || fail "chromium --dump-dom $2 failed (exit $?): $(tail -n 5 "$work/chromium.log")"
+  else
+    args+=(--window-size=1366,2300 "--screenshot=$3" "$2")
+    timeout -k 5 120 "$chromium" "${args[@]}" >/dev/null 2>"$work/chromium.log" \
+      || fail "chromium --screenshot $2 failed (exit $?): $(tail -n 5 "$work/chromium.log")"
+  fi
+}
+
+url="$base/#classifier=$id"
+browse dom "$url" "$out/dom.html"
+[[ -s $out/dom.html ]] || fail "chromium dumped an empty DOM for $url"
+python3 "$checker" matrix "$out/classifier.json" "$out/dom.html" \
+  || fail "the page at $url does not show the classifier's confusion matrix (DOM in $out/dom.html)"
+
+missing=00000000-0000-4000-8000-000000000000
+browse dom "$base/#classifier=$missing" "$out/missing.html"
+python3 "$checker" missing "$missing" "$out/missing.html" \
+  || fail "the page does not show the error for an unknown classifier (DOM in $out/missing.html)"
+
+browse png "$url" "$out/page.png"
+[[ -s $out/page.png ]] || fail "chromium wrote no screenshot"
+elapsed=$(python3 -c 'import sys; print(f"{float(sys.argv[2]) - float(sys.argv[1]):.1f}")' "$started" "$(date +%s.%N)")
+log "screenshot of $url in $out/page.png"
+log "OK in $elapsed s"
