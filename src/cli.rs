@@ -6,14 +6,15 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use crate::design::constraints::ConstraintMode;
 use crate::design::criteria::Criterion;
 use crate::design::information::PriorMode;
 use crate::design::optimize::{DesignOptions, optimize};
 use crate::diagnosis::training::{TrainingOptions, train};
-use crate::model::{Plant, cases};
+use crate::model::diesel::{DieselOptions, DriftUnit};
+use crate::model::{Components, InitialState, Plant, cases};
 use crate::progress::Progress;
 use crate::reproduce::{format_table, reproduce};
 
@@ -52,15 +53,11 @@ enum Command {
     },
     /// Optimise a test design.
     Design {
-        /// Case id (three-tank, three-tank-dynamic, diesel).
-        #[arg(long)]
-        case: String,
+        #[command(flatten)]
+        case: CaseArgs,
         /// Criterion: d, e, ds, pac, a, es, modified_e, g.
         #[arg(long)]
         criterion: String,
-        /// Use the dynamic test of the case (three-tank → three-tank-dynamic).
-        #[arg(long)]
-        dynamic: bool,
         /// State bounds over the ±3σ box (robust) or at ξ̃ (anticipated).
         #[arg(long, value_enum, default_value = "robust")]
         constraint: ConstraintArg,
@@ -76,45 +73,179 @@ enum Command {
     },
     /// Train and assess a classifier at a design, and write it as JSON.
     Train {
-        /// Case id.
-        #[arg(long)]
-        case: String,
-        /// Use the dynamic test of the case.
-        #[arg(long)]
-        dynamic: bool,
-        /// The design, as comma-separated input values in the case's input order (SI).
-        #[arg(long, value_delimiter = ',')]
+        #[command(flatten)]
+        case: CaseArgs,
+        /// The design, as comma-separated input values in the case's input order (SI; rpm for
+        /// the diesel speed).
+        #[arg(long, value_delimiter = ',', required = true)]
         design: Vec<f64>,
-        /// Monte Carlo runs per scenario and set.
-        #[arg(long, default_value_t = 2000)]
-        runs: usize,
-        /// Master seed.
-        #[arg(long, default_value_t = 2019)]
-        seed: u64,
+        #[command(flatten)]
+        training: TrainingArgs,
         /// Output file (default: stdout).
         #[arg(long)]
         out: Option<std::path::PathBuf>,
     },
-    /// Reproduce the paper's tables for a case.
+    /// Reproduce the paper's tables for a case: the nominal, D, Ds, E and PAC designs, each
+    /// trained and assessed.
     Reproduce {
-        /// Case: three-tank or diesel.
+        /// Case: three-tank or diesel (three-tank-dynamic, or three-tank with --dynamic).
         case: String,
         /// The dynamic test (three-tank).
         #[arg(long)]
         dynamic: bool,
-        /// Monte Carlo runs per scenario and set.
-        #[arg(long, default_value_t = 2000)]
-        runs: usize,
-        /// Master seed.
-        #[arg(long, default_value_t = 2019)]
-        seed: u64,
-        /// Nominal design, comma-separated in the case's input order (SI).
-        #[arg(long, value_delimiter = ',')]
-        nominal: Option<Vec<f64>>,
+        #[command(flatten)]
+        model: ModelArgs,
+        #[command(flatten)]
+        training: TrainingArgs,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Which case, and its open modelling choices.
+#[derive(Debug, Args)]
+struct CaseArgs {
+    /// Case id (three-tank, three-tank-dynamic, diesel).
+    #[arg(long)]
+    case: String,
+    /// Use the dynamic test of the case (three-tank → three-tank-dynamic).
+    #[arg(long)]
+    dynamic: bool,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+/// The open modelling choices of the built-in cases.
+#[derive(Debug, Args)]
+struct ModelArgs {
+    /// Nominal design, comma-separated in the case's input order (SI; rpm for the diesel speed).
+    #[arg(long, value_delimiter = ',')]
+    nominal: Option<Vec<f64>>,
+    /// Dynamic three-tank: the state at t = 0 (the steady state at the nominal design, or empty
+    /// tanks).
+    #[arg(long, value_enum)]
+    initial: Option<InitialArg>,
+    /// Diesel: unit of the actuator drifts.
+    #[arg(long, value_enum)]
+    drift_unit: Option<DriftUnitArg>,
+    /// Diesel: do not saturate the injected fuel at 250 mg/cycle.
+    #[arg(long)]
+    no_fuel_saturation: bool,
+    /// Diesel: discharge coefficient of the leak orifices.
+    #[arg(long)]
+    leak_cd: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum InitialArg {
+    Steady,
+    Empty,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum DriftUnitArg {
+    /// +0.40 = +40 percentage points.
+    Fraction,
+    /// +0.40 = +0.4 percentage points.
+    Percent,
+    /// +0.40 = +40 % of the command.
+    Relative,
+}
+
+/// Training settings.
+#[derive(Debug, Args)]
+struct TrainingArgs {
+    /// Monte Carlo runs per scenario and set.
+    #[arg(long, default_value_t = 2000)]
+    runs: usize,
+    /// Master seed.
+    #[arg(long, default_value_t = 2019)]
+    seed: u64,
+    /// Principal components N': a number, or a range MIN-MAX chosen with k on the validation
+    /// set (default: the case's).
+    #[arg(long)]
+    components: Option<String>,
+    /// Standardise the measurements by their fault-free standard deviation before PCA
+    /// (default: the case's).
+    #[arg(long)]
+    standardise: Option<bool>,
+}
+
+impl TrainingArgs {
+    fn options(&self) -> Result<TrainingOptions, String> {
+        let components = match &self.components {
+            None => None,
+            Some(text) => Some(parse_components(text)?),
+        };
+        Ok(TrainingOptions {
+            runs_per_scenario: self.runs,
+            seed: self.seed,
+            components,
+            standardise: self.standardise,
+            ..TrainingOptions::default()
+        })
+    }
+}
+
+fn parse_components(text: &str) -> Result<Components, String> {
+    let number = |t: &str| {
+        t.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("--components {text:?}: expected a number or MIN-MAX"))
+    };
+    match text.split_once('-') {
+        Some((lo, hi)) => Ok(Components::Select {
+            min: number(lo)?,
+            max: number(hi)?,
+        }),
+        None => Ok(Components::Fixed { n: number(text)? }),
+    }
+}
+
+impl ModelArgs {
+    fn plant(&self, case: &str, dynamic: bool) -> Result<Arc<dyn Plant>, String> {
+        let id = if dynamic && !case.ends_with("-dynamic") {
+            format!("{case}-dynamic")
+        } else {
+            case.to_string()
+        };
+        let diesel = (self.drift_unit.is_some()
+            || self.no_fuel_saturation
+            || self.leak_cd.is_some())
+        .then(|| {
+            let mut o = DieselOptions::default();
+            if let Some(unit) = self.drift_unit {
+                o.drift_unit = match unit {
+                    DriftUnitArg::Fraction => DriftUnit::FractionOfRange,
+                    DriftUnitArg::Percent => DriftUnit::PercentagePoints,
+                    DriftUnitArg::Relative => DriftUnit::RelativeToCommand,
+                };
+            }
+            o.fuel_saturation = !self.no_fuel_saturation;
+            if let Some(cd) = self.leak_cd {
+                o.leak_discharge_coefficient = cd;
+            }
+            o
+        });
+        if let Some(cd) = self.leak_cd
+            && !(cd > 0.0 && cd <= 1.0)
+        {
+            return Err(format!("--leak-cd {cd} is outside (0, 1]"));
+        }
+        let n_states = cases::builtin(&id).map_or(0, |p| p.spec().states.len());
+        let overrides = cases::CaseOverrides {
+            nominal: self.nominal.clone(),
+            initial_state: self.initial.map(|i| match i {
+                InitialArg::Steady => InitialState::SteadyAtNominal,
+                InitialArg::Empty => InitialState::Given {
+                    state: vec![0.0; n_states],
+                },
+            }),
+            diesel,
+        };
+        cases::builtin_with(&id, &overrides).map_err(|e| e.to_string())
+    }
 }
 
 /// Prints progress to stderr in 5 % steps.
@@ -142,23 +273,6 @@ impl Progress for StderrProgress {
     fn cancelled(&self) -> bool {
         false
     }
-}
-
-fn case_id(case: &str, dynamic: bool) -> String {
-    if dynamic && !case.ends_with("-dynamic") {
-        format!("{case}-dynamic")
-    } else {
-        case.to_string()
-    }
-}
-
-fn plant(case: &str, dynamic: bool, nominal: Option<&[f64]>) -> Result<Arc<dyn Plant>, String> {
-    let id = case_id(case, dynamic);
-    let overrides = cases::CaseOverrides {
-        nominal: nominal.map(<[f64]>::to_vec),
-        ..cases::CaseOverrides::default()
-    };
-    cases::builtin_with(&id, &overrides).map_err(|e| e.to_string())
 }
 
 fn write_json<T: serde::Serialize>(value: &T) -> Result<(), String> {
@@ -202,13 +316,12 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Design {
             case,
             criterion,
-            dynamic,
             constraint,
             prior,
             seed,
             json,
         } => {
-            let plant = plant(&case, dynamic, None)?;
+            let plant = case.model.plant(&case.case, case.dynamic)?;
             let criterion = Criterion::parse(&criterion).ok_or_else(|| {
                 format!(
                     "unknown criterion {criterion:?}; use one of {}",
@@ -261,18 +374,12 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Train {
             case,
-            dynamic,
             design,
-            runs,
-            seed,
+            training,
             out,
         } => {
-            let plant = plant(&case, dynamic, None)?;
-            let options = TrainingOptions {
-                runs_per_scenario: runs,
-                seed,
-                ..TrainingOptions::default()
-            };
+            let plant = case.model.plant(&case.case, case.dynamic)?;
+            let options = training.options()?;
             let classifier = train(
                 plant.as_ref(),
                 &design,
@@ -295,17 +402,12 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Reproduce {
             case,
             dynamic,
-            runs,
-            seed,
-            nominal,
+            model,
+            training,
             json,
         } => {
-            let plant = plant(&case, dynamic, nominal.as_deref())?;
-            let training = TrainingOptions {
-                runs_per_scenario: runs,
-                seed,
-                ..TrainingOptions::default()
-            };
+            let plant = model.plant(&case, dynamic)?;
+            let training = training.options()?;
             let design = DesignOptions::new(Criterion::D);
             let r = reproduce(
                 plant.as_ref(),

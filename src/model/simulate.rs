@@ -12,7 +12,8 @@ use crate::numerics::ode::{OdeOptions, integrate, integrate_with_sensitivities};
 pub struct TestRun<D> {
     /// Outputs, sample-major: `samples[s * Ny + i]` is output `i` at sample `s`.
     pub samples: Vec<D>,
-    /// Smallest value of each state over the test (values).
+    /// Smallest value of each state over the test (values): the steady state, or the test phase
+    /// of a dynamic test (from the switch to the last sample).
     pub state_min: Vec<f64>,
     /// Largest value of each state over the test (values).
     pub state_max: Vec<f64>,
@@ -62,12 +63,10 @@ pub fn run_test<D: Scalar, P: Plant + ?Sized>(
                 Fidelity::Design => &test.ode_design,
             };
             let nominal = spec.nominal_design();
-            let (x_switch, mut state_min, mut state_max) = match &test.initial {
-                InitialState::SteadyAtNominal => {
-                    let x = D::steady_state(plant, &nominal, xi)?;
-                    let xv: Vec<f64> = x.iter().map(|v| v.value()).collect();
-                    (x, xv.clone(), xv)
-                }
+            // the extremes cover the test phase, which the design controls; the pre-test phase
+            // runs at the nominal design whatever the design (and may start from empty tanks)
+            let x_switch = match &test.initial {
+                InitialState::SteadyAtNominal => D::steady_state(plant, &nominal, xi)?,
                 InitialState::Given { state } => {
                     let x0: Vec<D> = state.iter().map(|&v| D::constant(v)).collect();
                     let pre = integrate(
@@ -79,10 +78,9 @@ pub fn run_test<D: Scalar, P: Plant + ?Sized>(
                         &[test.switch_time_s],
                         options,
                     )?;
-                    let x = pre.states.into_iter().next().ok_or_else(|| {
+                    pre.states.into_iter().next().ok_or_else(|| {
                         ModelError::InvalidArgument("empty pre-test trajectory".into())
-                    })?;
-                    (x, pre.state_min, pre.state_max)
+                    })?
                 }
             };
             let run = integrate(
@@ -101,14 +99,10 @@ pub fn run_test<D: Scalar, P: Plant + ?Sized>(
                 samples.extend_from_slice(&y);
             }
             check_finite(&samples)?;
-            for i in 0..state_min.len() {
-                state_min[i] = state_min[i].min(run.state_min[i]);
-                state_max[i] = state_max[i].max(run.state_max[i]);
-            }
             Ok(TestRun {
                 samples,
-                state_min,
-                state_max,
+                state_min: run.state_min,
+                state_max: run.state_max,
             })
         }
     }
