@@ -8,7 +8,7 @@
 //! - [`model`]: what a plant is (inputs, ξ with roles, outputs, scenarios, the test) and the built-in
 //!   cases;
 //! - [`design`]: sensitivities → Fisher information → criterion → constrained optimiser;
-//! - [`diagnosis`]: Monte Carlo → PCA → k-NN → assessment, and the serialisable [`diagnosis::Classifier`];
+//! - [`diagnosis`]: Monte Carlo → PCA → k-NN → assessment, and the serialisable [`diagnosis::classifier::Classifier`];
 //! - [`reproduce`]: the paper's tables, side by side with ours;
 //! - [`service`]: the HTTP server (the only module that knows HTTP, files or tokio).
 //!

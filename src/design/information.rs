@@ -5,7 +5,7 @@
 //! Conventions (method.md §2): the sensitivities are **normalised**, so column k of `Q` is
 //! `∂ŷ/∂ξ_k · ξ̃_k` and the information is that on `η_k = ξ_k / ξ̃_k`. `Q` has one row per
 //! measured value (`Nsp` samples × `Ny` outputs, sample-major) and `Nξ` columns, faults first;
-//! `row_sd[r]` is the standard deviation σ of the noise on row r. With diagonal noise Eq. 9 reads
+//! `row_sd\[r\]` is the standard deviation σ of the noise on row r. With diagonal noise Eq. 9 reads
 //! `Hξ = Σ_r Q_rᵀ Q_r / σ_r²`.
 //!
 //! **Singular information.** A single steady-state test of the three-tank system has 3 outputs
@@ -185,7 +185,7 @@ fn gram(w: &DMatrix<f64>) -> Result<DMatrix<f64>, InformationError> {
 /// `Hξ = Σ_r Q_rᵀ Q_r / σ_r²`, symmetrised.
 ///
 /// `q` has one row per measured value and one column per element of ξ (normalised
-/// sensitivities); `row_sd[r]` is the noise σ of row r. A `q` with no rows gives the zero matrix.
+/// sensitivities); `row_sd\[r\]` is the noise σ of row r. A `q` with no rows gives the zero matrix.
 ///
 /// # Errors
 /// [`InformationError::RowCount`] when `row_sd` does not match the rows of `q`,

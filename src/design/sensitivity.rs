@@ -71,8 +71,7 @@ pub fn sensitivities<P: Plant + ?Sized>(
     }
 }
 
-/// Exact normalised sensitivities at `(u, ξ)` (see
-/// [`run_test_sensitivities`](crate::model::simulate::run_test_sensitivities)).
+/// Exact normalised sensitivities at `(u, ξ)` (see [`run_test_sensitivities`]).
 ///
 /// # Errors
 /// [`ModelError`] from the simulation.

@@ -146,7 +146,7 @@ pub enum AssessmentError {
 
 /// Eqs. 21-22: healthy iff `p(c0) ≥ δ` (within [`DECISION_TOLERANCE`]); otherwise a fault is
 /// detected and isolated as `argmax_{j ≥ 1} p(c_j)`, ties going to the lowest class index.
-/// `probabilities[0]` is the fault-free class.
+/// `probabilities\[0\]` is the fault-free class.
 ///
 /// Never panics: empty `probabilities` (no `p(c0)`) or a NaN `p(c0)`/`δ` count as not healthy;
 /// NaN fault probabilities never win the argmax; with no fault classes `fault` is `None`.

@@ -30,7 +30,7 @@ pub struct MeasurementLayout {
     pub outputs: Vec<String>,
     /// Output units.
     pub units: Vec<String>,
-    /// Sampling times of a dynamic test [s] (empty for a steady-state test).
+    /// Sampling times of a dynamic test \[s\] (empty for a steady-state test).
     pub sample_times_s: Vec<f64>,
 }
 

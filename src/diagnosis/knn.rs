@@ -15,7 +15,7 @@
 //! 1. blocks are visited in interleaved rounds, so the first ones sample every class of the
 //!    training set (its rows come grouped by class);
 //! 2. every point with `d² ≤ t` is kept, unsorted, where the bound `t` starts at `+∞`; a
-//!    vectorised compare over groups of [`GROUP`] points skips the rest; when the kept points pile
+//!    vectorised compare over groups of `GROUP` points skips the rest; when the kept points pile
 //!    up, a linear-time selection keeps the `k` best and lowers `t` to the k-th best distance so
 //!    far (exact: `k` points already lie within `t`, so no point beyond it can be among the `k`
 //!    nearest);
@@ -522,7 +522,7 @@ pub struct Votes {
     pub majority: usize,
 }
 
-/// Eq. B.2: `p(c_j)` = share of the first `k` neighbours whose class `labels[index]` is `j`;
+/// Eq. B.2: `p(c_j)` = share of the first `k` neighbours whose class `labels\[index\]` is `j`;
 /// `majority` (Eq. 20) is the argmax, a tie between classes going to the tied class whose nearest
 /// member comes first in the (sorted) neighbour list.
 ///

@@ -31,7 +31,7 @@ pub struct Pca {
     pub n_components: usize,
     /// Whether features were divided by their fault-free standard deviation before the covariance.
     pub standardised: bool,
-    /// Fault-free mean of each feature (`E[Y0]` in Eq. A.3); length `dim`.
+    /// Fault-free mean of each feature (`E\[Y0\]` in Eq. A.3); length `dim`.
     pub centre: Vec<f64>,
     /// Per-feature divisor: 1.0 each, or the fault-free sample standard deviation when
     /// standardised (a feature with zero spread keeps 1.0); length `dim`.

@@ -37,7 +37,7 @@ pub enum ModelError {
     /// The ODE integrator could not take a step.
     #[error("integration step failed at t = {time_s} s: {reason}")]
     StepFailed {
-        /// Simulation time of the failure [s].
+        /// Simulation time of the failure \[s\].
         time_s: f64,
         /// What went wrong.
         reason: String,
@@ -204,9 +204,9 @@ pub enum InitialState {
 /// (piecewise constant, one step) and samples at given times.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DynamicTest {
-    /// End of the pre-test phase, when the inputs switch to the design [s].
+    /// End of the pre-test phase, when the inputs switch to the design \[s\].
     pub switch_time_s: f64,
-    /// Sampling times, strictly increasing and after the switch [s].
+    /// Sampling times, strictly increasing and after the switch \[s\].
     pub sample_times_s: Vec<f64>,
     /// The state at t = 0.
     pub initial: InitialState,

@@ -125,7 +125,7 @@ fn check_finite<D: Scalar>(y: &[D]) -> Result<(), ModelError> {
 pub struct TestSensitivities {
     /// Outputs, sample-major (as [`TestRun::samples`]).
     pub samples: Vec<f64>,
-    /// `∂samples[r]/∂ξ_k` at `jacobian[r * p + k]`.
+    /// `∂samples\[r\]/∂ξ_k` at `jacobian[r * p + k]`.
     pub jacobian: Vec<f64>,
 }
 

@@ -1,7 +1,7 @@
 //! Case study I: the three-tank system (Palmer & Bollas §3.1, Eq. 23 as corrected in method.md §5).
 //!
-//! States and outputs are the levels `h1, h2, h3` [m]; the design inputs are the pump flows
-//! `u1, u2` [m³/s]; ξ = [α, rf, c1, c2, c3] with faults α (pump-1 actuator gain) and rf (tank-2
+//! States and outputs are the levels `h1, h2, h3` \[m\]; the design inputs are the pump flows
+//! `u1, u2` \[m³/s\]; ξ = [α, rf, c1, c2, c3] with faults α (pump-1 actuator gain) and rf (tank-2
 //! leak radius, **metres** here, mm in the paper's tables):
 //!
 //! ```text
@@ -31,15 +31,15 @@ use crate::model::{
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::OdeOptions;
 
-/// Tank cross-section A [m²] (standard benchmark value; not printed in the paper).
+/// Tank cross-section A \[m²\] (standard benchmark value; not printed in the paper).
 pub const TANK_AREA_M2: f64 = 0.0154;
-/// Connecting-pipe cross-section Sp [m²].
+/// Connecting-pipe cross-section Sp \[m²\].
 pub const PIPE_AREA_M2: f64 = 5e-5;
-/// Gravitational acceleration g [m/s²].
+/// Gravitational acceleration g \[m/s²\].
 pub const GRAVITY_M_S2: f64 = 9.81;
 /// Default nominal design (u1, u2) [m³/s]: the Mesbah-lineage nominal (the paper's Table 3 was lost).
 pub const DEFAULT_NOMINAL_M3_S: [f64; 2] = [1e-5, 4e-5];
-/// Default regularisation ε of the orifice law [m].
+/// Default regularisation ε of the orifice law \[m\].
 pub const DEFAULT_REGULARISATION_M: f64 = 1e-6;
 
 const MM: f64 = 1e-3;
@@ -48,7 +48,7 @@ const MM: f64 = 1e-3;
 #[derive(Debug, Clone)]
 pub struct ThreeTank {
     spec: PlantSpec,
-    /// ε of the regularised orifice law [m].
+    /// ε of the regularised orifice law \[m\].
     regularisation_m: f64,
 }
 
@@ -74,7 +74,7 @@ impl ThreeTank {
         )
     }
 
-    /// Replaces the nominal design (u1, u2) [m³/s].
+    /// Replaces the nominal design (u1, u2) \[m³/s\].
     ///
     /// # Errors
     /// [`ModelError::InvalidArgument`] when it lies outside the input bounds.

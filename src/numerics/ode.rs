@@ -37,7 +37,7 @@ pub struct OdeOptions {
     pub rtol: f64,
     /// Absolute tolerance per state (one value applies to all states).
     pub atol: Vec<f64>,
-    /// Largest step [s], if limited.
+    /// Largest step \[s\], if limited.
     pub max_step_s: Option<f64>,
     /// Maximum number of steps (accepted and rejected) before giving up.
     pub max_steps: usize,
@@ -238,8 +238,8 @@ struct FixedWork<const N: usize> {
     strict: bool,
 }
 
-/// Below this relative tolerance the values-only integration iterates strictly (see
-/// [`FixedWork`]): tight tolerances serve finite-difference sensitivities, which need the
+/// Below this relative tolerance the values-only integration iterates strictly (see the
+/// fixed-size stepper): tight tolerances serve finite-difference sensitivities, which need the
 /// solution to depend smoothly on the parameters, so the Newton iteration must not stop at a
 /// point that a perturbation could move.
 pub const STRICT_NEWTON_BELOW_RTOL: f64 = 1e-6;
@@ -713,7 +713,7 @@ struct DriveStats {
 }
 
 /// The adaptive step loop. After every accepted step, `accepted(stage, h, x_new, landed)` is
-/// called, where `stage[s]` is the converged value of the step's stage `s`; `landed` when it
+/// called, where `stage\[s\]` is the converged value of the step's stage `s`; `landed` when it
 /// ended on an output time.
 #[allow(clippy::too_many_arguments)]
 fn drive<D: Scalar, P: Plant + ?Sized, S: Stepper<D>>(

@@ -22,58 +22,58 @@ pub struct Engine {
 /// Everything set by the inputs and ξ that is constant along a simulation or a steady-state solve.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Operating<D> {
-    /// Engine speed after its saturation [rpm].
+    /// Engine speed after its saturation \[rpm\].
     pub n_e: f64,
     /// Injected fuel after its (optional) saturation [mg/cycle/cylinder].
     pub u_delta: f64,
-    /// Fuel flow [kg/s].
+    /// Fuel flow \[kg/s\].
     pub w_f: f64,
-    /// EGR valve position after saturation [%].
+    /// EGR valve position after saturation \[%\].
     pub u_egr: D,
-    /// VGT position after saturation [%].
+    /// VGT position after saturation \[%\].
     pub u_vgt: D,
-    /// EGR effective area `A_egrmax f_egr` [m²].
+    /// EGR effective area `A_egrmax f_egr` \[m²\].
     pub a_egr: D,
-    /// VGT effective area `A_vgtmax f_vgt` [m²].
+    /// VGT effective area `A_vgtmax f_vgt` \[m²\].
     pub a_vgt: D,
-    /// Intake manifold leak radius [m].
+    /// Intake manifold leak radius \[m\].
     pub r_im: D,
-    /// Exhaust manifold leak radius [m].
+    /// Exhaust manifold leak radius \[m\].
     pub r_em: D,
-    /// Maximum compressor efficiency [-].
+    /// Maximum compressor efficiency \[-\].
     pub eta_cmax: D,
-    /// Maximum turbine efficiency [-].
+    /// Maximum turbine efficiency \[-\].
     pub eta_tmmax: D,
 }
 
 /// The algebraic quantities at one state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AirPath<D> {
-    /// Intake manifold pressure [Pa] (as evaluated).
+    /// Intake manifold pressure \[Pa\] (as evaluated).
     pub p_im: D,
-    /// Exhaust manifold pressure [Pa].
+    /// Exhaust manifold pressure \[Pa\].
     pub p_em: D,
-    /// Turbocharger speed [rad/s].
+    /// Turbocharger speed \[rad/s\].
     pub omega_t: D,
-    /// Gas flow into the cylinders [kg/s].
+    /// Gas flow into the cylinders \[kg/s\].
     pub w_ei: D,
-    /// Gas flow out of the cylinders [kg/s].
+    /// Gas flow out of the cylinders \[kg/s\].
     pub w_eo: D,
-    /// Fuel flow [kg/s].
+    /// Fuel flow \[kg/s\].
     pub w_f: f64,
-    /// EGR flow [kg/s].
+    /// EGR flow \[kg/s\].
     pub w_egr: D,
-    /// Intake manifold leak flow, positive out of the manifold [kg/s].
+    /// Intake manifold leak flow, positive out of the manifold \[kg/s\].
     pub w_leak_im: D,
-    /// Exhaust manifold leak flow, positive out of the manifold [kg/s].
+    /// Exhaust manifold leak flow, positive out of the manifold \[kg/s\].
     pub w_leak_em: D,
-    /// Residual gas fraction [-].
+    /// Residual gas fraction \[-\].
     pub x_r: D,
-    /// Temperature at inlet valve closing [K].
+    /// Temperature at inlet valve closing \[K\].
     pub t_1: D,
-    /// Cylinder-out temperature [K].
+    /// Cylinder-out temperature \[K\].
     pub t_e: D,
-    /// Exhaust manifold temperature [K].
+    /// Exhaust manifold temperature \[K\].
     pub t_em: D,
     /// The compressor.
     pub compressor: Compressor<D>,
@@ -84,17 +84,17 @@ pub struct AirPath<D> {
 }
 
 impl<D: Real> AirPath<D> {
-    /// Compressor flow W_c [kg/s].
+    /// Compressor flow W_c \[kg/s\].
     pub fn w_c(&self) -> D {
         self.compressor.flow
     }
 
-    /// Turbine flow W_t [kg/s].
+    /// Turbine flow W_t \[kg/s\].
     pub fn w_t(&self) -> D {
         self.turbine.flow
     }
 
-    /// EGR fraction `x_egr = min(0.9, W_egr/(W_c + W_egr))` [-] (the cap is in the Simulink
+    /// EGR fraction `x_egr = min(0.9, W_egr/(W_c + W_egr))` \[-\] (the cap is in the Simulink
     /// intake-manifold subsystem).
     pub fn x_egr(&self) -> D {
         super::real::ceil(self.w_egr / (self.w_egr + self.compressor.flow), 0.9)
@@ -114,8 +114,8 @@ impl Engine {
         }
     }
 
-    /// The operating conditions from the model's own inputs: speed [rpm], injected fuel
-    /// [mg/cycle] (already saturated if wanted), EGR and VGT commands [%] (saturated here), and
+    /// The operating conditions from the model's own inputs: speed \[rpm\], injected fuel
+    /// \[mg/cycle\] (already saturated if wanted), EGR and VGT commands \[%\] (saturated here), and
     /// the four parameters of ξ that are not actuator drifts.
     #[allow(clippy::too_many_arguments)]
     pub fn operating<D: Real>(

@@ -6,9 +6,9 @@ use std::f64::consts::PI;
 use super::parameters::Parameters;
 use super::real::{Real, floor, powf_pos, sqrt_pos};
 
-/// Floor of the compressor flow [kg/s] (Simulink saturation).
+/// Floor of the compressor flow \[kg/s\] (Simulink saturation).
 pub const W_C_MIN: f64 = 1e-4;
-/// Floor of the compressor efficiency [-] (Simulink saturation).
+/// Floor of the compressor efficiency \[-\] (Simulink saturation).
 pub const ETA_C_MIN: f64 = 0.2;
 /// Floor of c_φ1(ω_t).
 pub const C_PHI1_MIN: f64 = 0.1;
@@ -16,18 +16,18 @@ pub const C_PHI1_MIN: f64 = 0.1;
 /// Compressor quantities at one operating point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Compressor<D> {
-    /// Mass flow [kg/s].
+    /// Mass flow \[kg/s\].
     pub flow: D,
-    /// Efficiency [-].
+    /// Efficiency \[-\].
     pub efficiency: D,
-    /// Temperature rise `T_c − T_amb` [K].
+    /// Temperature rise `T_c − T_amb` \[K\].
     pub temperature_rise: D,
-    /// Power absorbed [W].
+    /// Power absorbed \[W\].
     pub power: D,
 }
 
-/// The compressor delivering into the intake manifold at `p_im` [Pa] at speed `omega_t`
-/// [rad/s], with maximum efficiency `eta_cmax`.
+/// The compressor delivering into the intake manifold at `p_im` \[Pa\] at speed `omega_t`
+/// \[rad/s\], with maximum efficiency `eta_cmax`.
 pub fn compressor<D: Real>(p: &Parameters, eta_cmax: D, p_im: D, omega_t: D) -> Compressor<D> {
     let pi_c = floor(p_im / p.p_amb, 1.0);
     let head = pi_c.powf(1.0 - 1.0 / p.gamma_a) - 1.0;

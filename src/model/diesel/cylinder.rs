@@ -7,9 +7,9 @@ use num_dual::Dual64;
 use super::parameters::Parameters;
 use super::real::{Real, ceil, cst, floor, sat, val};
 
-/// Cap on the cylinder-out temperature T_e [K] (Simulink saturation).
+/// Cap on the cylinder-out temperature T_e \[K\] (Simulink saturation).
 pub const T_E_MAX_K: f64 = 1500.0;
-/// Floor on the temperature at inlet valve closing T_1 [K] (Simulink saturation).
+/// Floor on the temperature at inlet valve closing T_1 \[K\] (Simulink saturation).
 pub const T_1_MIN_K: f64 = 273.0;
 /// Largest number of fixed-point iterations for (x_r, T_1).
 pub const MAX_FIXED_POINT_ITERATIONS: usize = 200;
@@ -41,30 +41,30 @@ pub fn volumetric_efficiency<D: Real>(p: &Parameters, p_im: D, n_e_rpm: f64) -> 
     p_im.sqrt() * p.c_vol[0] + p.c_vol[1] * n_e_rpm.sqrt() + p.c_vol[2]
 }
 
-/// Gas flow into the cylinders `W_ei = η_vol p_im n_e V_d / (120 R_a T_im)` [kg/s].
+/// Gas flow into the cylinders `W_ei = η_vol p_im n_e V_d / (120 R_a T_im)` \[kg/s\].
 pub fn gas_flow_in<D: Real>(p: &Parameters, c: &CylinderConstants, p_im: D, n_e_rpm: f64) -> D {
     volumetric_efficiency(p, p_im, n_e_rpm) * p_im * (n_e_rpm * c.flow_factor)
 }
 
-/// Fuel flow `W_f = 1e-6 u_δ n_e n_cyl / 120` [kg/s] from u_δ [mg/cycle/cylinder] and n_e [rpm].
+/// Fuel flow `W_f = 1e-6 u_δ n_e n_cyl / 120` \[kg/s\] from u_δ [mg/cycle/cylinder] and n_e \[rpm\].
 pub fn fuel_flow(p: &Parameters, u_delta_mg: f64, n_e_rpm: f64) -> f64 {
     1e-6 * u_delta_mg * n_e_rpm * p.n_cyl / 120.0
 }
 
-/// The injected fuel u_δ [mg/cycle/cylinder] that gives fuel flow `w_f` [kg/s] at `n_e` [rpm]
+/// The injected fuel u_δ [mg/cycle/cylinder] that gives fuel flow `w_f` \[kg/s\] at `n_e` \[rpm\]
 /// (the inverse of [`fuel_flow`]; `2e7 W_f / n_e` for six cylinders).
 pub fn injected_fuel(p: &Parameters, w_f: f64, n_e_rpm: f64) -> f64 {
     w_f * 120.0 / (1e-6 * n_e_rpm * p.n_cyl)
 }
 
 /// The memory of the cylinder-temperature loop: residual gas fraction x_r and temperature at
-/// inlet valve closing T_1 [K] (Simulink Memory blocks). Used here as the starting point of the
+/// inlet valve closing T_1 \[K\] (Simulink Memory blocks). Used here as the starting point of the
 /// fixed-point iteration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CylinderMemory {
-    /// Residual gas fraction [-].
+    /// Residual gas fraction \[-\].
     pub x_r: f64,
-    /// Temperature at inlet valve closing [K].
+    /// Temperature at inlet valve closing \[K\].
     pub t_1: f64,
 }
 
@@ -81,11 +81,11 @@ impl CylinderMemory {
 /// The cylinder-out state at the fixed point of the memory loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CylinderOut<D> {
-    /// Residual gas fraction [-].
+    /// Residual gas fraction \[-\].
     pub x_r: D,
-    /// Temperature at inlet valve closing [K].
+    /// Temperature at inlet valve closing \[K\].
     pub t_1: D,
-    /// Cylinder-out temperature [K].
+    /// Cylinder-out temperature \[K\].
     pub t_e: D,
     /// Whether the fixed-point iteration converged.
     pub converged: bool,
@@ -211,14 +211,14 @@ pub fn cylinder_out<D: Real>(
 }
 
 /// Exhaust manifold temperature after the pipe heat loss,
-/// `T_em = T_w + (T_e − T_w) exp(−h_tot π d_pipe l_pipe n_pipe / (W_eo c_pe))` [K].
+/// `T_em = T_w + (T_e − T_w) exp(−h_tot π d_pipe l_pipe n_pipe / (W_eo c_pe))` \[K\].
 pub fn exhaust_manifold_temperature<D: Real>(p: &Parameters, t_e: D, w_eo: D) -> D {
     let k = p.h_tot * std::f64::consts::PI * p.d_pipe * p.l_pipe * p.n_pipe / p.c_pe;
     (t_e - p.t_w) * (-(w_eo.recip() * k)).exp() + p.t_w
 }
 
-/// Engine torque `M_e = (W_ig − W_p − W_fric) / 4π` [N m] (not used by the air path, §1.11), from
-/// u_δ [mg/cycle], λ_O, p_im, p_em [Pa] and n_e [rpm].
+/// Engine torque `M_e = (W_ig − W_p − W_fric) / 4π` \[N m\] (not used by the air path, §1.11), from
+/// u_δ \[mg/cycle\], λ_O, p_im, p_em \[Pa\] and n_e \[rpm\].
 pub fn torque<D: Real>(
     p: &Parameters,
     u_delta_mg: f64,

@@ -6,27 +6,27 @@
 use super::parameters::Parameters;
 use super::real::{Real, cst, floor, min, sat, sqrt_pos, val};
 
-/// The EGR command [%] saturated to the valve's range [0, 100] %.
+/// The EGR command \[%\] saturated to the valve's range [0, 100] %.
 pub fn saturate_command<D: Real>(u_egr_percent: D) -> D {
     sat(u_egr_percent, 0.0, 100.0)
 }
 
-/// The position [%] where the effective-area parabola has its vertex, `−c_egr2 / (2 c_egr1)`
+/// The position \[%\] where the effective-area parabola has its vertex, `−c_egr2 / (2 c_egr1)`
 /// (80.06 %): the area is flat beyond it.
 pub fn vertex_percent(p: &Parameters) -> f64 {
     -p.c_egr[1] / (2.0 * p.c_egr[0])
 }
 
 /// Normalised effective area `f_egr = max(0, c_egr1 v² + c_egr2 v + c_egr3)`,
-/// `v = min(u_egr, vertex)` [-], from the actuator position [%].
+/// `v = min(u_egr, vertex)` \[-\], from the actuator position \[%\].
 pub fn effective_area_fraction<D: Real>(p: &Parameters, u_egr_percent: D) -> D {
     let v = min(u_egr_percent, cst(vertex_percent(p)));
     floor(v * v * p.c_egr[0] + v * p.c_egr[1] + p.c_egr[2], 0.0)
 }
 
-/// EGR flow `W_egr = A_egr p_em Ψ_egr / √(T_em R_e)` [kg/s] with
+/// EGR flow `W_egr = A_egr p_em Ψ_egr / √(T_em R_e)` \[kg/s\] with
 /// `Π_egr = clamp(p_im/p_em, Π_egropt, 1)`, `Ψ_egr = 1 − ((1 − Π_egr)/(1 − Π_egropt) − 1)²`;
-/// no reverse flow (zero for `p_im ≥ p_em`). `a_egr` is `A_egrmax f_egr` [m²].
+/// no reverse flow (zero for `p_im ≥ p_em`). `a_egr` is `A_egrmax f_egr` \[m²\].
 pub fn flow<D: Real>(p: &Parameters, a_egr: D, p_im: D, p_em: D, t_em: D) -> D {
     let pi = sat(p_im / p_em, p.pi_egropt, 1.0);
     let s = (-pi + 1.0) / (1.0 - p.pi_egropt) - 1.0;

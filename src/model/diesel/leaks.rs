@@ -102,7 +102,7 @@ pub struct Leak {
     inflow: Orifice,
     /// Gas constant of air [J/(kg K)].
     r_air: f64,
-    /// Discharge coefficient C_d [-].
+    /// Discharge coefficient C_d \[-\].
     discharge: f64,
 }
 
@@ -126,8 +126,8 @@ impl Leak {
         }
     }
 
-    /// The signed leak flow [kg/s], positive out of the manifold, through a hole of radius
-    /// `radius` [m] (area π r²) from the manifold at (`p`, `t`) to ambient at (`p_amb`, `t_amb`).
+    /// The signed leak flow \[kg/s\], positive out of the manifold, through a hole of radius
+    /// `radius` \[m\] (area π r²) from the manifold at (`p`, `t`) to ambient at (`p_amb`, `t_amb`).
     pub fn flow<D: Real>(&self, radius: D, p: D, t: D, p_amb: f64, t_amb: f64) -> D {
         let area = radius * radius * (PI * self.discharge);
         if val(radius) == 0.0 {

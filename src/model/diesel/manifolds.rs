@@ -12,15 +12,15 @@ use super::real::{Real, cst, floor, val};
 
 /// Index of each state in the state vector `[p_im, p_em, X_Oim, X_Oem, ω_t]`.
 pub mod index {
-    /// Intake manifold pressure [Pa].
+    /// Intake manifold pressure \[Pa\].
     pub const P_IM: usize = 0;
-    /// Exhaust manifold pressure [Pa].
+    /// Exhaust manifold pressure \[Pa\].
     pub const P_EM: usize = 1;
-    /// Oxygen mass fraction in the intake manifold [-].
+    /// Oxygen mass fraction in the intake manifold \[-\].
     pub const X_OIM: usize = 2;
-    /// Oxygen mass fraction in the exhaust manifold [-].
+    /// Oxygen mass fraction in the exhaust manifold \[-\].
     pub const X_OEM: usize = 3;
-    /// Turbocharger speed [rad/s].
+    /// Turbocharger speed \[rad/s\].
     pub const OMEGA_T: usize = 4;
 }
 

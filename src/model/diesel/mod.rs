@@ -10,12 +10,12 @@
 //! ## States, inputs, outputs
 //! - States `x = [p_im, p_em, X_Oim, X_Oem, ω_t]` [Pa, Pa, -, -, rad/s], with the Simulink
 //!   integrator limits ([`manifolds::integrator_limits`]).
-//! - Design inputs (Palmer & Bollas): fuel mass flow W_f [kg/s], EGR valve and VGT positions
+//! - Design inputs (Palmer & Bollas): fuel mass flow W_f \[kg/s\], EGR valve and VGT positions
 //!   [fraction of fully open], engine speed [**rpm**, kept in rpm at the boundary]. Inside:
 //!   `u_δ = 2e7 W_f / n_e` [mg/cycle/cylinder] (saturated to [1, 250] by default, as in Simulink),
 //!   `u_egr = 100 (egr + δ_egr)` % saturated to [0, 100], `u_vgt = 100 (vgt + δ_vgt)` %
 //!   saturated to [20, 100] (see [`DriftUnit`] for the drift's unit).
-//! - ξ = [r_im, r_em, δ_vgt, δ_egr, η_cmax, η_tmmax]: leak radii [m] of the intake and exhaust
+//! - ξ = [r_im, r_em, δ_vgt, δ_egr, η_cmax, η_tmmax]: leak radii \[m\] of the intake and exhaust
 //!   manifolds and additive actuator drifts (faults), the maximum compressor and turbine
 //!   efficiencies (uncertain; they replace the parameters `eta_cmax`, `eta_tmmax`).
 //! - Outputs `[p_im, p_em, ω_t, W_c, x_egr]` [Pa, Pa, rad/s, kg/s, -].
@@ -76,11 +76,11 @@ pub const NOMINAL_XI: [f64; 6] = [
     0.736_360_787_972_458_3,
     0.818_002_726_891_074,
 ];
-/// Design bounds, lower: fuel [kg/s], EGR [-], VGT [-], speed [rpm] (Palmer & Bollas, Table 7).
+/// Design bounds, lower: fuel \[kg/s\], EGR \[-\], VGT \[-\], speed \[rpm\] (Palmer & Bollas, Table 7).
 pub const DESIGN_LOWER: [f64; 4] = [0.0010, 0.10, 0.30, 500.0];
 /// Design bounds, upper.
 pub const DESIGN_UPPER: [f64; 4] = [0.0189, 1.00, 1.00, 2000.0];
-/// The nominal design (fuel [kg/s], EGR, VGT, speed [rpm]): the operating point whose outputs
+/// The nominal design (fuel \[kg/s\], EGR, VGT, speed \[rpm\]): the operating point whose outputs
 /// Table 6's noise is 5 % of.
 ///
 /// The paper's Table 7 gives the nominal fuel flow, 0.0126 kg/s; the rest of its column is
@@ -103,7 +103,7 @@ pub const DESIGN_UPPER: [f64; 4] = [0.0189, 1.00, 1.00, 2000.0];
 /// may differ.) [`PAPER_NOMINAL_FUEL`] keeps the printed value; use [`Diesel::with_nominal`] for
 /// another nominal.
 pub const DEFAULT_NOMINAL: [f64; 4] = [0.0082, 0.30, 0.75, 1514.0];
-/// The nominal fuel flow printed in the paper's Table 7 [kg/s] (see [`DEFAULT_NOMINAL`]).
+/// The nominal fuel flow printed in the paper's Table 7 \[kg/s\] (see [`DEFAULT_NOMINAL`]).
 pub const PAPER_NOMINAL_FUEL: f64 = 0.0126;
 
 /// The unit of the additive actuator drifts δ_vgt and δ_egr (ξ elements 3 and 4); the paper does
@@ -112,12 +112,12 @@ pub const PAPER_NOMINAL_FUEL: f64 = 0.0126;
 #[serde(rename_all = "snake_case")]
 pub enum DriftUnit {
     /// A fraction of the actuator's full range, added to the fractional command:
-    /// `u[%] = 100 (u + δ)`; δ = 0.40 is 40 percentage points (default).
+    /// `u\[%\] = 100 (u + δ)`; δ = 0.40 is 40 percentage points (default).
     #[default]
     FractionOfRange,
-    /// Percentage points: `u[%] = 100 u + δ`; δ = 0.40 is 0.4 percentage points.
+    /// Percentage points: `u\[%\] = 100 u + δ`; δ = 0.40 is 0.4 percentage points.
     PercentagePoints,
-    /// Relative to the command: `u[%] = 100 u (1 + δ)`; δ = 0.40 is +40 % of the command.
+    /// Relative to the command: `u\[%\] = 100 u (1 + δ)`; δ = 0.40 is +40 % of the command.
     RelativeToCommand,
 }
 
@@ -194,7 +194,7 @@ impl Diesel {
         }
     }
 
-    /// Replaces the nominal design (fuel [kg/s], EGR, VGT, speed [rpm]).
+    /// Replaces the nominal design (fuel \[kg/s\], EGR, VGT, speed \[rpm\]).
     ///
     /// # Errors
     /// [`ModelError::InvalidArgument`] when it lies outside the design bounds.
@@ -221,7 +221,7 @@ impl Diesel {
         &self.options
     }
 
-    /// The injected fuel u_δ [mg/cycle/cylinder] for fuel flow `w_f` [kg/s] at `speed` [rpm],
+    /// The injected fuel u_δ [mg/cycle/cylinder] for fuel flow `w_f` \[kg/s\] at `speed` \[rpm\],
     /// after the optional saturation.
     pub fn injected_fuel(&self, w_f: f64, speed_rpm: f64) -> f64 {
         let n_e = speed_rpm.clamp(500.0, 2000.0);
@@ -233,7 +233,7 @@ impl Diesel {
         }
     }
 
-    /// The operating conditions of design `u` = (fuel [kg/s], EGR, VGT, speed [rpm]) and ξ.
+    /// The operating conditions of design `u` = (fuel \[kg/s\], EGR, VGT, speed \[rpm\]) and ξ.
     pub fn operating<D: real::Real>(&self, u: &[f64], xi: &[D]) -> Operating<D> {
         let percent = |command: f64, drift: D| match self.options.drift_unit {
             DriftUnit::FractionOfRange => (drift + command) * 100.0,

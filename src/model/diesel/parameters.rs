@@ -14,7 +14,7 @@ pub struct Parameters {
     pub c_va: f64,
     /// Gas constant of air [J/(kg K)].
     pub r_a: f64,
-    /// Ratio of specific heats of air [-].
+    /// Ratio of specific heats of air \[-\].
     pub gamma_a: f64,
     /// cp of exhaust gas [J/(kg K)].
     pub c_pe: f64,
@@ -22,113 +22,113 @@ pub struct Parameters {
     pub c_ve: f64,
     /// Gas constant of exhaust gas [J/(kg K)].
     pub r_e: f64,
-    /// Ratio of specific heats of exhaust gas [-].
+    /// Ratio of specific heats of exhaust gas \[-\].
     pub gamma_e: f64,
-    /// Ratio of specific heats in the cylinder (torque model only) [-].
+    /// Ratio of specific heats in the cylinder (torque model only) \[-\].
     pub gamma_cyl: f64,
-    /// Ambient temperature (before the compressor) [K].
+    /// Ambient temperature (before the compressor) \[K\].
     pub t_amb: f64,
-    /// Ambient pressure (before the compressor, and after the turbine) [Pa].
+    /// Ambient pressure (before the compressor, and after the turbine) \[Pa\].
     pub p_amb: f64,
-    /// Intake manifold temperature (constant: ideal intercooler and EGR cooler) [K].
+    /// Intake manifold temperature (constant: ideal intercooler and EGR cooler) \[K\].
     pub t_im: f64,
-    /// Intake manifold volume [m³].
+    /// Intake manifold volume \[m³\].
     pub v_im: f64,
-    /// Exhaust manifold volume [m³].
+    /// Exhaust manifold volume \[m³\].
     pub v_em: f64,
-    /// Initial intake manifold pressure [Pa].
+    /// Initial intake manifold pressure \[Pa\].
     pub p_im_init: f64,
-    /// Initial exhaust manifold pressure [Pa].
+    /// Initial exhaust manifold pressure \[Pa\].
     pub p_em_init: f64,
-    /// Compression ratio [-].
+    /// Compression ratio \[-\].
     pub r_c: f64,
-    /// Total displacement volume [m³].
+    /// Total displacement volume \[m³\].
     pub v_d: f64,
-    /// Number of cylinders [-].
+    /// Number of cylinders \[-\].
     pub n_cyl: f64,
-    /// Heating value of the fuel [J/kg].
+    /// Heating value of the fuel \[J/kg\].
     pub q_hv: f64,
-    /// Stoichiometric air/fuel ratio [-].
+    /// Stoichiometric air/fuel ratio \[-\].
     pub af_s: f64,
-    /// Oxygen mass fraction of air [-].
+    /// Oxygen mass fraction of air \[-\].
     pub x_oc: f64,
-    /// Volumetric efficiency `η_vol = c_vol[0] √p_im + c_vol[1] √n_e + c_vol[2]`
+    /// Volumetric efficiency `η_vol = c_vol\[0\] √p_im + c_vol\[1\] √n_e + c_vol\[2\]`
     /// [Pa^-½, rpm^-½, -].
     pub c_vol: [f64; 3],
-    /// Cylinder-out temperature correction η_sc [-].
+    /// Cylinder-out temperature correction η_sc \[-\].
     pub eta_sc: f64,
-    /// Fraction of the heat released at constant volume [-].
+    /// Fraction of the heat released at constant volume \[-\].
     pub x_cv: f64,
-    /// Initial residual gas fraction of the memory loop [-].
+    /// Initial residual gas fraction of the memory loop \[-\].
     pub x_r_init: f64,
-    /// Initial temperature at inlet valve closing of the memory loop [K].
+    /// Initial temperature at inlet valve closing of the memory loop \[K\].
     pub t_1_init: f64,
-    /// Exhaust pipe wall temperature [K].
+    /// Exhaust pipe wall temperature \[K\].
     pub t_w: f64,
     /// Total heat transfer coefficient of the exhaust pipes [W/(m² K)].
     pub h_tot: f64,
-    /// Exhaust pipe diameter [m].
+    /// Exhaust pipe diameter \[m\].
     pub d_pipe: f64,
-    /// Exhaust pipe length [m].
+    /// Exhaust pipe length \[m\].
     pub l_pipe: f64,
-    /// Number of exhaust pipes [-].
+    /// Number of exhaust pipes \[-\].
     pub n_pipe: f64,
-    /// Combustion chamber efficiency (torque model) [-].
+    /// Combustion chamber efficiency (torque model) \[-\].
     pub eta_igch: f64,
     /// Friction mean effective pressure polynomial in krpm [bar/krpm², bar/krpm, bar].
     pub c_fric: [f64; 3],
-    /// Maximum EGR valve area [m²].
+    /// Maximum EGR valve area \[m²\].
     pub a_egrmax: f64,
     /// EGR effective-area polynomial in u_egr [%^-2, %^-1, -].
     pub c_egr: [f64; 3],
-    /// Optimal EGR pressure ratio (EGR flow saturates below it) [-].
+    /// Optimal EGR pressure ratio (EGR flow saturates below it) \[-\].
     pub pi_egropt: f64,
-    /// EGR actuator transport delay [s].
+    /// EGR actuator transport delay \[s\].
     pub tau_degr: f64,
-    /// EGR actuator time constant, first lag [s].
+    /// EGR actuator time constant, first lag \[s\].
     pub tau_egr1: f64,
-    /// EGR actuator time constant, second lag [s].
+    /// EGR actuator time constant, second lag \[s\].
     pub tau_egr2: f64,
-    /// EGR actuator overshoot gain [-].
+    /// EGR actuator overshoot gain \[-\].
     pub k_egr: f64,
-    /// Initial EGR actuator state [%].
+    /// Initial EGR actuator state \[%\].
     pub u_init_egr: f64,
-    /// Initial VGT actuator state [%].
+    /// Initial VGT actuator state \[%\].
     pub u_init_vgt: f64,
-    /// Maximum VGT area [m²].
+    /// Maximum VGT area \[m²\].
     pub a_vgtmax: f64,
-    /// Turbine flow exponent K_t [-].
+    /// Turbine flow exponent K_t \[-\].
     pub k_t: f64,
-    /// VGT effective-area ellipse coefficients c_f1, c_f2 [-].
+    /// VGT effective-area ellipse coefficients c_f1, c_f2 \[-\].
     pub c_f: [f64; 2],
-    /// VGT effective-area ellipse coefficients c_vgt1, c_vgt2 [%].
+    /// VGT effective-area ellipse coefficients c_vgt1, c_vgt2 \[%\].
     pub c_vgt: [f64; 2],
-    /// VGT actuator time constant [s].
+    /// VGT actuator time constant \[s\].
     pub tau_vgt: f64,
-    /// VGT actuator transport delay [s].
+    /// VGT actuator transport delay \[s\].
     pub tau_dvgt: f64,
-    /// Turbine blade radius [m].
+    /// Turbine blade radius \[m\].
     pub r_t: f64,
-    /// Optimal blade speed ratio [-].
+    /// Optimal blade speed ratio \[-\].
     pub bsr_opt: f64,
-    /// Maximum turbine efficiency (times mechanical efficiency) [-]; replaced by ξ in the case.
+    /// Maximum turbine efficiency (times mechanical efficiency) \[-\]; replaced by ξ in the case.
     pub eta_tmmax: f64,
-    /// Turbine efficiency curvature `c_m = c_m[0] (ω − c_m[1])^c_m[2]`
+    /// Turbine efficiency curvature `c_m = c_m\[0\] (ω − c_m\[1\])^c_m\[2\]`
     /// [(rad/s)^-c_m3, rad/s, -].
     pub c_m: [f64; 3],
-    /// Turbine speed below which c_m is linear in ω [rad/s].
+    /// Turbine speed below which c_m is linear in ω \[rad/s\].
     pub w_tlin: f64,
-    /// c_m at `w_tlin` (slope of the linear branch times `w_tlin − c_m[1]`) [-].
+    /// c_m at `w_tlin` (slope of the linear branch times `w_tlin − c_m\[1\]`) \[-\].
     pub c_mlin: f64,
-    /// Turbocharger inertia [kg m²].
+    /// Turbocharger inertia \[kg m²\].
     pub j_t: f64,
-    /// Initial turbocharger speed [rad/s].
+    /// Initial turbocharger speed \[rad/s\].
     pub omega_t_init: f64,
-    /// Compressor blade radius [m].
+    /// Compressor blade radius \[m\].
     pub r_c_blade: f64,
-    /// Compressor ellipse centre in Ψ_c [-].
+    /// Compressor ellipse centre in Ψ_c \[-\].
     pub c_psi2: f64,
-    /// Compressor ellipse centre in Φ_c [-].
+    /// Compressor ellipse centre in Φ_c \[-\].
     pub c_phi2: f64,
     /// c_ψ1(ω_t) polynomial (MATLAB `polyval` order) [s², s, -].
     pub c_wpsi: [f64; 3],
@@ -136,13 +136,13 @@ pub struct Parameters {
     pub c_wphi: [f64; 3],
     /// Compressor efficiency quadratic form Q_c (symmetric, row-major) [s²/kg², s/kg; s/kg, -].
     pub q_c: [f64; 4],
-    /// Maximum compressor efficiency [-]; replaced by ξ in the case.
+    /// Maximum compressor efficiency \[-\]; replaced by ξ in the case.
     pub eta_cmax: f64,
-    /// Compressor flow at maximum efficiency [kg/s].
+    /// Compressor flow at maximum efficiency \[kg/s\].
     pub w_copt: f64,
-    /// Transformed pressure ratio at maximum efficiency [-].
+    /// Transformed pressure ratio at maximum efficiency \[-\].
     pub pi_copt: f64,
-    /// Pressure-ratio transform exponent `π_c = (Π_c − 1)^c_pi` [-].
+    /// Pressure-ratio transform exponent `π_c = (Π_c − 1)^c_pi` \[-\].
     pub c_pi: f64,
 }
 

@@ -54,7 +54,7 @@ use crate::numerics::lu::DenseLu;
 
 /// Residual scales of `(dp_im/dt, dp_em/dt, dω_t/dt)`: 1e5 Pa/s, 1e5 Pa/s, 5000 rad/s².
 pub const RESIDUAL_SCALE: [f64; 3] = [1e5, 1e5, 5000.0];
-/// Residual scale of the oxygen derivatives [1/s].
+/// Residual scale of the oxygen derivatives \[1/s\].
 pub const OXYGEN_RESIDUAL_SCALE: f64 = 0.2;
 /// Variable scales of `(p_im, p_em, ω_t)` used by the Newton iterations.
 const VARIABLE_SCALE: [f64; 3] = [1e5, 1e5, 1e4];
@@ -72,12 +72,12 @@ pub struct SteadyOptions {
     /// Whether backward-Euler steps of the initial transient are corrected by their (filtered)
     /// error estimate, which makes them second order in the slow speed.
     pub extrapolate: bool,
-    /// Duration of the initial transient [s] (the fast air-path eigenvalues are ≤ −12 1/s).
+    /// Duration of the initial transient \[s\] (the fast air-path eigenvalues are ≤ −12 1/s).
     pub transient_time_s: f64,
     /// Relative tolerance after the initial transient: the remaining motion is along a
     /// one-dimensional slow manifold (turbocharger speed), whose end does not depend on accuracy.
     pub trajectory_rtol: f64,
-    /// First pseudo-time step [s].
+    /// First pseudo-time step \[s\].
     pub initial_step_s: f64,
     /// Largest number of backward-Euler steps (accepted and rejected).
     pub max_steps: usize,
@@ -115,7 +115,7 @@ pub struct SteadyPoint {
     pub air_path: AirPath<f64>,
     /// Scaled residual of the reduced air path.
     pub residual: f64,
-    /// Pseudo time reached by the trajectory following [s].
+    /// Pseudo time reached by the trajectory following \[s\].
     pub pseudo_time_s: f64,
     /// Backward-Euler steps taken (accepted and rejected).
     pub steps: usize,
@@ -336,7 +336,7 @@ pub fn is_stable(jac: &[f64; 9]) -> bool {
 /// (at a genuine turning point of the initial transient).
 const REVERSAL_THRESHOLD: f64 = 1e-7;
 
-/// Backward-Euler steps shorter than this [s] may reverse the direction of motion of ω_t.
+/// Backward-Euler steps shorter than this \[s\] may reverse the direction of motion of ω_t.
 const REVERSAL_MIN_STEP_S: f64 = 0.05;
 
 /// Largest relative change of ω_t that polishing may make: a point further away is left to the

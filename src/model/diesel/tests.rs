@@ -3,7 +3,7 @@
 //! reference start (grids and seeded Monte Carlo draws), convergence over the design box and the
 //! ±3σ boxes, sensitivities (AD through the steady state vs central differences) and timing.
 //!
-//! Full-size runs are `#[ignore]`d: `cargo test --release --lib model::diesel -- --ignored
+//! Full-size runs are `#\[ignore\]`d: `cargo test --release --lib model::diesel -- --ignored
 //! --nocapture`.
 
 use rand::SeedableRng;
@@ -19,7 +19,7 @@ fn plant() -> Diesel {
 
 const RPM: f64 = std::f64::consts::PI / 30.0;
 
-/// A design from the model's own inputs: u_δ [mg/cycle], EGR [%], VGT [%], speed [rpm].
+/// A design from the model's own inputs: u_δ \[mg/cycle\], EGR \[%\], VGT \[%\], speed \[rpm\].
 fn design_from_model_inputs(u_delta: f64, egr: f64, vgt: f64, n_e: f64) -> [f64; 4] {
     [
         1e-6 * u_delta * n_e * 6.0 / 120.0,

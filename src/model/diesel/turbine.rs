@@ -12,13 +12,13 @@ pub const PI_T_MAX: f64 = 0.9999;
 /// Limits of the turbine efficiency η_tm.
 pub const ETA_TM_LIMITS: (f64, f64) = (0.2, 1.0);
 
-/// The VGT command [%] saturated to the actuator's range [20, 100] %.
+/// The VGT command \[%\] saturated to the actuator's range [20, 100] %.
 pub fn saturate_command<D: Real>(u_vgt_percent: D) -> D {
     sat(u_vgt_percent, 20.0, 100.0)
 }
 
 /// Normalised effective area `f_vgt = max(0, c_f2 + c_f1 √max(0, 1 − ((u − c_vgt2)/c_vgt1)²))`
-/// from the actuator position [%].
+/// from the actuator position \[%\].
 pub fn effective_area_fraction<D: Real>(p: &Parameters, u_vgt_percent: D) -> D {
     let s = (u_vgt_percent - p.c_vgt[1]) / p.c_vgt[0];
     floor(sqrt_pos(-(s * s) + 1.0) * p.c_f[0] + p.c_f[1], 0.0)
@@ -27,18 +27,18 @@ pub fn effective_area_fraction<D: Real>(p: &Parameters, u_vgt_percent: D) -> D {
 /// Turbine quantities at one operating point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Turbine<D> {
-    /// Mass flow [kg/s].
+    /// Mass flow \[kg/s\].
     pub flow: D,
-    /// Efficiency times mechanical efficiency η_tm [-].
+    /// Efficiency times mechanical efficiency η_tm \[-\].
     pub efficiency: D,
-    /// Blade speed ratio (after its saturation) [-].
+    /// Blade speed ratio (after its saturation) \[-\].
     pub bsr: D,
-    /// Power delivered to the shaft, `P_t η_m` [W].
+    /// Power delivered to the shaft, `P_t η_m` \[W\].
     pub power: D,
 }
 
-/// The turbine at exhaust pressure `p_em` [Pa], exhaust temperature `t_em` [K] and speed
-/// `omega_t` [rad/s]; `a_vgt` is `A_vgtmax f_vgt` [m²] and `eta_tmmax` the maximum efficiency.
+/// The turbine at exhaust pressure `p_em` \[Pa\], exhaust temperature `t_em` \[K\] and speed
+/// `omega_t` \[rad/s\]; `a_vgt` is `A_vgtmax f_vgt` \[m²\] and `eta_tmmax` the maximum efficiency.
 pub fn turbine<D: Real>(
     p: &Parameters,
     a_vgt: D,
