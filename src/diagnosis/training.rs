@@ -215,30 +215,54 @@ fn neighbour_lists(points: &[f64], dim: usize, queries: &[f64], k: usize) -> Vec
         .collect()
 }
 
-/// Per-class correct-classification rates and accuracy of majority votes with `k` neighbours.
-fn validation_score(
+/// `(Σ_j CCR_j, accuracy)` of the majority vote (Eq. 20) for every `k` in `ks` (ascending), from
+/// the sorted neighbour lists of the validation queries, in one pass over each list: the class
+/// counts grow neighbour by neighbour and the vote is read off at each candidate k, with
+/// [`vote`]'s tie-breaking (the tied class met first in the list).
+fn validation_scores(
     lists: &[Vec<Neighbour>],
     train_labels: &[u16],
     actual: &[u16],
     n_classes: usize,
-    k: usize,
-) -> (f64, f64) {
-    let mut correct = vec![0usize; n_classes];
+    ks: &[usize],
+) -> Vec<(f64, f64)> {
+    let mut correct = vec![vec![0usize; n_classes]; ks.len()];
     let mut total = vec![0usize; n_classes];
+    let mut counts = vec![0usize; n_classes];
+    let mut first = vec![usize::MAX; n_classes];
     for (list, &a) in lists.iter().zip(actual) {
-        let v = vote(list, train_labels, n_classes, k);
-        total[a as usize] += 1;
-        if v.majority == a as usize {
-            correct[a as usize] += 1;
+        let a = usize::from(a);
+        total[a] += 1;
+        counts.fill(0);
+        first.fill(usize::MAX);
+        let mut next = 0;
+        for (position, nb) in list.iter().enumerate() {
+            let class = usize::from(train_labels[nb.index as usize]);
+            counts[class] += 1;
+            first[class] = first[class].min(position);
+            while next < ks.len() && ks[next] == position + 1 {
+                let majority = (0..n_classes)
+                    .max_by(|&x, &y| counts[x].cmp(&counts[y]).then(first[y].cmp(&first[x])))
+                    .unwrap_or(0);
+                if majority == a {
+                    correct[next][a] += 1;
+                }
+                next += 1;
+            }
         }
     }
-    let ccr_sum = correct
+    correct
         .iter()
-        .zip(&total)
-        .map(|(&c, &t)| if t > 0 { c as f64 / t as f64 } else { 0.0 })
-        .sum();
-    let accuracy = correct.iter().sum::<usize>() as f64 / actual.len().max(1) as f64;
-    (ccr_sum, accuracy)
+        .map(|correct| {
+            let ccr_sum = correct
+                .iter()
+                .zip(&total)
+                .map(|(&c, &t)| if t > 0 { c as f64 / t as f64 } else { 0.0 })
+                .sum();
+            let accuracy = correct.iter().sum::<usize>() as f64 / actual.len().max(1) as f64;
+            (ccr_sum, accuracy)
+        })
+        .collect()
 }
 
 fn check_failures(
@@ -314,9 +338,14 @@ pub fn train<P: Plant + ?Sized>(
         let tp = pca.project_rows(&training.rows);
         let vp = pca.project_rows(&validation.rows);
         let lists = neighbour_lists(&tp, n, &vp, k_max);
-        for &k in &options.k_candidates {
-            let (ccr_sum, accuracy) =
-                validation_score(&lists, &training.labels, &validation.labels, n_classes, k);
+        let scores = validation_scores(
+            &lists,
+            &training.labels,
+            &validation.labels,
+            n_classes,
+            &options.k_candidates,
+        );
+        for (&k, &(ccr_sum, accuracy)) in options.k_candidates.iter().zip(&scores) {
             let score = ValidationScore {
                 components: n,
                 k,
@@ -503,6 +532,41 @@ mod tests {
                 .iter()
                 .any(|v| v.components == c.pca.n_components && v.k == c.k && v.ccr_sum == best)
         );
+    }
+
+    #[test]
+    fn one_pass_validation_scores_equal_separate_votes() {
+        use crate::diagnosis::knn::vote;
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(3);
+        let n_classes = 4;
+        let labels: Vec<u16> = (0..200).map(|_| rng.random_range(0..4u16)).collect();
+        let lists: Vec<Vec<Neighbour>> = (0..300)
+            .map(|_| {
+                (0..21)
+                    .map(|i| Neighbour {
+                        distance_sq: i as f64,
+                        index: rng.random_range(0..200u32),
+                    })
+                    .collect()
+            })
+            .collect();
+        let actual: Vec<u16> = (0..300).map(|_| rng.random_range(0..4u16)).collect();
+        let ks = default_k_candidates();
+        let fast = validation_scores(&lists, &labels, &actual, n_classes, &ks);
+        for (&k, &(ccr_sum, accuracy)) in ks.iter().zip(&fast) {
+            let mut correct = vec![0usize; n_classes];
+            let mut total = vec![0usize; n_classes];
+            for (list, &a) in lists.iter().zip(&actual) {
+                total[a as usize] += 1;
+                if vote(list, &labels, n_classes, k).majority == a as usize {
+                    correct[a as usize] += 1;
+                }
+            }
+            let want: f64 = (0..n_classes).map(|j| correct[j] as f64 / total[j] as f64).sum();
+            assert_eq!(ccr_sum, want, "k = {k}");
+            assert_eq!(accuracy, correct.iter().sum::<usize>() as f64 / 300.0);
+        }
     }
 
     #[test]
