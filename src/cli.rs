@@ -192,10 +192,17 @@ fn serve(args: crate::service::ServeArgs) -> Result<(), String> {
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Serve(args) => serve(args),
-        Command::Openapi => std::io::stdout()
-            .lock()
-            .write_all(crate::service::openapi::spec_json().as_bytes())
-            .map_err(|e| format!("cannot write the document: {e}")),
+        Command::Openapi => {
+            std::io::stdout()
+                .lock()
+                .write_all(
+                    crate::service::openapi::spec_json(
+                        &crate::service::openapi::DocConfig::reference(),
+                    )
+                    .as_bytes(),
+                )
+                .map_err(|e| format!("cannot write the document: {e}"))
+        }
         Command::Healthcheck { addr } => {
             crate::service::healthcheck(addr, std::time::Duration::from_secs(3))
         }

@@ -1,9 +1,11 @@
 //! The application state and the router with its middleware.
 //!
 //! Layers, outermost first: panic → 500 problem; request id (`x-request-id`, kept when the
-//! client sends one, else generated; echoed back); a tracing span per request; metrics per route template; a time limit
-//! to the response head (503 problem); the body size limit (413 problem, enforced by
-//! [`super::extract::ApiJson`]).
+//! client sends one, else generated; echoed back); a tracing span per request; metrics per
+//! route template; CORS (only with `--cors-origin`; outside authentication so that preflights
+//! and refusals carry its headers); a time limit to the response head (503 problem); bearer
+//! authentication ([`super::auth`]: 401/403 problems, before any body is read); the body size
+//! limit (413 problem, enforced by [`super::extract::ApiJson`]).
 
 use std::collections::HashMap;
 use std::ops::Deref;
@@ -13,18 +15,20 @@ use std::time::Duration;
 use anyhow::Context;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
-use axum::http::HeaderName;
+use axum::http::{HeaderName, HeaderValue, Method, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use tokio_util::sync::CancellationToken;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::request_id::{
     MakeRequestId, PropagateRequestIdLayer, RequestId, SetRequestIdLayer,
 };
 use tower_http::trace::TraceLayer;
 use utoipa_swagger_ui::SwaggerUi;
 
+use super::auth::{self, Policy};
 use super::classifiers::Classifiers;
 use super::config::ServeArgs;
 use super::dto::AssessmentView;
@@ -53,7 +57,9 @@ pub struct AppInner {
     pub metrics: Metrics,
     /// Cancelled when the server shuts down (ends event streams).
     pub shutdown: CancellationToken,
-    /// The OpenAPI document, serialised once.
+    /// Who may do what.
+    pub auth: Policy,
+    /// The OpenAPI document of this server (its limits and authentication), serialised once.
     pub openapi_json: axum::body::Bytes,
 }
 
@@ -91,6 +97,7 @@ impl AppState {
             max_history: limits.max_job_history as usize,
             retry_after_secs: limits.retry_after_secs,
             threads: limits.job_threads(),
+            job_timeout: limits.job_timeout(),
         };
         let recover = |record: &super::jobs::JobRecord| -> Option<JobOutput> {
             if record.kind() != JobKind::Training {
@@ -106,6 +113,8 @@ impl AppState {
                 classifiers.activate(t.classifier_id);
             }
         }
+        let auth = Policy::new(&config.security);
+        let openapi_json = openapi::spec_json(&openapi::DocConfig::of(&config)).into();
         Ok(Self(Arc::new(AppInner {
             config,
             cases,
@@ -115,7 +124,8 @@ impl AppState {
             classifiers,
             metrics: Metrics::default(),
             shutdown: CancellationToken::new(),
-            openapi_json: openapi::spec_json().into(),
+            auth,
+            openapi_json,
         })))
     }
 
@@ -182,12 +192,52 @@ async fn request_timeout(State(state): State<AppState>, req: Request, next: Next
     }
 }
 
+/// The CORS layer of the configured origins; `None` (no CORS headers at all) without any.
+fn cors_layer(origins: &[String]) -> Option<CorsLayer> {
+    if origins.is_empty() {
+        return None;
+    }
+    let allow = if origins.iter().any(|o| o == "*") {
+        AllowOrigin::any()
+    } else {
+        AllowOrigin::list(origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()))
+    };
+    let request_id = HeaderName::from_static("x-request-id");
+    Some(
+        CorsLayer::new()
+            .allow_origin(allow)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([
+                header::CONTENT_TYPE,
+                header::AUTHORIZATION,
+                request_id.clone(),
+            ])
+            .expose_headers([
+                header::LOCATION,
+                header::RETRY_AFTER,
+                header::WWW_AUTHENTICATE,
+                request_id,
+            ])
+            .max_age(Duration::from_secs(600)),
+    )
+}
+
 /// The router: the documented API, the Swagger UI, the static page and the middleware.
 pub fn router(state: AppState) -> Router {
     let (api, _spec) = routes::api_router().split_for_parts();
     let request_id = HeaderName::from_static("x-request-id");
     let body_limit = state.config.limits.max_body_bytes as usize;
-    let middleware = ServiceBuilder::new()
+    let inner = ServiceBuilder::new()
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            request_timeout,
+        ))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            auth::authenticate,
+        ))
+        .layer(DefaultBodyLimit::max(body_limit));
+    let outer = ServiceBuilder::new()
         .layer(CatchPanicLayer::custom(PanicResponder))
         .layer(SetRequestIdLayer::new(request_id.clone(), RequestIds::new()))
         .layer(PropagateRequestIdLayer::new(request_id))
@@ -210,15 +260,18 @@ pub fn router(state: AppState) -> Router {
                     tower_http::trace::DefaultOnFailure::new().level(tracing::Level::ERROR),
                 ),
         )
-        .layer(middleware::from_fn_with_state(state.clone(), metrics::track))
-        .layer(middleware::from_fn_with_state(state.clone(), request_timeout))
-        .layer(DefaultBodyLimit::max(body_limit));
+        .layer(middleware::from_fn_with_state(state.clone(), metrics::track));
     // the UI loads the document from our own documented /openapi.json route
     let docs = SwaggerUi::new("/docs").config(utoipa_swagger_ui::Config::from("/openapi.json"));
-    api.merge(docs)
+    let router = api
+        .merge(docs)
         .merge(routes::static_page::assets())
         .fallback(super::error::not_found_fallback)
         .method_not_allowed_fallback(super::error::method_not_allowed_fallback)
-        .layer(middleware)
-        .with_state(state)
+        .layer(inner);
+    let router = match cors_layer(&state.config.security.cors_origins) {
+        Some(cors) => router.layer(cors),
+        None => router,
+    };
+    router.layer(outer).with_state(state)
 }

@@ -1,7 +1,8 @@
 //! Server configuration: `afdi serve` flags, each with an environment fallback.
 //!
-//! Every limit the server enforces lives in [`Limits`], so that tests and later hardening
-//! (authentication, CORS, load limits) extend one struct instead of scattering constants.
+//! Every limit the server enforces lives in [`Limits`]; who may do what lives in [`Security`]
+//! (the bearer token, which routes need it, whether a server without a token may listen beyond
+//! loopback, and the origins allowed by CORS).
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -23,6 +24,9 @@ pub struct ServeArgs {
     /// Limits.
     #[command(flatten)]
     pub limits: Limits,
+    /// Authentication, bind policy and CORS.
+    #[command(flatten)]
+    pub security: Security,
 }
 
 /// What the server accepts and how much work it takes on.
@@ -66,6 +70,16 @@ pub struct Limits {
     #[arg(long, env = "AFDI_SSE_KEEPALIVE_SECS", default_value_t = 15,
           value_parser = clap::value_parser!(u32).range(1..=3600))]
     pub sse_keepalive_secs: u32,
+    /// Wall-clock limit of one job once it runs [s]; a job over it fails with reason
+    /// `timed_out`. 0 = no limit.
+    #[arg(long, env = "AFDI_JOB_TIMEOUT_SECS", default_value_t = 0,
+          value_parser = clap::value_parser!(u32).range(0..=604_800))]
+    pub job_timeout_secs: u32,
+    /// On SIGTERM or Ctrl-C: how long running jobs get to stop, and then how long in-flight
+    /// requests get to finish [s] (each; the process then exits 0 regardless).
+    #[arg(long, env = "AFDI_SHUTDOWN_GRACE_SECS", default_value_t = 10,
+          value_parser = clap::value_parser!(u32).range(1..=600))]
+    pub shutdown_grace_secs: u32,
 }
 
 impl Default for Limits {
@@ -80,6 +94,8 @@ impl Default for Limits {
             request_timeout_secs: 30,
             retry_after_secs: 5,
             sse_keepalive_secs: 15,
+            job_timeout_secs: 0,
+            shutdown_grace_secs: 10,
         }
     }
 }
@@ -99,6 +115,159 @@ impl Limits {
     pub fn request_timeout(&self) -> Duration {
         Duration::from_secs(self.request_timeout_secs.into())
     }
+
+    /// [`Self::job_timeout_secs`] as a duration (`None`: no limit).
+    pub fn job_timeout(&self) -> Option<Duration> {
+        (self.job_timeout_secs > 0).then(|| Duration::from_secs(self.job_timeout_secs.into()))
+    }
+
+    /// [`Self::shutdown_grace_secs`] as a duration.
+    pub fn shutdown_grace(&self) -> Duration {
+        Duration::from_secs(self.shutdown_grace_secs.into())
+    }
+}
+
+/// The fewest characters a token may have.
+pub const MIN_TOKEN_LEN: usize = 16;
+
+/// A bearer token. Its `Debug` form is redacted and it has no `Display`, so that it cannot end
+/// up in a log by accident; compare it with [`Token::matches`] (constant time).
+#[derive(Clone, PartialEq, Eq)]
+pub struct Token(String);
+
+impl std::fmt::Debug for Token {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Token(<redacted>)")
+    }
+}
+
+impl std::str::FromStr for Token {
+    type Err = String;
+
+    /// At least [`MIN_TOKEN_LEN`] visible ASCII characters (no spaces), as an
+    /// `Authorization: Bearer` value can carry them.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let s = s.trim();
+        if s.len() < MIN_TOKEN_LEN {
+            return Err(format!(
+                "the token must have at least {MIN_TOKEN_LEN} characters"
+            ));
+        }
+        if !s.bytes().all(|b| b.is_ascii_graphic()) {
+            return Err("the token may only hold visible ASCII characters (no spaces)".into());
+        }
+        Ok(Self(s.to_string()))
+    }
+}
+
+impl Token {
+    /// Whether `candidate` is this token, in time that depends only on the two lengths, never
+    /// on where they differ.
+    pub fn matches(&self, candidate: &[u8]) -> bool {
+        constant_time_eq(self.0.as_bytes(), candidate)
+    }
+}
+
+/// Byte-string equality whose running time depends on the lengths only: every byte pair of the
+/// longer length is compared, and differences are accumulated without branching.
+pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    let n = a.len().max(b.len());
+    let mut diff = u8::from(a.len() != b.len());
+    for i in 0..n {
+        let x = a.get(i).copied().unwrap_or(0);
+        let y = b.get(i).copied().unwrap_or(0);
+        diff |= x ^ y;
+    }
+    std::hint::black_box(diff) == 0
+}
+
+/// Who may do what, where the server listens without a token, and CORS.
+#[derive(Debug, Clone, Default, Args)]
+pub struct Security {
+    /// Bearer token: when set, designs, trainings (POST and DELETE) and classifier deletion
+    /// need `Authorization: Bearer <token>` (at least 16 visible ASCII characters). Never
+    /// logged. Prefer `--token-file` or the environment over the command line, which other
+    /// users of the machine can read.
+    #[arg(
+        long,
+        env = "AFDI_TOKEN",
+        hide_env_values = true,
+        conflicts_with = "token_file"
+    )]
+    pub token: Option<Token>,
+    /// Reads the bearer token from this file (its first line), e.g. a container secret.
+    #[arg(long, env = "AFDI_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// With a token: the reads (`GET` of cases, designs, trainings, classifiers, job events
+    /// and metrics) need it too. `/health`, `/openapi.json`, `/docs` and the page stay open.
+    #[arg(long, env = "AFDI_PROTECT_READS", value_parser = clap::builder::BoolishValueParser::new(),
+          action = clap::ArgAction::SetTrue)]
+    pub protect_reads: bool,
+    /// With a token: `POST /diagnose` needs it too.
+    #[arg(long, env = "AFDI_PROTECT_DIAGNOSE", value_parser = clap::builder::BoolishValueParser::new(),
+          action = clap::ArgAction::SetTrue)]
+    pub protect_diagnose: bool,
+    /// Without a token the server listens on loopback only (the port of `--addr` on
+    /// 127.0.0.1 or ::1); this flag lets it listen on `--addr` as given, unauthenticated.
+    #[arg(long, env = "AFDI_ALLOW_UNAUTHENTICATED_REMOTE",
+          value_parser = clap::builder::BoolishValueParser::new(),
+          action = clap::ArgAction::SetTrue)]
+    pub allow_unauthenticated_remote: bool,
+    /// An origin allowed to call the API from a browser (CORS), e.g. `https://plant.example`;
+    /// repeat the flag (or separate by commas in the environment) for several, `*` for any.
+    /// None (the default): no CORS headers, so browsers only let pages of this server call it.
+    #[arg(long = "cors-origin", env = "AFDI_CORS_ORIGINS", value_delimiter = ',',
+          value_parser = parse_origin)]
+    pub cors_origins: Vec<String>,
+}
+
+/// An origin: `*`, or `scheme://host[:port]` without a path.
+fn parse_origin(s: &str) -> Result<String, String> {
+    let s = s.trim();
+    if s == "*" {
+        return Ok(s.into());
+    }
+    let Some((scheme, rest)) = s.split_once("://") else {
+        return Err(format!(
+            "{s:?} is not an origin such as https://plant.example:8443"
+        ));
+    };
+    let scheme_ok = !scheme.is_empty()
+        && scheme
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"+-.".contains(&b));
+    let host_ok = !rest.is_empty()
+        && !rest.contains('/')
+        && rest
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-.:[]_".contains(&b));
+    if scheme_ok && host_ok {
+        Ok(s.to_ascii_lowercase())
+    } else {
+        Err(format!(
+            "{s:?} is not an origin such as https://plant.example:8443 (scheme://host[:port], no path)"
+        ))
+    }
+}
+
+impl Security {
+    /// Reads `--token-file` into `token` (first line, trimmed).
+    ///
+    /// # Errors
+    /// When the file cannot be read or does not hold a valid token.
+    pub fn resolve_token_file(&mut self) -> Result<(), String> {
+        if let Some(path) = &self.token_file {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("token file {}: {e}", path.display()))?;
+            let first = text.lines().next().unwrap_or("");
+            self.token = Some(
+                first
+                    .parse()
+                    .map_err(|e| format!("token file {}: {e}", path.display()))?,
+            );
+        }
+        Ok(())
+    }
 }
 
 impl ServeArgs {
@@ -108,6 +277,7 @@ impl ServeArgs {
             addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: data_dir.into(),
             limits: Limits::default(),
+            security: Security::default(),
         }
     }
 }
@@ -140,6 +310,58 @@ mod tests {
         assert_eq!(a.request_timeout_secs, b.request_timeout_secs);
         assert_eq!(a.retry_after_secs, b.retry_after_secs);
         assert_eq!(a.sse_keepalive_secs, b.sse_keepalive_secs);
+        assert_eq!(a.job_timeout_secs, b.job_timeout_secs);
+        assert_eq!(a.shutdown_grace_secs, b.shutdown_grace_secs);
+        let (s, t) = (parsed.args.security, d.security);
+        assert_eq!(s.token, t.token);
+        assert_eq!(s.protect_reads, t.protect_reads);
+        assert_eq!(s.protect_diagnose, t.protect_diagnose);
+        assert_eq!(
+            s.allow_unauthenticated_remote,
+            t.allow_unauthenticated_remote
+        );
+        assert_eq!(s.cors_origins, t.cors_origins);
+    }
+
+    #[test]
+    fn tokens_are_redacted_and_compared_exactly() {
+        let t: Token = "0123456789abcdef-secret".parse().expect("token");
+        assert_eq!(format!("{t:?}"), "Token(<redacted>)");
+        assert!(t.matches(b"0123456789abcdef-secret"));
+        assert!(!t.matches(b"0123456789abcdef-secreT"));
+        assert!(!t.matches(b"0123456789abcdef-secre"));
+        assert!(!t.matches(b"0123456789abcdef-secrett"));
+        assert!(!t.matches(b""));
+        assert!("short".parse::<Token>().is_err());
+        assert!("0123456789abcdef with space".parse::<Token>().is_err());
+        assert!(constant_time_eq(b"", b""));
+    }
+
+    #[test]
+    fn flags_and_origins_parse() {
+        let parsed = Wrapper::try_parse_from([
+            "afdi",
+            "--token",
+            "0123456789abcdef",
+            "--protect-reads",
+            "--cors-origin",
+            "https://Plant.example:8443",
+            "--cors-origin",
+            "http://localhost:3000",
+        ])
+        .expect("parses");
+        let s = parsed.args.security;
+        assert!(s.token.is_some() && s.protect_reads && !s.protect_diagnose);
+        assert_eq!(
+            s.cors_origins,
+            ["https://plant.example:8443", "http://localhost:3000"]
+        );
+        for bad in ["plant.example", "https://plant.example/path", "https://"] {
+            assert!(
+                Wrapper::try_parse_from(["afdi", "--cors-origin", bad]).is_err(),
+                "{bad}"
+            );
+        }
     }
 
     #[test]

@@ -46,6 +46,11 @@ pub struct Problem {
 pub enum ProblemKind {
     /// 400: the body is not JSON (syntax error, truncated) or a path parameter is malformed.
     MalformedRequest,
+    /// 401: the route needs the bearer token and the request has none (or a malformed
+    /// `Authorization` header); sent with `WWW-Authenticate: Bearer`.
+    Unauthorized,
+    /// 403: the bearer token is wrong.
+    Forbidden,
     /// 404: no such route, case, job or classifier.
     NotFound,
     /// 405: the route exists but not with this method.
@@ -69,8 +74,10 @@ pub enum ProblemKind {
 
 impl ProblemKind {
     /// Every kind (for documentation).
-    pub const ALL: [ProblemKind; 10] = [
+    pub const ALL: [ProblemKind; 12] = [
         Self::MalformedRequest,
+        Self::Unauthorized,
+        Self::Forbidden,
         Self::NotFound,
         Self::MethodNotAllowed,
         Self::Conflict,
@@ -86,6 +93,8 @@ impl ProblemKind {
     pub fn status(self) -> StatusCode {
         match self {
             Self::MalformedRequest => StatusCode::BAD_REQUEST,
+            Self::Unauthorized => StatusCode::UNAUTHORIZED,
+            Self::Forbidden => StatusCode::FORBIDDEN,
             Self::NotFound => StatusCode::NOT_FOUND,
             Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
             Self::Conflict => StatusCode::CONFLICT,
@@ -102,6 +111,8 @@ impl ProblemKind {
     pub fn type_uri(self) -> &'static str {
         match self {
             Self::MalformedRequest => "/problems/malformed-request",
+            Self::Unauthorized => "/problems/unauthorized",
+            Self::Forbidden => "/problems/forbidden",
             Self::NotFound => "/problems/not-found",
             Self::MethodNotAllowed => "/problems/method-not-allowed",
             Self::Conflict => "/problems/conflict",
@@ -118,6 +129,8 @@ impl ProblemKind {
     pub fn title(self) -> &'static str {
         match self {
             Self::MalformedRequest => "Malformed request",
+            Self::Unauthorized => "Authentication required",
+            Self::Forbidden => "Wrong token",
             Self::NotFound => "Not found",
             Self::MethodNotAllowed => "Method not allowed",
             Self::Conflict => "Conflict with the current state",
@@ -142,6 +155,8 @@ pub struct ApiError {
     pub field: Option<String>,
     /// Seconds for `Retry-After` (429 and 503).
     pub retry_after: Option<u32>,
+    /// `WWW-Authenticate` challenge (401).
+    pub challenge: Option<String>,
 }
 
 /// Result of a handler.
@@ -155,7 +170,14 @@ impl ApiError {
             detail: detail.into(),
             field: None,
             retry_after: None,
+            challenge: None,
         }
+    }
+
+    /// Adds a `WWW-Authenticate` challenge.
+    pub fn with_challenge(mut self, challenge: impl Into<String>) -> Self {
+        self.challenge = Some(challenge.into());
+        self
     }
 
     /// Names the request member at fault.
@@ -236,6 +258,15 @@ impl IntoResponse for ApiError {
             response
                 .headers_mut()
                 .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+        }
+        if let Some(challenge) = self
+            .challenge
+            .as_deref()
+            .and_then(|c| HeaderValue::from_str(c).ok())
+        {
+            response
+                .headers_mut()
+                .insert(header::WWW_AUTHENTICATE, challenge);
         }
         response
     }

@@ -9,8 +9,12 @@
 //! - a wrong type, an unknown member (`deny_unknown_fields`), a missing member or a bad enum
 //!   value → 422 naming its path.
 //!
-//! The fast path is plain `serde_json`; only a failing body is parsed a second time with
-//! `serde_path_to_error` to find the path.
+//! A number with a zero fractional part, such as `499.0`, is an integer (as JSON Schema defines
+//! `integer`), so it is accepted where the schema says `integer`.
+//!
+//! The fast path is plain `serde_json`; only a failing body is parsed again: as a value whose
+//! integral floats become integers (accepted if that fits), else with `serde_path_to_error` to
+//! find the path of the error.
 
 use axum::body::Bytes;
 use axum::extract::rejection::{BytesRejection, PathRejection};
@@ -87,6 +91,12 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
                     format!("malformed JSON: {e}"),
                 ));
             }
+            if let Ok(mut value) = serde_json::from_slice::<serde_json::Value>(bytes)
+                && integral_floats_to_integers(&mut value)
+                && let Ok(parsed) = T::deserialize(value)
+            {
+                return Ok(parsed);
+            }
             let mut de = serde_json::Deserializer::from_slice(bytes);
             let result: Result<T, _> = serde_path_to_error::deserialize(&mut de);
             match result {
@@ -95,6 +105,41 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
                 Err(e) => Err(describe(e)),
             }
         }
+    }
+}
+
+/// Replaces every float with a zero fractional part that fits a 64-bit integer by that
+/// integer; true if anything changed.
+fn integral_floats_to_integers(v: &mut serde_json::Value) -> bool {
+    use serde_json::{Number, Value};
+    // 2^64 and -2^63 as floats: the exclusive and inclusive bounds of what fits
+    const U64_END: f64 = 18_446_744_073_709_551_616.0;
+    const I64_START: f64 = -9_223_372_036_854_775_808.0;
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            let Some(f) = n.as_f64() else {
+                return false;
+            };
+            if !f.is_finite() || f.fract() != 0.0 {
+                return false;
+            }
+            let integer = if (0.0..U64_END).contains(&f) {
+                Number::from(f as u64)
+            } else if (I64_START..0.0).contains(&f) {
+                Number::from(f as i64)
+            } else {
+                return false;
+            };
+            *n = integer;
+            true
+        }
+        Value::Array(a) => a.iter_mut().fold(false, |changed, x| {
+            integral_floats_to_integers(x) || changed
+        }),
+        Value::Object(o) => o.values_mut().fold(false, |changed, x| {
+            integral_floats_to_integers(x) || changed
+        }),
+        _ => false,
     }
 }
 
@@ -251,6 +296,36 @@ mod tests {
         assert_eq!(e.field.as_deref(), Some("case"));
         let e = err(r#"{"case": "a", "samples": [], "inner": {"n": 1, "m": 2}}"#);
         assert_eq!(e.field.as_deref(), Some("inner.m"));
+    }
+
+    #[derive(Debug, Deserialize, PartialEq)]
+    #[serde(deny_unknown_fields)]
+    struct Counts {
+        runs: Option<usize>,
+        seed: Option<u64>,
+        k: Vec<usize>,
+        x: f64,
+    }
+
+    #[test]
+    fn integral_floats_are_integers() {
+        let c: Counts =
+            parse_json(br#"{"runs": 499.0, "seed": 1e19, "k": [3.0, 5], "x": 2}"#).expect("ok");
+        assert_eq!(
+            c,
+            Counts {
+                runs: Some(499),
+                seed: Some(10_000_000_000_000_000_000),
+                k: vec![3, 5],
+                x: 2.0
+            }
+        );
+        let e = parse_json::<Counts>(br#"{"runs": 499.5, "k": [], "x": 0}"#).expect_err("fraction");
+        assert_eq!(e.field.as_deref(), Some("runs"));
+        let e = parse_json::<Counts>(br#"{"runs": -1.0, "k": [], "x": 0}"#).expect_err("negative");
+        assert_eq!(e.field.as_deref(), Some("runs"));
+        let e = parse_json::<Counts>(br#"{"seed": 1e20, "k": [], "x": 0}"#).expect_err("too big");
+        assert_eq!(e.field.as_deref(), Some("seed"));
     }
 
     #[test]

@@ -125,6 +125,8 @@ pub enum FailureReason {
     Interrupted,
     /// The result could not be written to the data directory.
     Storage,
+    /// The job ran longer than the server's `--job-timeout-secs` and was stopped.
+    TimedOut,
 }
 
 /// The error of a failed job.
@@ -262,6 +264,8 @@ pub struct Control {
     token: CancellationToken,
     events: watch::Sender<JobEvent>,
     last_percent: AtomicU32,
+    /// Set when the job was stopped for running over the job time limit.
+    timed_out: AtomicBool,
 }
 
 impl Progress for Control {
@@ -284,6 +288,11 @@ impl Control {
     fn cancel(&self) {
         self.tracker.cancel();
         self.token.cancel();
+    }
+
+    fn time_out(&self) {
+        self.timed_out.store(true, Ordering::SeqCst);
+        self.cancel();
     }
 }
 
@@ -325,6 +334,8 @@ pub struct JobLimits {
     pub retry_after_secs: u32,
     /// Threads of the job pool.
     pub threads: usize,
+    /// Wall-clock limit of a running job (`None`: none).
+    pub job_timeout: Option<Duration>,
 }
 
 /// What DELETE did.
@@ -521,6 +532,7 @@ impl Jobs {
             token: CancellationToken::new(),
             events: events.clone(),
             last_percent: AtomicU32::new(0),
+            timed_out: AtomicBool::new(false),
         });
         {
             let mut inner = self.lock();
@@ -576,6 +588,14 @@ impl Jobs {
         if !self.start(id) {
             return;
         }
+        // the time limit: cancel the work (cooperatively, as DELETE does) once it is over
+        let watchdog = self.limits.job_timeout.map(|limit| {
+            let control = control.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(limit).await;
+                control.time_out();
+            })
+        });
         let this = self.clone();
         let pool = self.pool.clone();
         let span = tracing::info_span!("job", %id);
@@ -598,6 +618,9 @@ impl Jobs {
         })
         .await;
         drop(permit);
+        if let Some(w) = watchdog {
+            w.abort();
+        }
         if let Err(e) = joined {
             // only reachable if finishing itself panicked: record it, best effort
             self.finish(
@@ -635,6 +658,10 @@ impl Jobs {
             if entry.record.status.is_terminal() {
                 return;
             }
+            let timed_out = entry
+                .control
+                .as_ref()
+                .is_some_and(|c| c.timed_out.load(Ordering::SeqCst));
             let r = &mut entry.record;
             r.finished_ms = Some(clock::now_ms());
             match outcome {
@@ -646,6 +673,16 @@ impl Jobs {
                 Err(WorkError::Cancelled) if stopping => {
                     r.status = JobStatus::Failed;
                     r.error = Some(interrupted());
+                }
+                Err(WorkError::Cancelled) if timed_out => {
+                    r.status = JobStatus::Failed;
+                    r.error = Some(JobError {
+                        reason: FailureReason::TimedOut,
+                        message: format!(
+                            "the job ran longer than this server's limit of {} s",
+                            self.limits.job_timeout.map_or(0, |d| d.as_secs())
+                        ),
+                    });
                 }
                 Err(WorkError::Cancelled) => r.status = JobStatus::Cancelled,
                 Err(WorkError::Failed(message)) => {
@@ -819,6 +856,28 @@ impl Jobs {
         while self.lock().active > 0 && tokio::time::Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
+        // jobs that did not stop in time: record them as interrupted now (their threads are
+        // left behind; the process is about to exit)
+        let stuck: Vec<Uuid> = {
+            let mut inner = self.lock();
+            let mut stuck = Vec::new();
+            for entry in inner.jobs.values_mut() {
+                if !entry.record.status.is_terminal() {
+                    entry.record.status = JobStatus::Failed;
+                    entry.record.error = Some(interrupted());
+                    entry.record.finished_ms = Some(clock::now_ms());
+                    let event = entry.record.event();
+                    entry.events.send_replace(event);
+                    stuck.push(entry.record.id);
+                }
+            }
+            inner.active = inner.active.saturating_sub(stuck.len());
+            stuck
+        };
+        for id in stuck {
+            tracing::warn!(job = %id, "job did not stop within the shutdown grace; recorded as interrupted");
+            let _ = self.persist(id).await;
+        }
     }
 }
 
@@ -852,6 +911,7 @@ mod tests {
             max_history: 100,
             retry_after_secs: 3,
             threads: 1,
+            job_timeout: None,
         };
         Arc::new(Jobs::load(store, limits, |_| None, |_| true).0)
     }
@@ -947,6 +1007,7 @@ mod tests {
             max_history: 3,
             retry_after_secs: 1,
             threads: 1,
+            job_timeout: None,
         };
         let jobs = Arc::new(Jobs::load(store, limits, |_| None, |_| true).0);
         let mut ids = Vec::new();

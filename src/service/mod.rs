@@ -3,6 +3,7 @@
 //!
 //! - [`config`]: flags and environment, limits;
 //! - [`app`]: state, router, middleware; [`routes`]: one file per resource;
+//! - [`auth`]: the bearer token and which routes need it;
 //! - [`jobs`]: the design/training queue; [`classifiers`]: trained classifiers per case;
 //! - [`store`]: atomic, versioned, checksummed files in the data directory;
 //! - [`error`] and [`extract`]: every error as `application/problem+json`;
@@ -13,6 +14,7 @@
 //! Ctrl-C or SIGTERM, then shuts down gracefully.
 
 pub mod app;
+pub mod auth;
 pub mod classifiers;
 pub mod clock;
 pub mod config;
@@ -38,8 +40,25 @@ use tokio_util::sync::CancellationToken;
 pub use app::AppState;
 pub use config::{Limits, ServeArgs};
 
-/// How long a shutdown waits for running jobs to stop.
-pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
+/// The address a server binds: `requested`, or the loopback address of the same family and
+/// port when no token is configured, the address is not loopback and
+/// `--allow-unauthenticated-remote` is not given. Returns the address and whether it was
+/// narrowed.
+pub fn bind_address(
+    requested: SocketAddr,
+    has_token: bool,
+    allow_unauthenticated_remote: bool,
+) -> (SocketAddr, bool) {
+    if has_token || allow_unauthenticated_remote || requested.ip().is_loopback() {
+        return (requested, false);
+    }
+    let loopback: std::net::IpAddr = if requested.is_ipv4() {
+        std::net::Ipv4Addr::LOCALHOST.into()
+    } else {
+        std::net::Ipv6Addr::LOCALHOST.into()
+    };
+    (SocketAddr::new(loopback, requested.port()), true)
+}
 
 /// A server serving in the background.
 pub struct RunningServer {
@@ -47,6 +66,7 @@ pub struct RunningServer {
     state: AppState,
     stop: CancellationToken,
     task: Option<JoinHandle<std::io::Result<()>>>,
+    grace: Duration,
 }
 
 impl RunningServer {
@@ -66,8 +86,9 @@ impl RunningServer {
     }
 
     /// Ends event streams, stops accepting, stops running jobs (recorded as failed with reason
-    /// `interrupted`, waiting up to [`SHUTDOWN_GRACE`]), waits for in-flight requests, and
-    /// returns.
+    /// `interrupted`, waiting up to `--shutdown-grace-secs`, then recording any still running
+    /// as interrupted), waits up to the same grace for in-flight requests, and returns. The
+    /// whole takes at most twice the grace.
     ///
     /// # Errors
     /// When the server task failed.
@@ -76,9 +97,18 @@ impl RunningServer {
         self.state.shutdown.cancel();
         self.stop.cancel();
         // meanwhile in-flight requests finish; stop the jobs and write their records
-        self.state.jobs.shutdown(SHUTDOWN_GRACE).await;
-        if let Some(task) = self.task.take() {
-            task.await.context("server task")?.context("serving")?;
+        self.state.jobs.shutdown(self.grace).await;
+        if let Some(mut task) = self.task.take() {
+            match tokio::time::timeout(self.grace, &mut task).await {
+                Ok(joined) => joined.context("server task")?.context("serving")?,
+                Err(_) => {
+                    tracing::warn!(
+                        grace_s = self.grace.as_secs(),
+                        "requests still in flight after the shutdown grace; closing their connections"
+                    );
+                    task.abort();
+                }
+            }
         }
         Ok(())
     }
@@ -97,13 +127,42 @@ impl Drop for RunningServer {
 ///
 /// # Errors
 /// When the data directory cannot be opened or the address cannot be bound.
-pub async fn start(args: ServeArgs) -> anyhow::Result<RunningServer> {
+pub async fn start(mut args: ServeArgs) -> anyhow::Result<RunningServer> {
+    args.security
+        .resolve_token_file()
+        .map_err(anyhow::Error::msg)?;
+    let grace = args.limits.shutdown_grace();
     let state = tokio::task::spawn_blocking(move || AppState::load(args))
         .await
         .context("loading the data directory")??;
-    let listener = TcpListener::bind(state.config.addr)
+    let security = &state.config.security;
+    let requested = state.config.addr;
+    let (bind, narrowed) = bind_address(
+        requested,
+        state.auth.has_token(),
+        security.allow_unauthenticated_remote,
+    );
+    if narrowed {
+        tracing::warn!(
+            "no token configured: listening on loopback only ({bind}) instead of {requested}; \
+             set --token (AFDI_TOKEN) or --token-file to serve other machines, or \
+             --allow-unauthenticated-remote to serve them without authentication"
+        );
+    } else if !state.auth.has_token() && !requested.ip().is_loopback() {
+        tracing::warn!(
+            "no token configured and --allow-unauthenticated-remote given: anyone who can reach \
+             {requested} may start jobs and delete classifiers"
+        );
+    }
+    tracing::info!("authentication: {}", state.auth.describe());
+    if security.cors_origins.is_empty() {
+        tracing::info!("CORS: off (browsers only let this server's own pages call it)");
+    } else {
+        tracing::info!("CORS: allowed origins {}", security.cors_origins.join(", "));
+    }
+    let listener = TcpListener::bind(bind)
         .await
-        .with_context(|| format!("binding {}", state.config.addr))?;
+        .with_context(|| format!("binding {bind}"))?;
     let addr = listener.local_addr().context("local address")?;
     let router = app::router(state.clone());
     let stop = CancellationToken::new();
@@ -124,6 +183,7 @@ pub async fn start(args: ServeArgs) -> anyhow::Result<RunningServer> {
         state,
         stop,
         task: Some(task),
+        grace,
     })
 }
 
@@ -172,6 +232,8 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
         max_queued_jobs = limits.max_queued_jobs,
         max_runs_per_scenario = limits.max_runs_per_scenario,
         max_body_bytes = limits.max_body_bytes,
+        request_timeout_s = limits.request_timeout_secs,
+        job_timeout_s = limits.job_timeout_secs,
         "afdi {} ready",
         env!("CARGO_PKG_VERSION")
     );

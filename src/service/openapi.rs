@@ -6,6 +6,22 @@
 //! sends is undocumented: `400`/`413`/`415`/`422` on operations with a body, `429` with its
 //! `Retry-After` header where jobs are submitted, and the `4XX`/`5XX` ranges everywhere, all as
 //! `application/problem+json`.
+//!
+//! [`spec_value`] then makes the document say what *this* server accepts ([`DocConfig`]):
+//! - the bearer security scheme, and `security` (with `401`/`403`) on exactly the operations
+//!   that need the token under this configuration;
+//! - per-case request schemas (a `oneOf` on `case`) for `POST /trainings` (the design's
+//!   inputs and bounds, the runs per scenario up to this server's maximum, components up to
+//!   the measured values) and `POST /diagnose` (the number of samples and outputs), so that a
+//!   request valid against the schema is one the server accepts, up to the two cross-field
+//!   rules JSON Schema cannot state (each `k` at most half the runs; `min ≤ max` of
+//!   selected components) and the state of the server (unknown ids, unfinished designs, a
+//!   case without a classifier: 404 and 409);
+//! - the `text/event-stream` schema of one event (its `data` is a JSON `JobEvent`);
+//! - 64-bit unsigned integers (seeds) as integers in `[0, 2^64 - 1]` rather than `int64`.
+//!
+//! The committed document is that of [`DocConfig::reference`]: a server with a token, open
+//! reads and the default limits. Every server serves its own at `/openapi.json`.
 
 use axum::extract::State;
 use axum::http::{HeaderValue, header};
@@ -17,9 +33,15 @@ use utoipa::openapi::response::{Response as OaResponse, ResponseBuilder};
 use utoipa::openapi::schema::{ObjectBuilder, Type};
 use utoipa::openapi::{Ref, RefOr};
 
+use serde_json::{Map, Value, json};
+
 use super::app::AppState;
+use super::auth::{Access, access};
+use super::config::{Limits, ServeArgs};
 use super::error::{PROBLEM_JSON, Problem, ProblemKind};
 use super::routes;
+use crate::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use crate::model::cases;
 
 const OVERVIEW: &str = "Active fault diagnosis (Palmer & Bollas, ISA Transactions 2019): optimal \
 test designs and PCA + k-nearest-neighbour classifiers for the built-in cases.\n\n\
@@ -159,21 +181,440 @@ pub fn finish(mut spec: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
     spec
 }
 
-/// The complete document.
+/// What the document of a server depends on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DocConfig {
+    /// `None`: no token configured; else what needs it beyond the changes.
+    pub auth: Option<AuthDoc>,
+    /// The configured maximum of runs per scenario (`--max-runs-per-scenario`).
+    pub max_runs_per_scenario: usize,
+}
+
+/// What needs the token, beyond the routes that change state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AuthDoc {
+    /// `--protect-reads`.
+    pub protect_reads: bool,
+    /// `--protect-diagnose`.
+    pub protect_diagnose: bool,
+}
+
+impl DocConfig {
+    /// The document of a server with this configuration (its token file already read).
+    pub fn of(config: &ServeArgs) -> Self {
+        let s = &config.security;
+        Self {
+            auth: s.token.is_some().then_some(AuthDoc {
+                protect_reads: s.protect_reads,
+                protect_diagnose: s.protect_diagnose,
+            }),
+            max_runs_per_scenario: config.limits.max_runs_per_scenario as usize,
+        }
+    }
+
+    /// The committed `openapi/openapi.json`: a token configured, reads and `/diagnose` open,
+    /// the default limits.
+    pub fn reference() -> Self {
+        Self {
+            auth: Some(AuthDoc {
+                protect_reads: false,
+                protect_diagnose: false,
+            }),
+            max_runs_per_scenario: Limits::default().max_runs_per_scenario as usize,
+        }
+    }
+
+    fn requires(&self, access: Access) -> bool {
+        match (self.auth, access) {
+            (None, _) | (_, Access::Open) => false,
+            (Some(_), Access::Change) => true,
+            (Some(a), Access::Read) => a.protect_reads,
+            (Some(a), Access::Diagnose) => a.protect_diagnose,
+        }
+    }
+}
+
+/// The complete document, as utoipa builds it (before [`spec_value`]'s refinements).
 pub fn spec() -> utoipa::openapi::OpenApi {
     finish(routes::api_router().split_for_parts().1)
 }
 
+/// The document of a server configured as `config`, as JSON.
+pub fn spec_value(config: &DocConfig) -> Value {
+    let mut doc = serde_json::to_value(spec()).unwrap_or_else(|e| json!({"error": e.to_string()}));
+    unsigned_seeds(&mut doc);
+    per_case_requests(&mut doc, config);
+    event_stream(&mut doc);
+    security(&mut doc, config);
+    doc
+}
+
 /// The document as pretty JSON with a final newline (the form committed in
-/// `openapi/openapi.json`).
-pub fn spec_json() -> String {
-    match serde_json::to_string_pretty(&spec()) {
+/// `openapi/openapi.json`, for [`DocConfig::reference`]).
+pub fn spec_json(config: &DocConfig) -> String {
+    match serde_json::to_string_pretty(&spec_value(config)) {
         Ok(mut s) => {
             s.push('\n');
             s
         }
-        // serialising the document's plain data cannot fail
+        // serialising plain JSON values cannot fail
         Err(e) => format!("{{\"error\": \"{e}\"}}\n"),
+    }
+}
+
+/// utoipa writes `u64` as `format: int64, minimum: 0`, which bounds it by 2^63 - 1; seeds
+/// take every `u64`.
+fn unsigned_seeds(v: &mut Value) {
+    match v {
+        Value::Object(o) => {
+            if o.get("format").and_then(Value::as_str) == Some("int64")
+                && o.get("minimum").and_then(Value::as_u64) == Some(0)
+            {
+                o.remove("format");
+                o.insert("maximum".into(), json!(u64::MAX));
+            }
+            for child in o.values_mut() {
+                unsigned_seeds(child);
+            }
+        }
+        Value::Array(a) => a.iter_mut().for_each(unsigned_seeds),
+        _ => {}
+    }
+}
+
+fn schemas(doc: &mut Value) -> &mut Map<String, Value> {
+    doc.pointer_mut("/components/schemas")
+        .and_then(Value::as_object_mut)
+        .expect("utoipa always writes components.schemas")
+}
+
+fn schema_ref(name: &str) -> Value {
+    json!({"$ref": format!("#/components/schemas/{name}")})
+}
+
+fn nullable(schema: Value) -> Value {
+    json!({"oneOf": [schema, {"type": "null"}]})
+}
+
+/// `POST /trainings` and `POST /diagnose`: one request schema per case.
+fn per_case_requests(doc: &mut Value, config: &DocConfig) {
+    let plants = cases::all();
+    let schemas = schemas(doc);
+    let base = schemas
+        .get("TrainingRequest")
+        .cloned()
+        .unwrap_or(Value::Null);
+    let prop = |name: &str| base["properties"][name].clone();
+    let mut training_branches = Vec::new();
+    let mut training_mapping = Map::new();
+    let mut diagnose_branches = Vec::new();
+    let mut diagnose_mapping = Map::new();
+    let mut shapes = Vec::new();
+    for plant in &plants {
+        let spec = plant.spec();
+        let id = spec.id.as_str();
+        let dim = spec.measurement_len();
+        let max_runs = routes::cases::max_runs(plant.as_ref(), config.max_runs_per_scenario);
+        let design_name = format!("Design_{id}");
+        let mut inputs = Map::new();
+        for i in &spec.inputs {
+            inputs.insert(
+                i.name.clone(),
+                json!({
+                    "type": "number",
+                    "minimum": i.lower,
+                    "maximum": i.upper,
+                    "description": format!("{} [{}]", i.description, i.unit),
+                }),
+            );
+        }
+        let required: Vec<&str> = spec.inputs.iter().map(|i| i.name.as_str()).collect();
+        schemas.insert(
+            design_name.clone(),
+            json!({
+                "type": "object",
+                "description": format!("A design of case `{id}`: every input once, inside its bounds (SI)."),
+                "properties": inputs,
+                "required": required,
+                "additionalProperties": false,
+            }),
+        );
+        let count = |description: &str, max: usize| json!({"type": "integer", "minimum": 1, "maximum": max, "description": description});
+        let components = nullable(json!({
+            "description": format!("Principal components, at most the {dim} measured values of a test (default: the case's)."),
+            "oneOf": [
+                {
+                    "type": "object",
+                    "title": "fixed",
+                    "required": ["kind", "n"],
+                    "additionalProperties": false,
+                    "properties": {
+                        "kind": {"type": "string", "const": "fixed"},
+                        "n": count("N'", dim),
+                    },
+                },
+                {
+                    "type": "object",
+                    "title": "select",
+                    "description": "N' chosen with k on the validation set over `min..=max` (`min ≤ max`).",
+                    "required": ["kind", "min", "max"],
+                    "additionalProperties": false,
+                    "properties": {
+                        "kind": {"type": "string", "const": "select"},
+                        "min": count("Smallest N' tried", dim),
+                        "max": count("Largest N' tried", dim),
+                    },
+                },
+            ],
+        }));
+        let name = format!("TrainingRequest_{id}");
+        schemas.insert(
+            name.clone(),
+            json!({
+                "type": "object",
+                "title": format!("TrainingRequest ({id})"),
+                "description": format!(
+                    "A training of case `{id}`: `design` or `design_id` (exactly one). \
+                     Runs per scenario: {MIN_RUNS_PER_SCENARIO} to {max_runs} on this server (the configured \
+                     maximum, lowered so that runs × {} scenarios × {dim} measured values stays within \
+                     {MAX_VALUES_PER_SET} per set). Each `k` is at most half the runs.",
+                    spec.scenarios.len()
+                ),
+                "required": ["case"],
+                "additionalProperties": false,
+                "properties": {
+                    "case": {"type": "string", "const": id},
+                    "design": nullable(schema_ref(&design_name)),
+                    "design_id": prop("design_id"),
+                    "runs_per_scenario": {
+                        "type": ["integer", "null"],
+                        "minimum": MIN_RUNS_PER_SCENARIO,
+                        "maximum": max_runs,
+                        "description": prop("runs_per_scenario")["description"],
+                    },
+                    "seed": prop("seed"),
+                    "components": components,
+                    "standardise": prop("standardise"),
+                    "k_candidates": {
+                        "type": ["array", "null"],
+                        "minItems": 1,
+                        "maxItems": routes::trainings::MAX_K_CANDIDATES,
+                        "items": {"type": "integer", "minimum": 1, "maximum": (max_runs / 2).max(1)},
+                        "description": prop("k_candidates")["description"],
+                    },
+                },
+                "oneOf": [
+                    {"required": ["design"], "properties": {"design": {"type": "object"}}},
+                    {"required": ["design_id"], "properties": {"design_id": {"type": "string"}}},
+                ],
+            }),
+        );
+        training_mapping.insert(id.into(), json!(format!("#/components/schemas/{name}")));
+        training_branches.push(schema_ref(&name));
+
+        let shape = json!({
+            "type": "array",
+            "minItems": spec.test.samples(),
+            "maxItems": spec.test.samples(),
+            "items": {
+                "type": "array",
+                "minItems": spec.outputs.len(),
+                "maxItems": spec.outputs.len(),
+                "items": {"type": "number"},
+            },
+            "description": format!(
+                "{} samples, each the outputs {} in this order (SI)",
+                spec.test.samples(),
+                spec.outputs.iter().map(|o| o.name.as_str()).collect::<Vec<_>>().join(", ")
+            ),
+        });
+        shapes.push(shape.clone());
+        let name = format!("DiagnoseRequest_{id}");
+        let base = schemas
+            .get("DiagnoseRequest")
+            .cloned()
+            .unwrap_or(Value::Null);
+        schemas.insert(
+            name.clone(),
+            json!({
+                "type": "object",
+                "title": format!("DiagnoseRequest ({id})"),
+                "description": format!("A measurement of case `{id}`: its active classifier is used, or `classifier_id` (which must be of this case)."),
+                "required": ["case", "samples"],
+                "additionalProperties": false,
+                "properties": {
+                    "case": {"type": "string", "const": id},
+                    "classifier_id": base["properties"]["classifier_id"],
+                    "samples": shape,
+                    "threshold": base["properties"]["threshold"],
+                },
+            }),
+        );
+        diagnose_mapping.insert(id.into(), json!(format!("#/components/schemas/{name}")));
+        diagnose_branches.push(schema_ref(&name));
+    }
+    let base = schemas
+        .get("DiagnoseRequest")
+        .cloned()
+        .unwrap_or(Value::Null);
+    schemas.insert(
+        "DiagnoseRequest_by_classifier".into(),
+        json!({
+            "type": "object",
+            "title": "DiagnoseRequest (by classifier)",
+            "description": "A measurement for a classifier given by id; `samples` must have the layout of the classifier's case.",
+            "required": ["classifier_id", "samples"],
+            "additionalProperties": false,
+            "properties": {
+                "case": {"type": "null"},
+                "classifier_id": {"type": "string", "format": "uuid", "description": "The classifier."},
+                "samples": {"anyOf": shapes},
+                "threshold": base["properties"]["threshold"],
+            },
+        }),
+    );
+    diagnose_branches.push(schema_ref("DiagnoseRequest_by_classifier"));
+    let training_description = base["description"].clone();
+    schemas.insert(
+        "TrainingRequest".into(),
+        json!({
+            "description": training_description,
+            "oneOf": training_branches,
+            "discriminator": {"propertyName": "case", "mapping": training_mapping},
+            "example": base["example"],
+        }),
+    );
+    let d = schemas
+        .get("DiagnoseRequest")
+        .cloned()
+        .unwrap_or(Value::Null);
+    schemas.insert(
+        "DiagnoseRequest".into(),
+        json!({
+            "description": "A measurement to diagnose: with `case` (its active classifier, or `classifier_id` of that case) or with `classifier_id` alone.",
+            "oneOf": diagnose_branches,
+            "example": d["example"],
+        }),
+    );
+    let _ = diagnose_mapping;
+}
+
+/// The schema of one event of `GET /jobs/{id}/events` (OpenAPI 3.2's convention, which
+/// Open API 3.1 tools read from `schema`): unnamed events whose `data` is a JSON `JobEvent`.
+fn event_stream(doc: &mut Value) {
+    if let Some(media) =
+        doc.pointer_mut("/paths/~1jobs~1{id}~1events/get/responses/200/content/text~1event-stream")
+    {
+        media["schema"] = json!({
+            "type": "object",
+            "description": "One server-sent event: unnamed (`message`), its `data` a JSON `JobEvent`.",
+            "required": ["data"],
+            "properties": {
+                "data": {
+                    "type": "string",
+                    "contentMediaType": "application/json",
+                    "contentSchema": schema_ref("JobEvent"),
+                },
+            },
+        });
+    }
+}
+
+/// The bearer scheme, and `security` with 401/403 on the operations that need it here.
+fn security(doc: &mut Value, config: &DocConfig) {
+    let scheme_description = match config.auth {
+        Some(_) => {
+            "The server's token (`--token`, `--token-file` or `AFDI_TOKEN`), as \
+             `Authorization: Bearer <token>`. Operations that need it list it in `security`; \
+             without it they answer 401 (with `WWW-Authenticate: Bearer`), with a wrong one 403."
+        }
+        None => {
+            "This server has no token configured: no operation needs one. When one is \
+             configured, the operations that change state need `Authorization: Bearer <token>`."
+        }
+    };
+    if let Some(components) = doc
+        .pointer_mut("/components")
+        .and_then(Value::as_object_mut)
+    {
+        components.insert(
+            "securitySchemes".into(),
+            json!({"bearer": {"type": "http", "scheme": "bearer", "description": scheme_description}}),
+        );
+        if let Some(responses) = components
+            .get_mut("responses")
+            .and_then(Value::as_object_mut)
+        {
+            responses.insert(
+                "Unauthorized".into(),
+                json!({
+                    "description": "No token, or an `Authorization` header that is not `Bearer <token>`",
+                    "headers": {"WWW-Authenticate": {
+                        "description": "`Bearer realm=\"afdi\"` (with `error=\"invalid_request\"` for a malformed header)",
+                        "required": true,
+                        "schema": {"type": "string"},
+                    }},
+                    "content": {PROBLEM_JSON: {"schema": schema_ref("Problem")}},
+                }),
+            );
+            responses.insert(
+                "Forbidden".into(),
+                json!({
+                    "description": "The bearer token is wrong",
+                    "content": {PROBLEM_JSON: {"schema": schema_ref("Problem")}},
+                }),
+            );
+        }
+    }
+    let Some(paths) = doc.pointer_mut("/paths").and_then(Value::as_object_mut) else {
+        return;
+    };
+    for (path, item) in paths.iter_mut() {
+        let Some(item) = item.as_object_mut() else {
+            continue;
+        };
+        for (method, op) in item.iter_mut() {
+            let Ok(m) = method.to_ascii_uppercase().parse::<axum::http::Method>() else {
+                continue;
+            };
+            if !config.requires(access(&m, Some(path))) {
+                continue;
+            }
+            op["security"] = json!([{"bearer": []}]);
+            if let Some(responses) = op.get_mut("responses").and_then(Value::as_object_mut) {
+                responses.insert(
+                    "401".into(),
+                    json!({"$ref": "#/components/responses/Unauthorized"}),
+                );
+                responses.insert(
+                    "403".into(),
+                    json!({"$ref": "#/components/responses/Forbidden"}),
+                );
+            }
+        }
+    }
+    if let Some(info) = doc.pointer_mut("/info/description") {
+        let extra = match config.auth {
+            None => "\n\nAuthentication: this server has no token; nothing needs one.".to_string(),
+            Some(a) => format!(
+                "\n\nAuthentication: the operations that change state{}{} need \
+                 `Authorization: Bearer <token>` (401 without, 403 with a wrong one); see each \
+                 operation's `security`.",
+                if a.protect_diagnose {
+                    ", `POST /diagnose`"
+                } else {
+                    ""
+                },
+                if a.protect_reads {
+                    " and the reads"
+                } else {
+                    ""
+                },
+            ),
+        };
+        if let Some(text) = info.as_str() {
+            *info = Value::String(format!("{text}{extra}"));
+        }
     }
 }
 

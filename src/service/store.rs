@@ -17,6 +17,15 @@
 //! parsed or verified is logged and skipped; it never stops the server. Writes are serialised by
 //! one lock, and [`Store::write_latest`] takes its snapshot under that lock so that the last
 //! write of a record is always its latest state.
+//!
+//! **Fault injection (tests only).** When the environment variable
+//! [`PAUSE_BEFORE_RENAME_ENV`] is set when the store is opened, to a comma-separated list of
+//! kinds (`classifier`, `job`, `active`), every write of those kinds stops after its
+//! temporary file is written and fsynced and before the rename, logs
+//! `fault injection: paused before renaming <tmp> over <target>`, and sleeps for an hour: the
+//! crash-safety test kills the process in exactly the window where a file is half-way to
+//! existing. Unset (always, outside that test), the store never reads it again and behaves as
+//! described above.
 
 use std::fs;
 use std::io::Write;
@@ -35,6 +44,8 @@ pub const STORE_FORMAT: &str = "afdi-store";
 pub const STORE_VERSION: u32 = 1;
 /// Prefix of temporary files.
 const TMP_PREFIX: &str = ".tmp-";
+/// The fault-injection variable (see the module documentation).
+pub const PAUSE_BEFORE_RENAME_ENV: &str = "AFDI_TEST_PAUSE_BEFORE_RENAME";
 
 /// A kind of file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -116,6 +127,8 @@ fn checksum(bytes: &[u8]) -> String {
 pub struct Store {
     root: PathBuf,
     write_lock: Mutex<()>,
+    /// Kinds whose writes pause before the rename (fault injection; empty in production).
+    pause_before_rename: Vec<String>,
 }
 
 /// What loading a collection found.
@@ -146,9 +159,24 @@ impl Store {
                 fs::create_dir_all(&path).map_err(io(&path))?;
             }
         }
+        let pause_before_rename: Vec<String> = std::env::var(PAUSE_BEFORE_RENAME_ENV)
+            .map(|v| {
+                v.split(',')
+                    .map(|k| k.trim().to_string())
+                    .filter(|k| !k.is_empty())
+                    .collect()
+            })
+            .unwrap_or_default();
+        if !pause_before_rename.is_empty() {
+            tracing::warn!(
+                kinds = %pause_before_rename.join(","),
+                "fault injection on: writes of these kinds will pause before their rename ({PAUSE_BEFORE_RENAME_ENV})"
+            );
+        }
         let store = Self {
             root,
             write_lock: Mutex::new(()),
+            pause_before_rename,
         };
         for dir in [
             store.root.clone(),
@@ -216,7 +244,12 @@ impl Store {
         serde_json::to_vec(&envelope).map_err(|e| e.to_string())
     }
 
-    fn write_bytes(&self, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    fn write_bytes(
+        &self,
+        collection: Collection,
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(), StoreError> {
         let dir = path.parent().unwrap_or(&self.root);
         let io = |source| StoreError::Io {
             path: path.to_path_buf(),
@@ -228,6 +261,19 @@ impl Store {
             .map_err(io)?;
         tmp.write_all(bytes).map_err(io)?;
         tmp.as_file().sync_all().map_err(io)?;
+        if !self.pause_before_rename.is_empty()
+            && self
+                .pause_before_rename
+                .iter()
+                .any(|k| k == collection.kind())
+        {
+            tracing::warn!(
+                "fault injection: paused before renaming {} over {}",
+                tmp.path().display(),
+                path.display()
+            );
+            std::thread::sleep(std::time::Duration::from_secs(3600));
+        }
         tmp.persist(path).map_err(|e| io(e.error))?;
         sync_dir(dir).map_err(io)
     }
@@ -248,7 +294,7 @@ impl Store {
             reason,
         })?;
         let _guard = self.lock();
-        self.write_bytes(&path, &bytes)
+        self.write_bytes(collection, &path, &bytes)
     }
 
     /// Writes the latest state of a record: `snapshot` is called under the write lock, so of two
@@ -272,7 +318,7 @@ impl Store {
             path: path.clone(),
             reason,
         })?;
-        self.write_bytes(&path, &bytes)
+        self.write_bytes(collection, &path, &bytes)
     }
 
     /// Removes a file (no error if it is already gone).

@@ -43,10 +43,16 @@ pub async fn spawn_app() -> TestApp {
 
 /// A server on an existing data directory (kept by the caller) with the given limits.
 pub async fn spawn_app_in(dir: &Path, limits: Limits) -> TestApp {
+    spawn_app_with(dir, |args| args.limits = limits).await
+}
+
+/// A server on an existing data directory with the configuration `configure` makes of the
+/// defaults (address 127.0.0.1:0).
+pub async fn spawn_app_with(dir: &Path, configure: impl FnOnce(&mut ServeArgs)) -> TestApp {
     LazyLock::force(&TRACING);
     let mut args = ServeArgs::with_data_dir(dir);
     args.addr = "127.0.0.1:0".parse().expect("address");
-    args.limits = limits;
+    configure(&mut args);
     let server = afdi::service::start(args).await.expect("server starts");
     TestApp {
         url: server.url(),
@@ -244,6 +250,18 @@ pub fn design_vector(design: &Value) -> Vec<f64> {
         design["u1"].as_f64().expect("u1"),
         design["u2"].as_f64().expect("u2"),
     ]
+}
+
+/// A token for tests.
+pub const TOKEN: &str = "test-token-0123456789abcdef";
+
+/// A server with a fresh data directory configured by `configure`.
+pub async fn spawn_configured(configure: impl FnOnce(&mut ServeArgs)) -> TestApp {
+    let tmp = tempfile::tempdir().expect("temporary directory");
+    let dir = tmp.path().to_path_buf();
+    let mut app = spawn_app_with(&dir, configure).await;
+    app._tmp = Some(tmp);
+    app
 }
 
 /// Limits with small queues (for cancellation and 429 tests).

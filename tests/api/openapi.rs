@@ -2,13 +2,14 @@
 
 use serde_json::Value;
 
-use crate::helpers::spawn_app;
+use crate::helpers::{TOKEN, spawn_configured};
 
 const COMMITTED: &str = include_str!("../../openapi/openapi.json");
 
+/// The committed document is the one of a server with a token and the default limits.
 #[tokio::test]
 async fn the_committed_document_matches_the_served_one() {
-    let app = spawn_app().await;
+    let app = spawn_configured(|a| a.security.token = Some(TOKEN.parse().expect("token"))).await;
     let r = app.get("/openapi.json").await;
     assert_eq!(r.status(), 200);
     assert_eq!(r.headers()["content-type"], "application/json");

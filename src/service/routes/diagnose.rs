@@ -92,7 +92,7 @@ fn shape_error(e: DiagnoseError) -> ApiError {
     responses(
         (status = 200, description = "The diagnosis", body = DiagnoseResponse),
         (status = 404, description = "Unknown case or classifier (`field`: `case` or `classifier_id`)", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The case has no classifier yet (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The case has no classifier yet, or `classifier_id` is of another case (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Wrong number of samples or outputs, a non-finite value, a threshold outside [0, 1], or neither case nor classifier_id; `field` names the member (e.g. `samples[3][1]`)", body = Problem, content_type = "application/problem+json"),
     )
 )]
@@ -115,10 +115,13 @@ pub async fn diagnose(
             if let Some(case) = &request.case
                 && *case != c.case
             {
-                return Err(ApiError::validation(
-                    "case",
-                    format!("classifier {id} is for case {:?}, not {case:?}", c.case),
-                ));
+                // a fact about the classifier, not about the request's shape: a conflict
+                state.case(case, "case")?;
+                return Err(ApiError::conflict(format!(
+                    "classifier {id} is for case {:?}, not {case:?}",
+                    c.case
+                ))
+                .with_field("case"));
             }
             c
         }

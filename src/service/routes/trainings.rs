@@ -2,7 +2,8 @@
 //! it the case's active one.
 //!
 //! Everything is validated before the job is queued: the case, the design (every input once,
-//! inside its bounds) or the design job it names (same case, succeeded), the run count (at
+//! inside its bounds) or the design job it names (404 if unknown; 409 if not succeeded or of
+//! another case), the run count (at
 //! least 25, at most the case's `training_limits.max_runs_per_scenario`), the components and
 //! the k candidates (via the library's `resolve_options`).
 
@@ -176,13 +177,12 @@ fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValu
             ApiError::not_found(format!("no design job {id}")).with_field("design_id")
         })?;
     if record.case != case {
-        return Err(ApiError::validation(
-            "design_id",
-            format!(
-                "design job {id} is for case {:?}, not {case:?}",
-                record.case
-            ),
-        ));
+        // a fact about the design job, not about the request's shape: a conflict
+        return Err(ApiError::conflict(format!(
+            "design job {id} is for case {:?}, not {case:?}",
+            record.case
+        ))
+        .with_field("design_id"));
     }
     match (&record.status, &record.output) {
         (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(d.design.clone()),
@@ -313,7 +313,7 @@ fn not_found(id: Uuid) -> ApiError {
         (status = 202, description = "Queued; follow `url` or `events_url`", body = TrainingJob,
             headers(("Location" = String, description = "The job's URL"))),
         (status = 404, description = "Unknown case or design job (`field`: `case` or `design_id`)", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The design job has not succeeded (`field`: `design_id`)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The design job has not succeeded or is of another case (`field`: `design_id`)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid design or options; `field` names the member (e.g. `design.u1`, `runs_per_scenario`)", body = Problem, content_type = "application/problem+json"),
         (status = 429, description = "The job queue is full"),
     )
