@@ -184,7 +184,7 @@ pub struct TrainingLimitsView {
     /// Most runs per scenario on this server: the configured maximum, lowered so that runs ×
     /// scenarios × measured values stays within 20,000,000 per set.
     pub max_runs_per_scenario: usize,
-    /// The default.
+    /// The default: 2000, or the maximum when that is lower.
     pub default_runs_per_scenario: usize,
 }
 
@@ -348,13 +348,13 @@ fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
             components: spec.diagnosis.components.into(),
             standardise: spec.diagnosis.standardise,
         },
-        training_limits: TrainingLimitsView {
-            min_runs_per_scenario: MIN_RUNS_PER_SCENARIO,
-            max_runs_per_scenario: max_runs(
-                plant,
-                state.config.limits.max_runs_per_scenario as usize,
-            ),
-            default_runs_per_scenario: 2000,
+        training_limits: {
+            let max = max_runs(plant, state.config.limits.max_runs_per_scenario as usize);
+            TrainingLimitsView {
+                min_runs_per_scenario: MIN_RUNS_PER_SCENARIO,
+                max_runs_per_scenario: max,
+                default_runs_per_scenario: crate::service::routes::trainings::default_runs(max),
+            }
         },
         active_classifier_id: state.classifiers.active_id(&spec.id),
     }

@@ -36,6 +36,12 @@ use crate::service::routes::cases::max_runs;
 
 /// Default Monte Carlo runs per scenario (the paper's).
 pub const DEFAULT_RUNS_PER_SCENARIO: usize = 2000;
+
+/// The default runs per scenario on a server whose maximum for the case is `max`: the paper's
+/// 2000, or the maximum when that is lower.
+pub fn default_runs(max: usize) -> usize {
+    DEFAULT_RUNS_PER_SCENARIO.min(max)
+}
 /// Most k candidates one training may try.
 pub const MAX_K_CANDIDATES: usize = 100;
 
@@ -53,7 +59,8 @@ pub struct TrainingRequest {
     /// Or a succeeded design job of the same case, whose design is used.
     pub design_id: Option<Uuid>,
     /// Monte Carlo runs per scenario in each of the training, validation and test sets
-    /// (default 2000; at most the case's `training_limits.max_runs_per_scenario`).
+    /// (default 2000, or the maximum if lower; at most the case's
+    /// `training_limits.max_runs_per_scenario`).
     #[schema(minimum = 25, maximum = 20000)]
     pub runs_per_scenario: Option<usize>,
     /// Master seed of every random stream (default 2019).
@@ -230,13 +237,13 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
         (None, Some(id)) => (design_of_job(state, id, &request.case)?, Some(id)),
     };
     let design = design_vector(plant.as_ref(), &values)?;
-    let runs = request
-        .runs_per_scenario
-        .unwrap_or(DEFAULT_RUNS_PER_SCENARIO);
     let max = max_runs(
         plant.as_ref(),
         state.config.limits.max_runs_per_scenario as usize,
     );
+    let runs = request
+        .runs_per_scenario
+        .unwrap_or_else(|| default_runs(max));
     if runs > max {
         return Err(ApiError::validation(
             "runs_per_scenario",
