@@ -192,6 +192,17 @@ async fn request_timeout(State(state): State<AppState>, req: Request, next: Next
     }
 }
 
+/// A bodiless 404 of the Swagger UI as a not-found problem.
+async fn docs_problems(response: Response) -> Response {
+    if response.status() == axum::http::StatusCode::NOT_FOUND
+        && !response.headers().contains_key(header::CONTENT_TYPE)
+    {
+        ApiError::not_found("no such file in the API documentation (/docs)").into_response()
+    } else {
+        response
+    }
+}
+
 /// The CORS layer of the configured origins; `None` (no CORS headers at all) without any.
 fn cors_layer(origins: &[String]) -> Option<CorsLayer> {
     if origins.is_empty() {
@@ -263,6 +274,9 @@ pub fn router(state: AppState) -> Router {
         .layer(middleware::from_fn_with_state(state.clone(), metrics::track));
     // the UI loads the document from our own documented /openapi.json route
     let docs = SwaggerUi::new("/docs").config(utoipa_swagger_ui::Config::from("/openapi.json"));
+    // its assets are an embedded map looked up by exact name (no file system, so no traversal);
+    // its bare 404s become problems like every other error
+    let docs = Router::from(docs).layer(middleware::map_response(docs_problems));
     let router = api
         .merge(docs)
         .merge(routes::static_page::assets())

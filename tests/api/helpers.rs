@@ -272,3 +272,205 @@ pub fn small_limits(running: u32, queued: u32) -> Limits {
         ..Limits::default()
     }
 }
+
+/// The `afdi serve` binary, started on a data directory, with its log (stdout and stderr)
+/// collected line by line.
+pub struct Binary {
+    pub child: std::process::Child,
+    pub url: String,
+    lines: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl Binary {
+    /// Starts `afdi serve --addr 127.0.0.1:0 --data-dir <dir> <args…>` with `envs` (and
+    /// `RUST_LOG=info` unless given) and waits for its address in the log.
+    pub fn start(dir: &Path, args: &[&str], envs: &[(&str, &str)]) -> Self {
+        Self::start_at(dir, "127.0.0.1:0", args, envs)
+    }
+
+    /// As [`Binary::start`], listening on `addr`.
+    pub fn start_at(dir: &Path, addr: &str, args: &[&str], envs: &[(&str, &str)]) -> Self {
+        use std::io::{BufRead, BufReader};
+        use std::process::{Command, Stdio};
+        let mut command = Command::new(env!("CARGO_BIN_EXE_afdi"));
+        command
+            .args(["serve", "--addr", addr, "--data-dir"])
+            .arg(dir)
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        for var in [
+            "AFDI_ADDR",
+            "AFDI_TOKEN",
+            "AFDI_TOKEN_FILE",
+            "AFDI_PROTECT_READS",
+            "AFDI_PROTECT_DIAGNOSE",
+            "AFDI_ALLOW_UNAUTHENTICATED_REMOTE",
+            "AFDI_CORS_ORIGINS",
+            afdi::service::store::PAUSE_BEFORE_RENAME_ENV,
+        ] {
+            command.env_remove(var);
+        }
+        for (k, v) in envs {
+            command.env(k, v);
+        }
+        let mut child = command.spawn().expect("starts afdi serve");
+        let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (tx, rx) = std::sync::mpsc::channel();
+        let stdout = child.stdout.take().expect("stdout");
+        let stderr = child.stderr.take().expect("stderr");
+        for (stream, tx) in [
+            (Box::new(stdout) as Box<dyn std::io::Read + Send>, Some(tx)),
+            (Box::new(stderr), None),
+        ] {
+            let lines = lines.clone();
+            std::thread::spawn(move || {
+                let mut tx = tx;
+                for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                    if let Some(i) = line.find("listening on http://")
+                        && let Some(tx) = tx.take()
+                    {
+                        let _ = tx.send(line[i + "listening on ".len()..].trim().to_string());
+                    }
+                    lines.lock().unwrap_or_else(|p| p.into_inner()).push(line);
+                }
+            });
+        }
+        let url = match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(url) => url,
+            Err(_) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!(
+                    "the server did not log its address; its log:\n{}",
+                    lines.lock().map(|l| l.join("\n")).unwrap_or_default()
+                );
+            }
+        };
+        Self { child, url, lines }
+    }
+
+    /// The log so far.
+    pub fn log(&self) -> String {
+        self.lines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .join("\n")
+    }
+
+    /// Waits until a log line contains `needle`.
+    pub fn wait_log(&self, needle: &str, timeout: Duration) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if self.log().contains(needle) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        false
+    }
+
+    /// SIGKILL, and reaps it.
+    pub fn kill(mut self) {
+        self.child.kill().expect("SIGKILL");
+        self.child.wait().expect("reaped");
+    }
+
+    /// Sends SIGTERM (with the `kill` command: the test crate has no signal API).
+    pub fn terminate(&self) {
+        let status = std::process::Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("runs kill");
+        assert!(status.success(), "kill -TERM failed");
+    }
+
+    /// Waits up to `timeout` for the process to exit; its status.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// `host:port`.
+    pub fn addr(&self) -> std::net::SocketAddr {
+        self.url
+            .trim_start_matches("http://")
+            .parse()
+            .expect("address")
+    }
+}
+
+impl Drop for Binary {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// A JSON request to a server by URL; (status, body as JSON or null).
+pub async fn call(
+    client: &reqwest::Client,
+    method: reqwest::Method,
+    url: &str,
+    body: Option<&Value>,
+    token: Option<&str>,
+) -> (u16, Value) {
+    let mut r = client.request(method, url);
+    if let Some(b) = body {
+        r = r.json(b);
+    }
+    if let Some(t) = token {
+        r = r.bearer_auth(t);
+    }
+    let r = r.send().await.expect("request");
+    let status = r.status().as_u16();
+    let text = r.text().await.expect("body");
+    (status, serde_json::from_str(&text).unwrap_or(Value::Null))
+}
+
+/// Polls a job by URL until its status is `status` (panics if it ends otherwise).
+pub async fn wait_status(client: &reqwest::Client, url: &str, status: &str) -> Value {
+    for _ in 0..3000 {
+        let (_, j) = call(client, reqwest::Method::GET, url, None, None).await;
+        if j["status"] == status {
+            return j;
+        }
+        assert!(
+            j["status"] == "queued" || j["status"] == "running",
+            "{url}: {j}"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("{url} never became {status}");
+}
+
+/// One raw HTTP/1.1 request (the target sent as is, no normalisation); (status, head, body).
+/// Async, so that it works against a server on the test's own runtime.
+pub async fn raw_request(addr: std::net::SocketAddr, request: &str) -> (u16, String, Vec<u8>) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    s.write_all(request.as_bytes()).await.expect("write");
+    let mut data = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(10), s.read_to_end(&mut data)).await;
+    let end = data
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or(data.len());
+    let head = String::from_utf8_lossy(&data[..end]).into_owned();
+    let body = data.get(end + 4..).unwrap_or_default().to_vec();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    (status, head, body)
+}

@@ -1,10 +1,15 @@
 //! Integration tests of the HTTP service over real HTTP (each test binds its own server on
 //! 127.0.0.1:0 with a temporary data directory).
 
+mod auth;
+mod crash;
 mod errors;
 mod flow;
 mod helpers;
 mod jobs;
+mod limits;
 mod meta;
 mod openapi;
+mod paths;
 mod persistence;
+mod shutdown;

@@ -1,10 +1,7 @@
 //! The data directory: a restart keeps classifiers (same id, same answers) and job records;
-//! corrupt files are skipped; a job running when the server was killed shows as interrupted.
+//! corrupt files are skipped. (Kills during jobs and writes: `crash.rs`.)
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::time::Duration;
 
 use afdi::service::Limits;
 use serde_json::{Value, json};
@@ -139,101 +136,4 @@ async fn corrupt_files_are_logged_and_skipped() {
     );
     // and the server still writes
     app.train(json!({"u1": 7e-5, "u2": 0.0}), 40).await;
-}
-
-/// The `afdi serve` binary on `dir`, with its URL parsed from the start-up log.
-fn start_binary(dir: &Path) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_afdi"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
-        .arg(dir)
-        .env("RUST_LOG", "info")
-        .env_remove("AFDI_ADDR")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("starts afdi serve");
-    let stdout = child.stdout.take().expect("stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut tx = Some(tx);
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(i) = line.find("listening on http://")
-                && let Some(tx) = tx.take()
-            {
-                let url = line[i + "listening on ".len()..].trim().to_string();
-                let _ = tx.send(url);
-            }
-        }
-    });
-    let url = rx
-        .recv_timeout(Duration::from_secs(20))
-        .expect("the server logs its address");
-    (child, url)
-}
-
-async fn send(client: &reqwest::Client, url: &str, path: &str, body: Option<Value>) -> Value {
-    let r = match body {
-        Some(b) => client.post(format!("{url}{path}")).json(&b),
-        None => client.get(format!("{url}{path}")),
-    };
-    r.send().await.expect("request").json().await.expect("json")
-}
-
-async fn wait_status(client: &reqwest::Client, url: &str, path: &str, status: &str) -> Value {
-    for _ in 0..3000 {
-        let j = send(client, url, path, None).await;
-        if j["status"] == status {
-            return j;
-        }
-        assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    panic!("{path} never became {status}");
-}
-
-#[tokio::test]
-async fn a_killed_server_reports_its_running_job_as_interrupted() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let client = reqwest::Client::new();
-    let (mut child, url) = start_binary(dir.path());
-
-    // one finished training, then a long one that is running when the process is killed
-    let done = send(
-        &client,
-        &url,
-        "/trainings",
-        Some(json!({"case": "three-tank", "design": {"u1": 8e-5, "u2": 0.0}, "runs_per_scenario": 40})),
-    )
-    .await;
-    let done_path = done["url"].as_str().expect("url").to_string();
-    let finished = wait_status(&client, &url, &done_path, "succeeded").await;
-    let samples = simulated_samples(&[8e-5, 0.0], 2, 0);
-    let diagnose = json!({"case": "three-tank", "samples": samples});
-    let before = send(&client, &url, "/diagnose", Some(diagnose.clone())).await;
-    assert_eq!(before["classifier_id"], finished["result"]["classifier_id"]);
-
-    let long = send(
-        &client,
-        &url,
-        "/trainings",
-        Some(json!({"case": "three-tank-dynamic", "design": {"u1": 8e-5, "u2": 1e-5}, "runs_per_scenario": 20000})),
-    )
-    .await;
-    let long_path = long["url"].as_str().expect("url").to_string();
-    wait_status(&client, &url, &long_path, "running").await;
-    child.kill().expect("SIGKILL");
-    child.wait().expect("reaped");
-
-    let (mut child, url) = start_binary(dir.path());
-    let long = send(&client, &url, &long_path, None).await;
-    assert_eq!(long["status"], "failed", "{long}");
-    assert_eq!(long["error"]["reason"], "interrupted");
-    assert!(long["finished_at"].is_string());
-    let kept = send(&client, &url, &done_path, None).await;
-    assert_eq!(kept["status"], "succeeded");
-    assert_eq!(kept["result"], finished["result"]);
-    let after = send(&client, &url, "/diagnose", Some(diagnose)).await;
-    assert_eq!(after, before);
-    child.kill().expect("stop");
-    child.wait().expect("reaped");
 }
