@@ -1,7 +1,10 @@
 # syntax=docker/dockerfile:1
 # afdi: the HTTP service.
 #   docker build -t afdi .
-#   docker run -p 8080:8080 -v afdi-data:/data afdi
+#   docker run -p 8080:8080 -v afdi-data:/data -e AFDI_TOKEN=<at least 16 characters> afdi
+# Without a token (AFDI_TOKEN or AFDI_TOKEN_FILE, e.g. a secret under /run/secrets) the server
+# listens on the container's loopback only, unreachable through -p, and says so in its log;
+# AFDI_ALLOW_UNAUTHENTICATED_REMOTE=true serves without authentication (trusted networks only).
 
 # --- build -------------------------------------------------------------------------------
 FROM rust:1.95-slim-trixie AS build
@@ -26,13 +29,16 @@ COPY --from=build /usr/local/bin/afdi /usr/local/bin/afdi
 USER afdi:afdi
 ENV AFDI_ADDR=0.0.0.0:8080 \
     AFDI_DATA_DIR=/data \
+    AFDI_SHUTDOWN_GRACE_SECS=4 \
     RUST_LOG=info
 VOLUME ["/data"]
 EXPOSE 8080
-# `afdi healthcheck` calls GET /health on AFDI_ADDR (0.0.0.0 means loopback): no curl needed
+# `afdi healthcheck` calls GET /health on AFDI_ADDR (0.0.0.0 means loopback, which the server
+# always listens on): no curl, and no token (/health is open)
 HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
     CMD ["afdi", "healthcheck"]
-# SIGTERM: stop accepting, end event streams, mark running jobs interrupted, exit 0
+# SIGTERM: stop accepting, end event streams, mark running jobs interrupted, finish requests in
+# flight, exit 0, within 2 × AFDI_SHUTDOWN_GRACE_SECS (4 s here: inside docker stop's 10 s)
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["afdi"]
 CMD ["serve"]

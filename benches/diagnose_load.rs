@@ -15,7 +15,8 @@
 //!    whose latency is connections / throughput by Little's law) and open loop at `--rate`
 //!    requests per second in total (default 20000; latency counted from the scheduled send
 //!    time whenever a connection falls behind, so queueing is not hidden);
-//! 3. with `--background-trainings N`, the open-loop load while N long trainings run.
+//! 3. with `--background-trainings N`, the open-loop load while N long trainings run, and a
+//!    `SUMMARY` line with its p99 against the 5 ms target (2 cores).
 //!
 //! The client is a lean raw-TCP HTTP/1.1 loop (pre-encoded request, Content-Length framing)
 //! so that it takes as little of the two cores from the server as possible.
@@ -380,15 +381,17 @@ async fn load(
     }
 }
 
+/// The `p` quantile of the latencies [ms] (NaN without any).
+fn quantile_ms(l: &Load, p: f64) -> f64 {
+    if l.latencies_us.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((p * l.latencies_us.len() as f64).ceil() as usize).clamp(1, l.latencies_us.len()) - 1;
+    f64::from(l.latencies_us[i]) / 1000.0
+}
+
 fn report(label: &str, l: &Load, connections: usize) {
-    let q = |p: f64| {
-        if l.latencies_us.is_empty() {
-            return f64::NAN;
-        }
-        let i =
-            ((p * l.latencies_us.len() as f64).ceil() as usize).clamp(1, l.latencies_us.len()) - 1;
-        f64::from(l.latencies_us[i]) / 1000.0
-    };
+    let q = |p: f64| quantile_ms(l, p);
     println!(
         "{label}: {connections} connections, {:.1} s: {} requests ({} errors), {:.0} req/s; latency ms p50 {:.3}, p90 {:.3}, p99 {:.3}, p99.9 {:.3}, max {:.3}",
         l.seconds,
@@ -502,6 +505,17 @@ fn main() {
                 &format!("POST /diagnose, open loop at {:.0} req/s, with {} trainings running ({running} still running at the end)", o.rate, jobs.len()),
                 &l,
                 o.connections,
+            );
+            let p99 = quantile_ms(&l, 0.99);
+            println!(
+                "SUMMARY /diagnose p99 while {} trainings run: {p99:.3} ms (target < 5 ms: {}){}",
+                jobs.len(),
+                if p99 < 5.0 { "met" } else { "MISSED" },
+                if running < jobs.len() {
+                    " — a training ended before the measurement did; raise its runs or lower --seconds"
+                } else {
+                    ""
+                }
             );
         }
     });

@@ -238,15 +238,15 @@ pub fn router(state: AppState) -> Router {
     let (api, _spec) = routes::api_router().split_for_parts();
     let request_id = HeaderName::from_static("x-request-id");
     let body_limit = state.config.limits.max_body_bytes as usize;
+    // without a token nothing is ever refused: no authentication layer at all (one boxed
+    // future less per request on /diagnose's hot path)
+    let authenticate = state
+        .auth
+        .has_token()
+        .then(|| middleware::from_fn_with_state(state.clone(), auth::authenticate));
     let inner = ServiceBuilder::new()
-        .layer(middleware::from_fn_with_state(
-            state.clone(),
-            request_timeout,
-        ))
-        .layer(middleware::from_fn_with_state(
-            state.clone(),
-            auth::authenticate,
-        ))
+        .layer(middleware::from_fn_with_state(state.clone(), request_timeout))
+        .option_layer(authenticate)
         .layer(DefaultBodyLimit::max(body_limit));
     let outer = ServiceBuilder::new()
         .layer(CatchPanicLayer::custom(PanicResponder))
