@@ -245,7 +245,10 @@ pub fn router(state: AppState) -> Router {
         .has_token()
         .then(|| middleware::from_fn_with_state(state.clone(), auth::authenticate));
     let inner = ServiceBuilder::new()
-        .layer(middleware::from_fn_with_state(state.clone(), request_timeout))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            request_timeout,
+        ))
         .option_layer(authenticate)
         .layer(DefaultBodyLimit::max(body_limit));
     let outer = ServiceBuilder::new()
