@@ -244,14 +244,8 @@ pub fn router(state: AppState) -> Router {
         .auth
         .has_token()
         .then(|| middleware::from_fn_with_state(state.clone(), auth::authenticate));
-    let inner = ServiceBuilder::new()
-        .layer(middleware::from_fn_with_state(
-            state.clone(),
-            request_timeout,
-        ))
-        .option_layer(authenticate)
-        .layer(DefaultBodyLimit::max(body_limit));
-    let outer = ServiceBuilder::new()
+    // one stack, applied once (each Router::layer boxes every route again)
+    let middleware = ServiceBuilder::new()
         .layer(CatchPanicLayer::custom(PanicResponder))
         .layer(SetRequestIdLayer::new(request_id.clone(), RequestIds::new()))
         .layer(PropagateRequestIdLayer::new(request_id))
@@ -274,21 +268,23 @@ pub fn router(state: AppState) -> Router {
                     tower_http::trace::DefaultOnFailure::new().level(tracing::Level::ERROR),
                 ),
         )
-        .layer(middleware::from_fn_with_state(state.clone(), metrics::track));
+        .layer(middleware::from_fn_with_state(state.clone(), metrics::track))
+        .option_layer(cors_layer(&state.config.security.cors_origins))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            request_timeout,
+        ))
+        .option_layer(authenticate)
+        .layer(DefaultBodyLimit::max(body_limit));
     // the UI loads the document from our own documented /openapi.json route
     let docs = SwaggerUi::new("/docs").config(utoipa_swagger_ui::Config::from("/openapi.json"));
     // its assets are an embedded map looked up by exact name (no file system, so no traversal);
     // its bare 404s become problems like every other error
     let docs = Router::from(docs).layer(middleware::map_response(docs_problems));
-    let router = api
-        .merge(docs)
+    api.merge(docs)
         .merge(routes::static_page::assets())
         .fallback(super::error::not_found_fallback)
         .method_not_allowed_fallback(super::error::method_not_allowed_fallback)
-        .layer(inner);
-    let router = match cors_layer(&state.config.security.cors_origins) {
-        Some(cors) => router.layer(cors),
-        None => router,
-    };
-    router.layer(outer).with_state(state)
+        .layer(middleware)
+        .with_state(state)
 }

@@ -4,8 +4,8 @@
 //!   beyond that a submission is refused (429). The record is on disk before the 202 is sent.
 //! - A job runs on tokio's blocking pool (`spawn_blocking`), never on the async workers, so
 //!   `/diagnose` keeps answering; the library parallelises inside it with rayon, in a pool of
-//!   its own (`--job-threads`, by default one less than the cores) so that the HTTP workers
-//!   always keep a core.
+//!   its own (`--job-threads`, by default one less than the cores, at the lowest CPU priority)
+//!   so that the HTTP workers always keep a core and win any contention for the others.
 //! - Progress and cancellation go through [`Control`], which wraps the library's
 //!   [`Tracker`]: the library polls `cancelled()` between Monte Carlo runs and optimiser
 //!   evaluations, so a cancellation takes effect within one unit of work. A queued job is
@@ -366,6 +366,15 @@ impl std::fmt::Debug for Jobs {
     }
 }
 
+/// Job threads run at the lowest CPU priority (nice 19): when the cores are busy the HTTP
+/// workers, and so `/diagnose`, run first; the jobs still get every cycle they leave.
+fn lower_cpu_priority() {
+    #[cfg(target_os = "linux")]
+    if let Err(e) = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 19) {
+        tracing::debug!(error = %e, "cannot lower the priority of a job thread");
+    }
+}
+
 fn interrupted() -> JobError {
     JobError {
         reason: FailureReason::Interrupted,
@@ -430,6 +439,7 @@ impl Jobs {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(limits.threads.max(1))
             .thread_name(|i| format!("afdi-job-{i}"))
+            .start_handler(|_| lower_cpu_priority())
             .build()
             .map_err(|e| tracing::warn!(error = %e, "cannot build the job thread pool; jobs use rayon's global pool"))
             .ok()
