@@ -29,6 +29,10 @@ if [ ! -x "$BIN" ]; then
   exit 2
 fi
 if ! "$VENV/bin/st" --version 2>/dev/null | grep -q "$ST_VERSION"; then
+  if ! python3 -c 'import venv, ensurepip' 2>/dev/null; then
+    echo "schemathesis.sh: needs python3 with venv and ensurepip (Debian: apt-get install python3-venv)" >&2
+    exit 2
+  fi
   echo "installing schemathesis $ST_VERSION into $VENV"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check "schemathesis==$ST_VERSION"
@@ -91,6 +95,7 @@ for job in jobs:
         sys.exit(f"seeding: training {job} ended {j['status']}: {j.get('error')}")
 print(f"seeded {len(jobs)} classifiers")
 PY
+export AFDI_FUZZ_URL=$url
 echo "fuzzing $url (schemathesis $ST_VERSION, $EXAMPLES examples per operation, seed $SEED)"
 
 status=0

@@ -12,8 +12,19 @@ A positive (schema-valid) request that breaks one of them is rightly refused wit
 `positive_data_acceptance` check would report as a valid request rejected. Rather than allow 422
 for the operation (which would hide every other wrongly refused request), this hook makes the
 generated positive requests keep the two rules: it lowers each k to half the runs and orders
-min and max. Negative requests are left as generated.
+min and max.
+
+Likewise `POST /diagnose` with a `classifier_id` and no `case`: the measurement must have the
+layout of that classifier's case, which depends on the server's state (the document can only say
+"one of the cases' layouts"). When the id names an existing classifier, the hook reshapes the
+generated samples to its layout (read from `GET /classifiers/{id}`), keeping the drawn values.
+
+Negative requests are left as generated.
 """
+
+import json
+import os
+import urllib.request
 
 import schemathesis
 from schemathesis import GenerationMode
@@ -55,4 +66,37 @@ def keep_cross_member_rules(context, case):
             runs = _default_runs(case, body.get("case"))
         limit = max(1, int(runs) // 2)
         body["k_candidates"] = [min(k, limit) if _number(k) else k for k in ks]
+    return case
+
+
+def _layout(classifier_id):
+    """(samples, outputs) of an existing classifier, or None."""
+    base = os.environ.get("AFDI_FUZZ_URL")
+    if not base or not isinstance(classifier_id, str):
+        return None
+    try:
+        with urllib.request.urlopen(f"{base}/classifiers/{classifier_id}", timeout=10) as r:
+            layout = json.load(r)["layout"]
+        return int(layout["samples"]), len(layout["outputs"])
+    except Exception:  # unknown id (404), malformed id: the request stays as generated
+        return None
+
+
+@schemathesis.hook("map_case").apply_to(name="POST /diagnose")
+def measurement_of_the_classifiers_case(context, case):
+    meta = case.meta
+    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
+        return case
+    body = case.body
+    if not isinstance(body, dict) or body.get("case") is not None or "classifier_id" not in body:
+        return case
+    layout = _layout(body.get("classifier_id"))
+    samples = body.get("samples")
+    if layout is None or not isinstance(samples, list):
+        return case
+    rows, columns = layout
+    values = [v for row in samples if isinstance(row, list) for v in row if _number(v)] or [0.0]
+    body["samples"] = [
+        [values[(r * columns + c) % len(values)] for c in range(columns)] for r in range(rows)
+    ]
     return case
