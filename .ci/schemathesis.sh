@@ -8,7 +8,8 @@
 #   bash .ci/schemathesis.sh [path/to/afdi]        # default target/release/afdi (build it first)
 #
 # Environment: AFDI_ST_EXAMPLES (examples per operation and phase, default 50), AFDI_ST_SEED
-# (default fixed, for reproducible runs), AFDI_ST_VENV (where schemathesis is installed).
+# (default fixed, for reproducible runs), AFDI_ST_VENV (where schemathesis is installed),
+# AFDI_ST_SERVER_FLAGS (more `afdi serve` flags, e.g. "--protect-reads --protect-diagnose").
 #
 # The fuzzed server is configured so that the fuzzer's trainings and designs stay short: at
 # most 100 Monte Carlo runs per scenario (its /openapi.json says so: the document a server
@@ -54,7 +55,7 @@ AFDI_TOKEN=$AFDI_FUZZ_TOKEN RUST_LOG=${RUST_LOG:-info} "$BIN" serve \
   --addr 127.0.0.1:0 --data-dir "$work/data" \
   --max-runs-per-scenario 100 --job-timeout-secs 5 \
   --max-running-jobs 2 --max-queued-jobs 4 --retry-after-secs 1 \
-  >"$work/server.log" 2>&1 &
+  ${AFDI_ST_SERVER_FLAGS:-} >"$work/server.log" 2>&1 &
 server_pid=$!
 url=
 for _ in $(seq 1 100); do
@@ -95,6 +96,10 @@ for job in jobs:
         sys.exit(f"seeding: training {job} ended {j['status']}: {j.get('error')}")
 print(f"seeded {len(jobs)} classifiers")
 PY
+# the document this server serves, read from a file: loaded from its URL, schemathesis would
+# leave out GET /openapi.json itself
+python3 -c 'import sys, urllib.request; sys.stdout.write(urllib.request.urlopen(sys.argv[1]).read().decode())' \
+  "$url/openapi.json" >"$work/openapi.json"
 export AFDI_FUZZ_URL=$url
 echo "fuzzing $url (schemathesis $ST_VERSION, $EXAMPLES examples per operation, seed $SEED)"
 
@@ -102,7 +107,7 @@ status=0
 start=$(date +%s)
 # one worker: CPython before 3.11.8 / 3.12.2 can fail ast.parse in concurrent threads
 # ("AST constructor recursion depth mismatch", python/cpython#106905), which hypothesis calls
-"$VENV/bin/st" --no-color --config-file .ci/schemathesis.toml run "$url/openapi.json" \
+"$VENV/bin/st" --no-color --config-file .ci/schemathesis.toml run "$work/openapi.json" --url "$url" \
   --mode all --max-examples "$EXAMPLES" --seed "$SEED" \
   --workers 1 --request-timeout 30 \
   --report junit --report-junit-path "$work/junit.xml" || status=$?

@@ -75,7 +75,11 @@ def _layout(classifier_id):
     if not base or not isinstance(classifier_id, str):
         return None
     try:
-        with urllib.request.urlopen(f"{base}/classifiers/{classifier_id}", timeout=10) as r:
+        request = urllib.request.Request(
+            f"{base}/classifiers/{classifier_id}",
+            headers={"Authorization": "Bearer " + os.environ.get("AFDI_FUZZ_TOKEN", "")},
+        )
+        with urllib.request.urlopen(request, timeout=10) as r:
             layout = json.load(r)["layout"]
         return int(layout["samples"]), len(layout["outputs"])
     except Exception:  # unknown id (404), malformed id: the request stays as generated
