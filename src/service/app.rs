@@ -1,9 +1,11 @@
 //! The application state and the router with its middleware.
 //!
 //! Layers, outermost first: panic → 500 problem; request id (`x-request-id`, kept when the
-//! client sends one, else generated; echoed back); a tracing span per request; metrics per route template; a time limit
-//! to the response head (503 problem); the body size limit (413 problem, enforced by
-//! [`super::extract::ApiJson`]).
+//! client sends one, else generated; echoed back); a tracing span per request; metrics per
+//! route template; CORS (only with `--cors-origin`; outside authentication so that preflights
+//! and refusals carry its headers); a time limit to the response head (503 problem); bearer
+//! authentication ([`super::auth`]: 401/403 problems, before any body is read); the body size
+//! limit (413 problem, enforced by [`super::extract::ApiJson`]).
 
 use std::collections::HashMap;
 use std::ops::Deref;
@@ -13,18 +15,20 @@ use std::time::Duration;
 use anyhow::Context;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
-use axum::http::HeaderName;
+use axum::http::{HeaderName, HeaderValue, Method, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use tokio_util::sync::CancellationToken;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::request_id::{
     MakeRequestId, PropagateRequestIdLayer, RequestId, SetRequestIdLayer,
 };
 use tower_http::trace::TraceLayer;
 use utoipa_swagger_ui::SwaggerUi;
 
+use super::auth::{self, Policy};
 use super::classifiers::Classifiers;
 use super::config::ServeArgs;
 use super::dto::AssessmentView;
@@ -53,7 +57,9 @@ pub struct AppInner {
     pub metrics: Metrics,
     /// Cancelled when the server shuts down (ends event streams).
     pub shutdown: CancellationToken,
-    /// The OpenAPI document, serialised once.
+    /// Who may do what.
+    pub auth: Policy,
+    /// The OpenAPI document of this server (its limits and authentication), serialised once.
     pub openapi_json: axum::body::Bytes,
 }
 
@@ -91,6 +97,7 @@ impl AppState {
             max_history: limits.max_job_history as usize,
             retry_after_secs: limits.retry_after_secs,
             threads: limits.job_threads(),
+            job_timeout: limits.job_timeout(),
         };
         let recover = |record: &super::jobs::JobRecord| -> Option<JobOutput> {
             if record.kind() != JobKind::Training {
@@ -106,6 +113,8 @@ impl AppState {
                 classifiers.activate(t.classifier_id);
             }
         }
+        let auth = Policy::new(&config.security);
+        let openapi_json = openapi::spec_json(&openapi::DocConfig::of(&config)).into();
         Ok(Self(Arc::new(AppInner {
             config,
             cases,
@@ -115,7 +124,8 @@ impl AppState {
             classifiers,
             metrics: Metrics::default(),
             shutdown: CancellationToken::new(),
-            openapi_json: openapi::spec_json().into(),
+            auth,
+            openapi_json,
         })))
     }
 
@@ -182,11 +192,59 @@ async fn request_timeout(State(state): State<AppState>, req: Request, next: Next
     }
 }
 
+/// A bodiless 404 of the Swagger UI as a not-found problem.
+async fn docs_problems(response: Response) -> Response {
+    if response.status() == axum::http::StatusCode::NOT_FOUND
+        && !response.headers().contains_key(header::CONTENT_TYPE)
+    {
+        ApiError::not_found("no such file in the API documentation (/docs)").into_response()
+    } else {
+        response
+    }
+}
+
+/// The CORS layer of the configured origins; `None` (no CORS headers at all) without any.
+fn cors_layer(origins: &[String]) -> Option<CorsLayer> {
+    if origins.is_empty() {
+        return None;
+    }
+    let allow = if origins.iter().any(|o| o == "*") {
+        AllowOrigin::any()
+    } else {
+        AllowOrigin::list(origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()))
+    };
+    let request_id = HeaderName::from_static("x-request-id");
+    Some(
+        CorsLayer::new()
+            .allow_origin(allow)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([
+                header::CONTENT_TYPE,
+                header::AUTHORIZATION,
+                request_id.clone(),
+            ])
+            .expose_headers([
+                header::LOCATION,
+                header::RETRY_AFTER,
+                header::WWW_AUTHENTICATE,
+                request_id,
+            ])
+            .max_age(Duration::from_secs(600)),
+    )
+}
+
 /// The router: the documented API, the Swagger UI, the static page and the middleware.
 pub fn router(state: AppState) -> Router {
     let (api, _spec) = routes::api_router().split_for_parts();
     let request_id = HeaderName::from_static("x-request-id");
     let body_limit = state.config.limits.max_body_bytes as usize;
+    // without a token nothing is ever refused: no authentication layer at all (one boxed
+    // future less per request on /diagnose's hot path)
+    let authenticate = state
+        .auth
+        .has_token()
+        .then(|| middleware::from_fn_with_state(state.clone(), auth::authenticate));
+    // one stack, applied once (each Router::layer boxes every route again)
     let middleware = ServiceBuilder::new()
         .layer(CatchPanicLayer::custom(PanicResponder))
         .layer(SetRequestIdLayer::new(request_id.clone(), RequestIds::new()))
@@ -211,10 +269,18 @@ pub fn router(state: AppState) -> Router {
                 ),
         )
         .layer(middleware::from_fn_with_state(state.clone(), metrics::track))
-        .layer(middleware::from_fn_with_state(state.clone(), request_timeout))
+        .option_layer(cors_layer(&state.config.security.cors_origins))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            request_timeout,
+        ))
+        .option_layer(authenticate)
         .layer(DefaultBodyLimit::max(body_limit));
     // the UI loads the document from our own documented /openapi.json route
     let docs = SwaggerUi::new("/docs").config(utoipa_swagger_ui::Config::from("/openapi.json"));
+    // its assets are an embedded map looked up by exact name (no file system, so no traversal);
+    // its bare 404s become problems like every other error
+    let docs = Router::from(docs).layer(middleware::map_response(docs_problems));
     api.merge(docs)
         .merge(routes::static_page::assets())
         .fallback(super::error::not_found_fallback)

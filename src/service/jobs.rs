@@ -4,8 +4,8 @@
 //!   beyond that a submission is refused (429). The record is on disk before the 202 is sent.
 //! - A job runs on tokio's blocking pool (`spawn_blocking`), never on the async workers, so
 //!   `/diagnose` keeps answering; the library parallelises inside it with rayon, in a pool of
-//!   its own (`--job-threads`, by default one less than the cores) so that the HTTP workers
-//!   always keep a core.
+//!   its own (`--job-threads`, by default one less than the cores, at the lowest CPU priority)
+//!   so that the HTTP workers always keep a core and win any contention for the others.
 //! - Progress and cancellation go through [`Control`], which wraps the library's
 //!   [`Tracker`]: the library polls `cancelled()` between Monte Carlo runs and optimiser
 //!   evaluations, so a cancellation takes effect within one unit of work. A queued job is
@@ -125,6 +125,8 @@ pub enum FailureReason {
     Interrupted,
     /// The result could not be written to the data directory.
     Storage,
+    /// The job ran longer than the server's `--job-timeout-secs` and was stopped.
+    TimedOut,
 }
 
 /// The error of a failed job.
@@ -262,6 +264,8 @@ pub struct Control {
     token: CancellationToken,
     events: watch::Sender<JobEvent>,
     last_percent: AtomicU32,
+    /// Set when the job was stopped for running over the job time limit.
+    timed_out: AtomicBool,
 }
 
 impl Progress for Control {
@@ -284,6 +288,11 @@ impl Control {
     fn cancel(&self) {
         self.tracker.cancel();
         self.token.cancel();
+    }
+
+    fn time_out(&self) {
+        self.timed_out.store(true, Ordering::SeqCst);
+        self.cancel();
     }
 }
 
@@ -325,6 +334,8 @@ pub struct JobLimits {
     pub retry_after_secs: u32,
     /// Threads of the job pool.
     pub threads: usize,
+    /// Wall-clock limit of a running job (`None`: none).
+    pub job_timeout: Option<Duration>,
 }
 
 /// What DELETE did.
@@ -352,6 +363,15 @@ impl std::fmt::Debug for Jobs {
         f.debug_struct("Jobs")
             .field("limits", &self.limits)
             .finish()
+    }
+}
+
+/// Job threads run at the lowest CPU priority (nice 19): when the cores are busy the HTTP
+/// workers, and so `/diagnose`, run first; the jobs still get every cycle they leave.
+fn lower_cpu_priority() {
+    #[cfg(target_os = "linux")]
+    if let Err(e) = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 19) {
+        tracing::debug!(error = %e, "cannot lower the priority of a job thread");
     }
 }
 
@@ -419,6 +439,7 @@ impl Jobs {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(limits.threads.max(1))
             .thread_name(|i| format!("afdi-job-{i}"))
+            .start_handler(|_| lower_cpu_priority())
             .build()
             .map_err(|e| tracing::warn!(error = %e, "cannot build the job thread pool; jobs use rayon's global pool"))
             .ok()
@@ -521,6 +542,7 @@ impl Jobs {
             token: CancellationToken::new(),
             events: events.clone(),
             last_percent: AtomicU32::new(0),
+            timed_out: AtomicBool::new(false),
         });
         {
             let mut inner = self.lock();
@@ -576,6 +598,14 @@ impl Jobs {
         if !self.start(id) {
             return;
         }
+        // the time limit: cancel the work (cooperatively, as DELETE does) once it is over
+        let watchdog = self.limits.job_timeout.map(|limit| {
+            let control = control.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(limit).await;
+                control.time_out();
+            })
+        });
         let this = self.clone();
         let pool = self.pool.clone();
         let span = tracing::info_span!("job", %id);
@@ -598,6 +628,9 @@ impl Jobs {
         })
         .await;
         drop(permit);
+        if let Some(w) = watchdog {
+            w.abort();
+        }
         if let Err(e) = joined {
             // only reachable if finishing itself panicked: record it, best effort
             self.finish(
@@ -635,6 +668,10 @@ impl Jobs {
             if entry.record.status.is_terminal() {
                 return;
             }
+            let timed_out = entry
+                .control
+                .as_ref()
+                .is_some_and(|c| c.timed_out.load(Ordering::SeqCst));
             let r = &mut entry.record;
             r.finished_ms = Some(clock::now_ms());
             match outcome {
@@ -646,6 +683,16 @@ impl Jobs {
                 Err(WorkError::Cancelled) if stopping => {
                     r.status = JobStatus::Failed;
                     r.error = Some(interrupted());
+                }
+                Err(WorkError::Cancelled) if timed_out => {
+                    r.status = JobStatus::Failed;
+                    r.error = Some(JobError {
+                        reason: FailureReason::TimedOut,
+                        message: format!(
+                            "the job ran longer than this server's limit of {} s",
+                            self.limits.job_timeout.map_or(0, |d| d.as_secs())
+                        ),
+                    });
                 }
                 Err(WorkError::Cancelled) => r.status = JobStatus::Cancelled,
                 Err(WorkError::Failed(message)) => {
@@ -819,6 +866,28 @@ impl Jobs {
         while self.lock().active > 0 && tokio::time::Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
+        // jobs that did not stop in time: record them as interrupted now (their threads are
+        // left behind; the process is about to exit)
+        let stuck: Vec<Uuid> = {
+            let mut inner = self.lock();
+            let mut stuck = Vec::new();
+            for entry in inner.jobs.values_mut() {
+                if !entry.record.status.is_terminal() {
+                    entry.record.status = JobStatus::Failed;
+                    entry.record.error = Some(interrupted());
+                    entry.record.finished_ms = Some(clock::now_ms());
+                    let event = entry.record.event();
+                    entry.events.send_replace(event);
+                    stuck.push(entry.record.id);
+                }
+            }
+            inner.active = inner.active.saturating_sub(stuck.len());
+            stuck
+        };
+        for id in stuck {
+            tracing::warn!(job = %id, "job did not stop within the shutdown grace; recorded as interrupted");
+            let _ = self.persist(id).await;
+        }
     }
 }
 
@@ -852,6 +921,7 @@ mod tests {
             max_history: 100,
             retry_after_secs: 3,
             threads: 1,
+            job_timeout: None,
         };
         Arc::new(Jobs::load(store, limits, |_| None, |_| true).0)
     }
@@ -947,6 +1017,7 @@ mod tests {
             max_history: 3,
             retry_after_secs: 1,
             threads: 1,
+            job_timeout: None,
         };
         let jobs = Arc::new(Jobs::load(store, limits, |_| None, |_| true).0);
         let mut ids = Vec::new();

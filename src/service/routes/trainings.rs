@@ -2,7 +2,8 @@
 //! it the case's active one.
 //!
 //! Everything is validated before the job is queued: the case, the design (every input once,
-//! inside its bounds) or the design job it names (same case, succeeded), the run count (at
+//! inside its bounds) or the design job it names (404 if unknown; 409 if not succeeded or of
+//! another case), the run count (at
 //! least 25, at most the case's `training_limits.max_runs_per_scenario`), the components and
 //! the k candidates (via the library's `resolve_options`).
 
@@ -35,6 +36,12 @@ use crate::service::routes::cases::max_runs;
 
 /// Default Monte Carlo runs per scenario (the paper's).
 pub const DEFAULT_RUNS_PER_SCENARIO: usize = 2000;
+
+/// The default runs per scenario on a server whose maximum for the case is `max`: the paper's
+/// 2000, or the maximum when that is lower.
+pub fn default_runs(max: usize) -> usize {
+    DEFAULT_RUNS_PER_SCENARIO.min(max)
+}
 /// Most k candidates one training may try.
 pub const MAX_K_CANDIDATES: usize = 100;
 
@@ -52,7 +59,8 @@ pub struct TrainingRequest {
     /// Or a succeeded design job of the same case, whose design is used.
     pub design_id: Option<Uuid>,
     /// Monte Carlo runs per scenario in each of the training, validation and test sets
-    /// (default 2000; at most the case's `training_limits.max_runs_per_scenario`).
+    /// (default 2000, or the maximum if lower; at most the case's
+    /// `training_limits.max_runs_per_scenario`).
     #[schema(minimum = 25, maximum = 20000)]
     pub runs_per_scenario: Option<usize>,
     /// Master seed of every random stream (default 2019).
@@ -176,13 +184,12 @@ fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValu
             ApiError::not_found(format!("no design job {id}")).with_field("design_id")
         })?;
     if record.case != case {
-        return Err(ApiError::validation(
-            "design_id",
-            format!(
-                "design job {id} is for case {:?}, not {case:?}",
-                record.case
-            ),
-        ));
+        // a fact about the design job, not about the request's shape: a conflict
+        return Err(ApiError::conflict(format!(
+            "design job {id} is for case {:?}, not {case:?}",
+            record.case
+        ))
+        .with_field("design_id"));
     }
     match (&record.status, &record.output) {
         (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(d.design.clone()),
@@ -230,13 +237,13 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
         (None, Some(id)) => (design_of_job(state, id, &request.case)?, Some(id)),
     };
     let design = design_vector(plant.as_ref(), &values)?;
-    let runs = request
-        .runs_per_scenario
-        .unwrap_or(DEFAULT_RUNS_PER_SCENARIO);
     let max = max_runs(
         plant.as_ref(),
         state.config.limits.max_runs_per_scenario as usize,
     );
+    let runs = request
+        .runs_per_scenario
+        .unwrap_or_else(|| default_runs(max));
     if runs > max {
         return Err(ApiError::validation(
             "runs_per_scenario",
@@ -313,7 +320,7 @@ fn not_found(id: Uuid) -> ApiError {
         (status = 202, description = "Queued; follow `url` or `events_url`", body = TrainingJob,
             headers(("Location" = String, description = "The job's URL"))),
         (status = 404, description = "Unknown case or design job (`field`: `case` or `design_id`)", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The design job has not succeeded (`field`: `design_id`)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The design job has not succeeded or is of another case (`field`: `design_id`)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid design or options; `field` names the member (e.g. `design.u1`, `runs_per_scenario`)", body = Problem, content_type = "application/problem+json"),
         (status = 429, description = "The job queue is full"),
     )

@@ -1,0 +1,106 @@
+"""schemathesis hooks of .ci/schemathesis.sh: the request rules JSON Schema cannot state.
+
+The server's document states every rule of a request that one member's schema can carry
+(bounds, lengths, per-case layouts). Two rules of `POST /trainings` relate two members, which
+JSON Schema cannot compare, so the document states them in words:
+
+- each of `k_candidates` is at most half of `runs_per_scenario` (or of the default runs, 2000
+  or the case's maximum if lower, when it is absent);
+- `components` of kind `select` has `min <= max`.
+
+A positive (schema-valid) request that breaks one of them is rightly refused with 422, which the
+`positive_data_acceptance` check would report as a valid request rejected. Rather than allow 422
+for the operation (which would hide every other wrongly refused request), this hook makes the
+generated positive requests keep the two rules: it lowers each k to half the runs and orders
+min and max.
+
+Likewise `POST /diagnose` with a `classifier_id` and no `case`: the measurement must have the
+layout of that classifier's case, which depends on the server's state (the document can only say
+"one of the cases' layouts"). When the id names an existing classifier, the hook reshapes the
+generated samples to its layout (read from `GET /classifiers/{id}`), keeping the drawn values.
+
+Negative requests are left as generated.
+"""
+
+import json
+import os
+import urllib.request
+
+import schemathesis
+from schemathesis import GenerationMode
+
+DEFAULT_RUNS = 2000
+
+
+def _number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _default_runs(case, case_id):
+    """2000, or the case's maximum runs per scenario when that is lower (from the document)."""
+    try:
+        schemas = case.operation.schema.raw_schema["components"]["schemas"]
+        maximum = schemas[f"TrainingRequest_{case_id}"]["properties"]["runs_per_scenario"]["maximum"]
+        return min(DEFAULT_RUNS, int(maximum))
+    except (KeyError, TypeError, ValueError):
+        return DEFAULT_RUNS
+
+
+@schemathesis.hook("map_case").apply_to(name="POST /trainings")
+def keep_cross_member_rules(context, case):
+    meta = case.meta
+    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
+        return case
+    body = case.body
+    if not isinstance(body, dict):
+        return case
+    components = body.get("components")
+    if isinstance(components, dict) and components.get("kind") == "select":
+        low, high = components.get("min"), components.get("max")
+        if _number(low) and _number(high) and low > high:
+            components["min"], components["max"] = high, low
+    ks = body.get("k_candidates")
+    if isinstance(ks, list):
+        runs = body.get("runs_per_scenario")
+        if not _number(runs):
+            runs = _default_runs(case, body.get("case"))
+        limit = max(1, int(runs) // 2)
+        body["k_candidates"] = [min(k, limit) if _number(k) else k for k in ks]
+    return case
+
+
+def _layout(classifier_id):
+    """(samples, outputs) of an existing classifier, or None."""
+    base = os.environ.get("AFDI_FUZZ_URL")
+    if not base or not isinstance(classifier_id, str):
+        return None
+    try:
+        request = urllib.request.Request(
+            f"{base}/classifiers/{classifier_id}",
+            headers={"Authorization": "Bearer " + os.environ.get("AFDI_FUZZ_TOKEN", "")},
+        )
+        with urllib.request.urlopen(request, timeout=10) as r:
+            layout = json.load(r)["layout"]
+        return int(layout["samples"]), len(layout["outputs"])
+    except Exception:  # unknown id (404), malformed id: the request stays as generated
+        return None
+
+
+@schemathesis.hook("map_case").apply_to(name="POST /diagnose")
+def measurement_of_the_classifiers_case(context, case):
+    meta = case.meta
+    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
+        return case
+    body = case.body
+    if not isinstance(body, dict) or body.get("case") is not None or "classifier_id" not in body:
+        return case
+    layout = _layout(body.get("classifier_id"))
+    samples = body.get("samples")
+    if layout is None or not isinstance(samples, list):
+        return case
+    rows, columns = layout
+    values = [v for row in samples if isinstance(row, list) for v in row if _number(v)] or [0.0]
+    body["samples"] = [
+        [values[(r * columns + c) % len(values)] for c in range(columns)] for r in range(rows)
+    ]
+    return case
