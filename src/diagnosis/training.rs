@@ -563,7 +563,9 @@ mod tests {
                     correct[a as usize] += 1;
                 }
             }
-            let want: f64 = (0..n_classes).map(|j| correct[j] as f64 / total[j] as f64).sum();
+            let want: f64 = (0..n_classes)
+                .map(|j| correct[j] as f64 / total[j] as f64)
+                .sum();
             assert_eq!(ccr_sum, want, "k = {k}");
             assert_eq!(accuracy, correct.iter().sum::<usize>() as f64 / 300.0);
         }
