@@ -938,6 +938,20 @@ mod tests {
         panic!("job {id} did not finish");
     }
 
+    /// Copies the files under `from` into `to` (the store's layout: one level of directories).
+    fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+        for entry in std::fs::read_dir(from).expect("read dir").flatten() {
+            let path = entry.path();
+            let target = to.join(entry.file_name());
+            if path.is_dir() {
+                std::fs::create_dir_all(&target).expect("mkdir");
+                copy_tree(&path, &target);
+            } else {
+                std::fs::copy(&path, &target).expect("copy");
+            }
+        }
+    }
+
     fn failing(message: &'static str) -> Work {
         Box::new(move |_, _| Err(WorkError::Failed(message.into())))
     }
@@ -967,6 +981,7 @@ mod tests {
         let b = wait_terminal(&jobs, b.id).await;
         assert_eq!(b.error.map(|e| e.reason), Some(FailureReason::Failed));
         // the slot is free and the records are on disk
+        drop(jobs);
         let reloaded = registry(dir.path(), 1, 4);
         assert_eq!(
             reloaded.get(a.id).map(|r| r.status),
@@ -995,8 +1010,10 @@ mod tests {
         while jobs.get(running.id).map(|r| r.status) != Some(JobStatus::Running) {
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
-        // a second registry on the same directory sees what a crash would leave
-        let after_crash = registry(dir.path(), 1, 4);
+        // a registry on a copy of the directory as it is now sees what a crash would leave
+        let copy = tempfile::tempdir().expect("tempdir");
+        copy_tree(dir.path(), copy.path());
+        let after_crash = registry(copy.path(), 1, 4);
         for id in [running.id, queued.id] {
             let r = after_crash.get(id).expect("kept");
             assert_eq!(r.status, JobStatus::Failed);

@@ -44,6 +44,10 @@ pub const STORE_FORMAT: &str = "afdi-store";
 pub const STORE_VERSION: u32 = 1;
 /// Prefix of temporary files.
 const TMP_PREFIX: &str = ".tmp-";
+/// The file in the data directory whose lock marks it as in use by one server (it holds that
+/// server's process id; the operating system releases the lock when the process ends, however
+/// it ends, so a crash leaves nothing to repair).
+pub const LOCK_FILE: &str = "lock";
 /// The fault-injection variable (see the module documentation).
 pub const PAUSE_BEFORE_RENAME_ENV: &str = "AFDI_TEST_PAUSE_BEFORE_RENAME";
 
@@ -87,6 +91,16 @@ pub enum StoreError {
         /// The cause.
         source: std::io::Error,
     },
+    /// Another process (another `afdi serve`) has the data directory open.
+    #[error(
+        "{path} is locked: another afdi server ({holder}) is using this data directory; stop it or use another --data-dir"
+    )]
+    Locked {
+        /// The lock file.
+        path: PathBuf,
+        /// Who holds it, as far as the lock file says (`process 1234`).
+        holder: String,
+    },
     /// The file is not a valid store file.
     #[error("{path}: {reason}")]
     Invalid {
@@ -118,6 +132,40 @@ struct EnvelopeIn {
     payload: Box<RawValue>,
 }
 
+/// Takes the data directory's lock (an advisory `flock` on [`LOCK_FILE`]) and writes this
+/// process's id into it; fails with [`StoreError::Locked`] when another process holds it.
+fn lock_directory(root: &Path) -> Result<fs::File, StoreError> {
+    let path = root.join(LOCK_FILE);
+    let io = |source| StoreError::Io {
+        path: path.clone(),
+        source,
+    };
+    let mut file = fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io)?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(fs::TryLockError::WouldBlock) => {
+            let holder = fs::read_to_string(&path)
+                .ok()
+                .and_then(|s| s.trim().parse::<u32>().ok())
+                .map_or_else(
+                    || "unknown process".to_string(),
+                    |pid| format!("process {pid}"),
+                );
+            return Err(StoreError::Locked { path, holder });
+        }
+        Err(fs::TryLockError::Error(e)) => return Err(io(e)),
+    }
+    file.set_len(0).map_err(io)?;
+    writeln!(file, "{}", std::process::id()).map_err(io)?;
+    Ok(file)
+}
+
 fn checksum(bytes: &[u8]) -> String {
     format!("crc32:{:08x}", crc32fast::hash(bytes))
 }
@@ -126,6 +174,8 @@ fn checksum(bytes: &[u8]) -> String {
 #[derive(Debug)]
 pub struct Store {
     root: PathBuf,
+    /// Held (locked) for as long as the store is open.
+    _lock: fs::File,
     write_lock: Mutex<()>,
     /// Kinds whose writes pause before the rename (fault injection; empty in production).
     pause_before_rename: Vec<String>,
@@ -153,6 +203,7 @@ impl Store {
             move |source| StoreError::Io { path, source }
         };
         fs::create_dir_all(&root).map_err(io(&root))?;
+        let lock = lock_directory(&root)?;
         for collection in [Collection::Classifiers, Collection::Jobs] {
             if let Some(dir) = collection.dir() {
                 let path = root.join(dir);
@@ -175,6 +226,7 @@ impl Store {
         }
         let store = Self {
             root,
+            _lock: lock,
             write_lock: Mutex::new(()),
             pause_before_rename,
         };
@@ -477,6 +529,22 @@ mod tests {
             id: "a".into(),
             values: vec![0.1, 1e-300, -2.5, std::f64::consts::PI],
         }
+    }
+
+    #[test]
+    fn one_store_per_directory_and_the_lock_ends_with_it() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let first = Store::open(dir.path()).expect("open");
+        match Store::open(dir.path()) {
+            Err(StoreError::Locked { path, holder }) => {
+                assert_eq!(path, dir.path().join(LOCK_FILE));
+                assert_eq!(holder, format!("process {}", std::process::id()));
+            }
+            other => panic!("a second open of a locked directory gave {other:?}"),
+        }
+        drop(first);
+        let again = Store::open(dir.path()).expect("open after the first closed");
+        assert!(again.load_all::<Thing>(Collection::Jobs).skipped.is_empty());
     }
 
     #[test]

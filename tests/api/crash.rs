@@ -248,7 +248,10 @@ async fn files_carry_a_checksum_and_tampered_ones_are_not_loaded() {
     server.kill();
 
     // every file's checksum is the CRC-32 of its payload's exact bytes
-    for f in files(dir.path()) {
+    for f in files(dir.path())
+        .into_iter()
+        .filter(|f| f.ends_with(".json"))
+    {
         let text = std::fs::read_to_string(dir.path().join(&f)).expect("read");
         let (payload, checksum) = payload_and_checksum(&text);
         assert_eq!(
@@ -295,4 +298,36 @@ async fn files_carry_a_checksum_and_tampered_ones_are_not_loaded() {
     .await;
     assert_eq!(status, 200);
     server.kill();
+}
+
+#[tokio::test]
+async fn a_second_server_on_the_same_directory_refuses_to_start() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let first = Binary::start(dir.path(), &[], &[]);
+    let second = std::process::Command::new(env!("CARGO_BIN_EXE_afdi"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
+        .arg(dir.path())
+        .env_remove("AFDI_TOKEN")
+        .output()
+        .expect("runs afdi serve");
+    assert!(!second.status.success());
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        stderr.contains("another afdi server")
+            && stderr.contains(&format!("process {}", first.child.id())),
+        "{stderr}"
+    );
+    // the first is untouched; once it is gone (even by SIGKILL) the directory is free
+    let (status, _) = call(
+        &reqwest::Client::new(),
+        Method::GET,
+        &format!("{}/health", first.url),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, 200);
+    first.kill();
+    let third = Binary::start(dir.path(), &[], &[]);
+    third.kill();
 }
