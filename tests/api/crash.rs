@@ -8,7 +8,7 @@ use std::time::Duration;
 use reqwest::Method;
 use serde_json::{Value, json};
 
-use crate::helpers::{Binary, call, simulated_samples, wait_status};
+use crate::helpers::{Binary, call, item_ids, simulated_samples, wait_status};
 
 /// Measurements of each three-tank scenario at `design`.
 fn measurements(design: [f64; 2]) -> Vec<Value> {
@@ -162,12 +162,7 @@ async fn kills_during_a_training_and_during_a_write_lose_nothing_acknowledged() 
         files(dir.path())
     );
     let list = get(&client, &url, "/classifiers").await;
-    let ids: Vec<&str> = list["items"]
-        .as_array()
-        .expect("items")
-        .iter()
-        .filter_map(|c| c["id"].as_str())
-        .collect();
+    let ids = item_ids(&list);
     assert_eq!(
         ids,
         [classifier_id.as_str()],

@@ -197,6 +197,16 @@ impl TestApp {
     }
 }
 
+/// The `id` of each member of a listing's `items`, in order.
+pub fn item_ids(list: &Value) -> Vec<&str> {
+    list["items"]
+        .as_array()
+        .expect("items")
+        .iter()
+        .filter_map(|c| c["id"].as_str())
+        .collect()
+}
+
 /// Checks that `r` is a problem+json with status `status` and returns its body.
 pub async fn problem(r: reqwest::Response, status: u16) -> Value {
     assert_eq!(r.status().as_u16(), status, "status");

@@ -3,7 +3,7 @@
 use afdi::model::cases;
 use serde_json::json;
 
-use crate::helpers::{problem_at, spawn_app};
+use crate::helpers::{item_ids, problem_at, spawn_app};
 
 #[tokio::test]
 async fn health_reports_status_and_version() {
@@ -18,12 +18,7 @@ async fn health_reports_status_and_version() {
 async fn cases_describe_every_builtin_case() {
     let app = spawn_app().await;
     let list = app.get_json("/cases").await;
-    let ids: Vec<&str> = list["items"]
-        .as_array()
-        .expect("items")
-        .iter()
-        .filter_map(|c| c["id"].as_str())
-        .collect();
+    let ids = item_ids(&list);
     let expected: Vec<String> = cases::all().iter().map(|p| p.spec().id.clone()).collect();
     assert_eq!(ids, expected);
 

@@ -6,7 +6,7 @@ use std::path::Path;
 use afdi::service::Limits;
 use serde_json::{Value, json};
 
-use crate::helpers::{simulated_samples, spawn_app_in};
+use crate::helpers::{item_ids, simulated_samples, spawn_app_in};
 
 async fn diagnose(app: &crate::helpers::TestApp, samples: &[Vec<f64>]) -> Value {
     let r = app
@@ -107,12 +107,7 @@ async fn corrupt_files_are_logged_and_skipped() {
     let app = spawn_app_in(dir.path(), Limits::default()).await;
     assert_eq!(app.get_json("/health").await["status"], "ok");
     let list = app.get_json("/classifiers").await;
-    let ids: Vec<&str> = list["items"]
-        .as_array()
-        .expect("items")
-        .iter()
-        .filter_map(|c| c["id"].as_str())
-        .collect();
+    let ids = item_ids(&list);
     assert_eq!(ids, [good_id.as_str()]);
     // with active.json unreadable, the newest classifier of the case is active
     assert_eq!(
