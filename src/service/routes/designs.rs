@@ -2,8 +2,7 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{StatusCode, header};
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
@@ -18,8 +17,9 @@ use crate::service::dto::{
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{
-    CancelOutcome, JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
+    JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
 };
+use crate::service::routes::job_views::{self, JobView};
 
 /// A design request. Unset options take their defaults; unknown members are rejected.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -107,9 +107,15 @@ pub struct DesignJob {
     pub error: Option<JobError>,
 }
 
-impl DesignJob {
-    /// The view of a design job record (`None` for another kind).
-    pub fn from_record(r: &JobRecord) -> Option<Self> {
+impl JobView for DesignJob {
+    const KIND: JobKind = JobKind::Design;
+    const NOUN: &'static str = "design job";
+
+    fn url(&self) -> &str {
+        &self.url
+    }
+
+    fn from_record(r: &JobRecord) -> Option<Self> {
         let JobSpec::Design(settings) = &r.spec else {
             return None;
         };
@@ -150,10 +156,6 @@ fn option_error(e: DesignError) -> ApiError {
     }
 }
 
-fn not_found(id: Uuid) -> ApiError {
-    ApiError::not_found(format!("no design job {id}")).with_field("id")
-}
-
 /// Starts a design job.
 #[utoipa::path(
     post,
@@ -188,19 +190,7 @@ pub async fn create_design(
         .jobs
         .submit(request.case, JobSpec::Design(settings), work)
         .await?;
-    accepted(&record)
-}
-
-fn accepted(record: &JobRecord) -> ApiResult<Response> {
-    let view = DesignJob::from_record(record)
-        .ok_or_else(|| ApiError::internal("design job of another kind"))?;
-    let location = view.url.clone();
-    Ok((
-        StatusCode::ACCEPTED,
-        [(header::LOCATION, location)],
-        Json(view),
-    )
-        .into_response())
+    job_views::accepted::<DesignJob>(&record)
 }
 
 /// Lists design jobs, newest first.
@@ -212,12 +202,7 @@ fn accepted(record: &JobRecord) -> ApiResult<Response> {
 )]
 pub async fn list_designs(State(state): State<AppState>) -> Json<DesignList> {
     Json(DesignList {
-        items: state
-            .jobs
-            .list(JobKind::Design)
-            .iter()
-            .filter_map(DesignJob::from_record)
-            .collect(),
+        items: job_views::list(&state),
     })
 }
 
@@ -237,13 +222,7 @@ pub async fn get_design(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Json<DesignJob>> {
-    state
-        .jobs
-        .get(id)
-        .as_ref()
-        .and_then(DesignJob::from_record)
-        .map(Json)
-        .ok_or_else(|| not_found(id))
+    job_views::get(&state, id)
 }
 
 /// Cancels a design job. A queued job is cancelled at once (200); a running one is asked to
@@ -264,20 +243,7 @@ pub async fn cancel_design(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Response> {
-    if state
-        .jobs
-        .get(id)
-        .is_none_or(|r| r.kind() != JobKind::Design)
-    {
-        return Err(not_found(id));
-    }
-    let outcome = state.jobs.cancel(id).await?.ok_or_else(|| not_found(id))?;
-    let (status, record) = match outcome {
-        CancelOutcome::Finished(r) => (StatusCode::OK, r),
-        CancelOutcome::Cancelling(r) => (StatusCode::ACCEPTED, r),
-    };
-    let view = DesignJob::from_record(&record).ok_or_else(|| not_found(id))?;
-    Ok((status, Json(view)).into_response())
+    job_views::cancel::<DesignJob>(&state, id).await
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ pub mod classifiers;
 pub mod designs;
 pub mod diagnose;
 pub mod health;
+pub mod job_views;
 pub mod jobs;
 pub mod static_page;
 pub mod trainings;

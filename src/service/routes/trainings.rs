@@ -11,8 +11,7 @@ use std::sync::Arc;
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{StatusCode, header};
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
@@ -30,9 +29,10 @@ use crate::service::dto::{
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{
-    CancelOutcome, JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
+    JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
 };
 use crate::service::routes::cases::max_runs;
+use crate::service::routes::job_views::{self, JobView};
 
 /// Default Monte Carlo runs per scenario (the paper's).
 pub const DEFAULT_RUNS_PER_SCENARIO: usize = 2000;
@@ -108,9 +108,15 @@ pub struct TrainingJob {
     pub error: Option<JobError>,
 }
 
-impl TrainingJob {
-    /// The view of a training job record (`None` for another kind).
-    pub fn from_record(r: &JobRecord) -> Option<Self> {
+impl JobView for TrainingJob {
+    const KIND: JobKind = JobKind::Training;
+    const NOUN: &'static str = "training job";
+
+    fn url(&self) -> &str {
+        &self.url
+    }
+
+    fn from_record(r: &JobRecord) -> Option<Self> {
         let JobSpec::Training(settings) = &r.spec else {
             return None;
         };
@@ -306,10 +312,6 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
     })
 }
 
-fn not_found(id: Uuid) -> ApiError {
-    ApiError::not_found(format!("no training job {id}")).with_field("id")
-}
-
 /// Starts a training job.
 #[utoipa::path(
     post,
@@ -359,15 +361,7 @@ pub async fn create_training(
         .jobs
         .submit(request.case, JobSpec::Training(settings), work)
         .await?;
-    let view = TrainingJob::from_record(&record)
-        .ok_or_else(|| ApiError::internal("training job of another kind"))?;
-    let location = view.url.clone();
-    Ok((
-        StatusCode::ACCEPTED,
-        [(header::LOCATION, location)],
-        Json(view),
-    )
-        .into_response())
+    job_views::accepted::<TrainingJob>(&record)
 }
 
 /// Lists training jobs, newest first.
@@ -379,12 +373,7 @@ pub async fn create_training(
 )]
 pub async fn list_trainings(State(state): State<AppState>) -> Json<TrainingList> {
     Json(TrainingList {
-        items: state
-            .jobs
-            .list(JobKind::Training)
-            .iter()
-            .filter_map(TrainingJob::from_record)
-            .collect(),
+        items: job_views::list(&state),
     })
 }
 
@@ -405,13 +394,7 @@ pub async fn get_training(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Json<TrainingJob>> {
-    state
-        .jobs
-        .get(id)
-        .as_ref()
-        .and_then(TrainingJob::from_record)
-        .map(Json)
-        .ok_or_else(|| not_found(id))
+    job_views::get(&state, id)
 }
 
 /// Cancels a training job. A queued job is cancelled at once (200); a running one is asked to
@@ -432,18 +415,5 @@ pub async fn cancel_training(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Response> {
-    if state
-        .jobs
-        .get(id)
-        .is_none_or(|r| r.kind() != JobKind::Training)
-    {
-        return Err(not_found(id));
-    }
-    let outcome = state.jobs.cancel(id).await?.ok_or_else(|| not_found(id))?;
-    let (status, record) = match outcome {
-        CancelOutcome::Finished(r) => (StatusCode::OK, r),
-        CancelOutcome::Cancelling(r) => (StatusCode::ACCEPTED, r),
-    };
-    let view = TrainingJob::from_record(&record).ok_or_else(|| not_found(id))?;
-    Ok((status, Json(view)).into_response())
+    job_views::cancel::<TrainingJob>(&state, id).await
 }

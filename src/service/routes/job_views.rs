@@ -1,0 +1,83 @@
+//! What the design and training routes share: each shows one kind of job record through its
+//! own view type, and submits, lists, shows and cancels it the same way. The handlers in
+//! `designs.rs` and `trainings.rs` keep their OpenAPI attributes and call these.
+
+use axum::Json;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+use uuid::Uuid;
+
+use crate::service::app::AppState;
+use crate::service::error::{ApiError, ApiResult};
+use crate::service::jobs::{CancelOutcome, JobKind, JobRecord};
+
+/// The API's view of the job records of one kind.
+pub trait JobView: Serialize + Sized {
+    /// The kind of job it shows.
+    const KIND: JobKind;
+    /// How messages name such a job ("design job").
+    const NOUN: &'static str;
+    /// The view of `record` (`None` for a record of another kind).
+    fn from_record(record: &JobRecord) -> Option<Self>;
+    /// The job's path (`/designs/<id>`), for `Location`.
+    fn url(&self) -> &str;
+}
+
+/// 404 naming `id`.
+pub fn not_found<V: JobView>(id: Uuid) -> ApiError {
+    ApiError::not_found(format!("no {} {id}", V::NOUN)).with_field("id")
+}
+
+/// 202 with `Location` and the view of a job just submitted.
+pub fn accepted<V: JobView>(record: &JobRecord) -> ApiResult<Response> {
+    let view = V::from_record(record)
+        .ok_or_else(|| ApiError::internal(format!("{} of another kind", V::NOUN)))?;
+    let location = view.url().to_string();
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, location)],
+        Json(view),
+    )
+        .into_response())
+}
+
+/// The jobs of this kind, newest first.
+pub fn list<V: JobView>(state: &AppState) -> Vec<V> {
+    state
+        .jobs
+        .list(V::KIND)
+        .iter()
+        .filter_map(V::from_record)
+        .collect()
+}
+
+/// One job of this kind.
+pub fn get<V: JobView>(state: &AppState, id: Uuid) -> ApiResult<Json<V>> {
+    state
+        .jobs
+        .get(id)
+        .as_ref()
+        .and_then(V::from_record)
+        .map(Json)
+        .ok_or_else(|| not_found::<V>(id))
+}
+
+/// Cancels a job of this kind: 200 when it is finished (now, because it was queued, or
+/// before), 202 when it is running and asked to stop.
+pub async fn cancel<V: JobView>(state: &AppState, id: Uuid) -> ApiResult<Response> {
+    if state.jobs.get(id).is_none_or(|r| r.kind() != V::KIND) {
+        return Err(not_found::<V>(id));
+    }
+    let outcome = state
+        .jobs
+        .cancel(id)
+        .await?
+        .ok_or_else(|| not_found::<V>(id))?;
+    let (status, record) = match outcome {
+        CancelOutcome::Finished(r) => (StatusCode::OK, r),
+        CancelOutcome::Cancelling(r) => (StatusCode::ACCEPTED, r),
+    };
+    let view = V::from_record(&record).ok_or_else(|| not_found::<V>(id))?;
+    Ok((status, Json(view)).into_response())
+}
