@@ -980,9 +980,10 @@ mod tests {
         assert!(e.message.contains("deliberate test panic"));
         let b = wait_terminal(&jobs, b.id).await;
         assert_eq!(b.error.map(|e| e.reason), Some(FailureReason::Failed));
-        // the slot is free and the records are on disk
-        drop(jobs);
-        let reloaded = registry(dir.path(), 1, 4);
+        // the records are on disk (read from a copy: this registry still holds the directory)
+        let copy = tempfile::tempdir().expect("tempdir");
+        copy_tree(dir.path(), copy.path());
+        let reloaded = registry(copy.path(), 1, 4);
         assert_eq!(
             reloaded.get(a.id).map(|r| r.status),
             Some(JobStatus::Failed)

@@ -132,8 +132,12 @@ struct EnvelopeIn {
     payload: Box<RawValue>,
 }
 
+/// How long opening waits for another holder of the lock to let go.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Takes the data directory's lock (an advisory `flock` on [`LOCK_FILE`]) and writes this
-/// process's id into it; fails with [`StoreError::Locked`] when another process holds it.
+/// process's id into it; fails with [`StoreError::Locked`] when another process (or another
+/// open store) still holds it after [`LOCK_WAIT`].
 fn lock_directory(root: &Path) -> Result<fs::File, StoreError> {
     let path = root.join(LOCK_FILE);
     let io = |source| StoreError::Io {
@@ -147,7 +151,17 @@ fn lock_directory(root: &Path) -> Result<fs::File, StoreError> {
         .truncate(false)
         .open(&path)
         .map_err(io)?;
-    match file.try_lock() {
+    // a predecessor may still be exiting (a restart): wait a little before giving up
+    let deadline = std::time::Instant::now() + LOCK_WAIT;
+    let locked = loop {
+        match file.try_lock() {
+            Err(fs::TryLockError::WouldBlock) if std::time::Instant::now() < deadline => {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            other => break other,
+        }
+    };
+    match locked {
         Ok(()) => {}
         Err(fs::TryLockError::WouldBlock) => {
             let holder = fs::read_to_string(&path)
