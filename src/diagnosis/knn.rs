@@ -260,27 +260,8 @@ fn rows_pass<const D: usize>(
                     cols[j][i] = v;
                 }
             }
-            for (g, group) in dist.chunks_exact_mut(GROUP).enumerate() {
-                let base = g * GROUP;
-                let mut hit = false;
-                for (i, d) in group.iter_mut().enumerate() {
-                    let t = cols[0][base + i] - q[0];
-                    let mut s = t * t;
-                    for j in 1..D {
-                        let t = cols[j][base + i] - q[j];
-                        s += t * t;
-                    }
-                    *d = s;
-                    hit |= s <= bound;
-                }
-                if hit {
-                    for (i, &d) in group.iter().enumerate() {
-                        if d <= bound {
-                            candidates.push(pack(d, start + base + i));
-                        }
-                    }
-                }
-            }
+            let refs: [&[f64; BLOCK]; D] = std::array::from_fn(|j| &cols[j]);
+            scan_block(&refs, q, bound, start, &mut dist, candidates);
             if candidates.len() >= cap {
                 bound = compact(candidates, k);
             }
@@ -294,6 +275,41 @@ fn rows_pass<const D: usize>(
         dist[i] = dist_sq(row, q);
     }
     filter(&dist[..n - start], start, bound, candidates);
+}
+
+/// One full block, held column by column: squared distances to `q` in groups of [`GROUP`],
+/// and every point within `bound` pushed onto `candidates` (a group with none is skipped
+/// whole). Inlined into both passes, so it is compiled with their target features.
+#[inline(always)]
+fn scan_block<const D: usize>(
+    cols: &[&[f64; BLOCK]; D],
+    q: &[f64; D],
+    bound: f64,
+    start: usize,
+    dist: &mut [f64; BLOCK],
+    candidates: &mut Vec<u128>,
+) {
+    for (g, group) in dist.chunks_exact_mut(GROUP).enumerate() {
+        let base = g * GROUP;
+        let mut hit = false;
+        for (i, d) in group.iter_mut().enumerate() {
+            let t = cols[0][base + i] - q[0];
+            let mut s = t * t;
+            for j in 1..D {
+                let t = cols[j][base + i] - q[j];
+                s += t * t;
+            }
+            *d = s;
+            hit |= s <= bound;
+        }
+        if hit {
+            for (i, &d) in group.iter().enumerate() {
+                if d <= bound {
+                    candidates.push(pack(d, start + base + i));
+                }
+            }
+        }
+    }
 }
 
 /// Keeps the `k` best candidates; returns the new bound (the k-th best distance).
@@ -421,27 +437,7 @@ fn full_pass<const D: usize>(
                 };
                 *col = c;
             }
-            for (g, group) in dist.chunks_exact_mut(GROUP).enumerate() {
-                let base = g * GROUP;
-                let mut hit = false;
-                for (i, d) in group.iter_mut().enumerate() {
-                    let t = cols[0][base + i] - q[0];
-                    let mut s = t * t;
-                    for j in 1..D {
-                        let t = cols[j][base + i] - q[j];
-                        s += t * t;
-                    }
-                    *d = s;
-                    hit |= s <= bound;
-                }
-                if hit {
-                    for (i, &d) in group.iter().enumerate() {
-                        if d <= bound {
-                            candidates.push(pack(d, start + base + i));
-                        }
-                    }
-                }
-            }
+            scan_block(&cols, q, bound, start, &mut dist, candidates);
             if candidates.len() >= cap {
                 bound = compact(candidates, k);
             }
