@@ -781,48 +781,4 @@ mod tests {
             prop_assert_eq!(v.probabilities[v.majority], best);
         }
     }
-
-    /// Timing note, not a test of speed: 60,000 queries against 6,000 3-D points (a three-tank
-    /// training set), plus 10,000 5-D points for a larger model. Run with
-    /// `cargo test --release --lib diagnosis::knn::tests::bench_nearest -- --ignored --nocapture`.
-    #[test]
-    #[ignore]
-    fn bench_nearest() {
-        let mut state = 0x2545_F491_4F6C_DD1Du64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
-        for (n, dim) in [(6_000usize, 3usize), (10_000, 5)] {
-            let pts: Vec<f64> = (0..n * dim).map(|_| next()).collect();
-            let queries: Vec<f64> = (0..60_000 * dim).map(|_| next()).collect();
-            let cols = Columns::from_rows(&pts, dim);
-            let mut scratch = Scratch::default();
-            for k in [3usize, 21] {
-                let mut out = Vec::with_capacity(k);
-                let mut checksum = 0.0;
-                let t0 = std::time::Instant::now();
-                for q in queries.chunks_exact(dim) {
-                    cols.nearest(q, k, &mut scratch, &mut out);
-                    checksum += out[0].distance_sq;
-                }
-                let dt = t0.elapsed();
-                println!(
-                    "n = {n}, dim = {dim}, k = {k}: 60000 queries in {dt:?} \
-                     ({:.2} µs/query, checksum {checksum})",
-                    dt.as_secs_f64() / 60_000.0 * 1e6
-                );
-            }
-            let t0 = std::time::Instant::now();
-            for q in queries.chunks_exact(dim).take(2_000) {
-                std::hint::black_box(nearest_naive(&pts, dim, q, 21));
-            }
-            println!(
-                "n = {n}, dim = {dim}, naive, k = 21: {:.2} µs/query",
-                t0.elapsed().as_secs_f64() / 2_000.0 * 1e6
-            );
-        }
-    }
 }

@@ -87,7 +87,7 @@ pub const DESIGN_UPPER: [f64; 4] = [0.0189, 1.00, 1.00, 2000.0];
 /// garbled, and the nominal "was based on the model validation" of Wahlström & Eriksson. Table 6's
 /// noise is 5 % of the nominal outputs, i.e. p_im 1.523 bar, p_em 1.562 bar, ω_t 60 000 rpm,
 /// W_c 0.253 kg/s, x_egr 0.0415. A least-squares fit (relative errors, healthy engine with the
-/// published efficiencies; `fit_nominal_design*` in the tests) gives:
+/// published efficiencies; the `the_free_fit…` and `no_setting_at_the_printed_fuel_flow…` tests) gives:
 /// - at W_f = 0.0126 kg/s, the best (EGR, VGT, speed) is (0.86, 0.30, 804 rpm), and only thanks
 ///   to the u_δ saturation (the fuel is cut from 313 to 250 mg/cycle); its residuals are
 ///   +26 %, +24 %, +12 %, −31 %, −2 %: no setting reproduces the noise table at this fuel flow

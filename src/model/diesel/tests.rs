@@ -829,56 +829,6 @@ fn the_low_branch_exists_and_is_not_returned() {
     );
 }
 
-#[test]
-#[ignore]
-fn timing_of_steady_solves() {
-    use crate::design::sensitivity::exact;
-    let d = plant();
-    let designs = grid(6);
-    let time = |label: &str, f: &dyn Fn() -> usize| {
-        let t0 = std::time::Instant::now();
-        let n = f();
-        println!(
-            "{label}: {:.1} us per solve ({n} solves)",
-            t0.elapsed().as_secs_f64() * 1e6 / n as f64
-        );
-    };
-    for _ in 0..2 {
-        time("6^4 grid at anticipated xi", &|| {
-            for u in &designs {
-                d.steady_state(u, &ANTICIPATED_XI).expect("steady");
-            }
-            designs.len()
-        });
-        let points = monte_carlo_points(&d, 200, 3);
-        time("Monte Carlo draws at the paper's designs", &|| {
-            for (u, xi) in &points {
-                d.steady_state(u, xi).expect("steady");
-            }
-            points.len()
-        });
-        time("exact sensitivities (6 directions) per design", &|| {
-            for u in &designs[..200] {
-                exact(&d, u, &ANTICIPATED_XI).expect("sensitivities");
-            }
-            200
-        });
-    }
-    let evals: Vec<usize> = designs
-        .iter()
-        .map(|u| {
-            d.steady_point(u, &ANTICIPATED_XI)
-                .expect("steady")
-                .evaluations
-        })
-        .collect();
-    println!(
-        "model evaluations per solve: mean {:.1}, max {}",
-        evals.iter().sum::<usize>() as f64 / evals.len() as f64,
-        evals.iter().max().expect("some")
-    );
-}
-
 /// The nominal outputs implied by Table 6 (σ = 5 % of nominal).
 fn table6_nominal_outputs() -> [f64; 5] {
     let rpm = std::f64::consts::PI / 30.0;
@@ -903,214 +853,68 @@ fn relative_misfit(d: &Diesel, u: &[f64; 4]) -> Option<[f64; 5]> {
     Some(r)
 }
 
-#[test]
-#[ignore]
-fn fit_nominal_design() {
-    use rayon::prelude::*;
-    let d = plant();
-    let fuel = 0.0126;
-    let ss = |r: &[f64; 5]| r.iter().map(|v| v * v).sum::<f64>();
-    let mut cand = Vec::new();
-    for i in 0..=18 {
-        for j in 0..=14 {
-            for k in 0..=30 {
-                cand.push([
-                    fuel,
-                    0.10 + 0.05 * i as f64,
-                    0.30 + 0.05 * j as f64,
-                    500.0 + 50.0 * k as f64,
-                ]);
-            }
-        }
-    }
-    let mut scored: Vec<(f64, [f64; 4])> = cand
-        .par_iter()
-        .filter_map(|u| relative_misfit(&d, u).map(|r| (ss(&r), *u)))
-        .collect();
-    scored.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
-    for s in scored.iter().take(8) {
-        println!("grid {:.3e} {:?}", s.0, s.1);
-    }
-    // Nelder–Mead in (egr, vgt, speed/1000) from the best few grid points
-    let f = |v: &[f64; 3]| -> f64 {
-        let u = [fuel, v[0], v[1], 1000.0 * v[2]];
-        if d.spec().check_design(&u).is_err() {
-            return 1e9;
-        }
-        relative_misfit(&d, &u).map(|r| ss(&r)).unwrap_or(1e9)
-    };
-    let mut best = (f64::INFINITY, [0.0; 3]);
-    for s in scored.iter().take(5) {
-        let x0 = [s.1[1], s.1[2], s.1[3] / 1000.0];
-        let mut simplex: Vec<([f64; 3], f64)> = (0..4)
-            .map(|k| {
-                let mut x = x0;
-                if k > 0 {
-                    x[k - 1] += 0.03;
-                }
-                (x, f(&x))
-            })
-            .collect();
-        for _ in 0..400 {
-            simplex.sort_by(|a, b| a.1.partial_cmp(&b.1).unwrap());
-            let mut c = [0.0; 3];
-            for p in &simplex[..3] {
-                for i in 0..3 {
-                    c[i] += p.0[i] / 3.0;
-                }
-            }
-            let w = simplex[3].0;
-            let at = |t: f64| {
-                let mut x = [0.0; 3];
-                for i in 0..3 {
-                    x[i] = c[i] + t * (w[i] - c[i]);
-                }
-                x
-            };
-            let xr = at(-1.0);
-            let fr = f(&xr);
-            if fr < simplex[0].1 {
-                let xe = at(-2.0);
-                let fe = f(&xe);
-                simplex[3] = if fe < fr { (xe, fe) } else { (xr, fr) };
-            } else if fr < simplex[2].1 {
-                simplex[3] = (xr, fr);
-            } else {
-                let xc = at(0.5);
-                let fc = f(&xc);
-                if fc < simplex[3].1 {
-                    simplex[3] = (xc, fc);
-                } else {
-                    let b = simplex[0].0;
-                    for p in simplex.iter_mut().skip(1) {
-                        for i in 0..3 {
-                            p.0[i] = b[i] + 0.5 * (p.0[i] - b[i]);
-                        }
-                        p.1 = f(&p.0);
-                    }
-                }
-            }
-        }
-        simplex.sort_by(|a, b| a.1.partial_cmp(&b.1).unwrap());
-        println!("NM from {x0:?}: {:?} ss {:.3e}", simplex[0].0, simplex[0].1);
-        if simplex[0].1 < best.0 {
-            best = (simplex[0].1, simplex[0].0);
-        }
-    }
-    let u = [fuel, best.1[0], best.1[1], 1000.0 * best.1[2]];
-    println!(
-        "best {u:?}: ss {:.3e}, residuals {:?}",
-        best.0,
-        relative_misfit(&d, &u)
-    );
-    let r = [
-        fuel,
-        (u[1] * 100.0).round() / 100.0,
-        (u[2] * 100.0).round() / 100.0,
-        u[3].round(),
-    ];
-    println!("rounded {r:?}: residuals {:?}", relative_misfit(&d, &r));
-    let x = d.steady_state(&r, &NOMINAL_XI).unwrap();
-    let mut y = [0.0; 5];
-    d.outputs(&x, &r, &NOMINAL_XI, &mut y);
-    println!("outputs {y:?} vs {:?}", table6_nominal_outputs());
+/// Sum of squared relative residuals against Table 6's implied outputs (`None` off the
+/// design bounds or without a steady state).
+fn misfit(d: &Diesel, u: &[f64; 4]) -> Option<f64> {
+    d.spec().check_design(u).ok()?;
+    relative_misfit(d, u).map(|r| r.iter().map(|v| v * v).sum())
 }
 
+/// [`DEFAULT_NOMINAL`]'s documented residuals against the outputs Table 6's noise is 5 % of.
 #[test]
-#[ignore]
-fn fit_nominal_design_free_fuel() {
-    let d = plant();
-    let ss = |r: &[f64; 5]| r.iter().map(|v| v * v).sum::<f64>();
-    let f = |v: &[f64; 4]| -> f64 {
-        let u = [v[0] / 1000.0, v[1], v[2], 1000.0 * v[3]];
-        if d.spec().check_design(&u).is_err() {
-            return 1e9;
-        }
-        relative_misfit(&d, &u).map(|r| ss(&r)).unwrap_or(1e9)
-    };
-    let mut best = (f64::INFINITY, [0.0; 4]);
-    for x0 in [
-        [8.25, 0.8, 0.75, 1.5],
-        [10.0, 0.5, 0.9, 1.6],
-        [6.0, 0.3, 0.6, 1.2],
-        [12.6, 0.8, 0.75, 1.5],
-    ] {
-        let mut simplex: Vec<([f64; 4], f64)> = (0..5)
-            .map(|k| {
-                let mut x = x0;
-                if k > 0 {
-                    x[k - 1] *= 1.05;
-                }
-                (x, f(&x))
-            })
-            .collect();
-        for _ in 0..1500 {
-            simplex.sort_by(|a, b| a.1.partial_cmp(&b.1).unwrap());
-            let mut c = [0.0; 4];
-            for p in &simplex[..4] {
-                for i in 0..4 {
-                    c[i] += p.0[i] / 4.0;
-                }
-            }
-            let w = simplex[4].0;
-            let at = |t: f64| {
-                let mut x = [0.0; 4];
-                for i in 0..4 {
-                    x[i] = c[i] + t * (w[i] - c[i]);
-                }
-                x
-            };
-            let xr = at(-1.0);
-            let fr = f(&xr);
-            if fr < simplex[0].1 {
-                let xe = at(-2.0);
-                let fe = f(&xe);
-                simplex[4] = if fe < fr { (xe, fe) } else { (xr, fr) };
-            } else if fr < simplex[3].1 {
-                simplex[4] = (xr, fr);
-            } else {
-                let xc = at(0.5);
-                let fc = f(&xc);
-                if fc < simplex[4].1 {
-                    simplex[4] = (xc, fc);
-                } else {
-                    let b = simplex[0].0;
-                    for p in simplex.iter_mut().skip(1) {
-                        for i in 0..4 {
-                            p.0[i] = b[i] + 0.5 * (p.0[i] - b[i]);
-                        }
-                        p.1 = f(&p.0);
-                    }
-                }
-            }
-        }
-        simplex.sort_by(|a, b| a.1.partial_cmp(&b.1).unwrap());
-        println!("NM from {x0:?}: {:?} ss {:.3e}", simplex[0].0, simplex[0].1);
-        if simplex[0].1 < best.0 {
-            best = (simplex[0].1, simplex[0].0);
-        }
-    }
-    let v = best.1;
-    let u = [v[0] / 1000.0, v[1], v[2], 1000.0 * v[3]];
-    println!(
-        "best {u:?} (u_delta {:.1}): ss {:.3e}, residuals {:?}",
-        d.injected_fuel(u[0], u[3]),
-        best.0,
-        relative_misfit(&d, &u)
-    );
-    for u in [
-        [0.00825, 0.80, 0.75, 1500.0],
-        [0.0082, 0.30, 0.75, 1500.0],
-        [0.0082, 0.30, 0.75, 1514.0],
-        [0.0126, 0.30, 0.75, 1500.0],
-        [0.0126, 0.30, 0.75, 1514.0],
-    ] {
-        let x = d.steady_state(&u, &NOMINAL_XI).unwrap();
-        let mut y = [0.0; 5];
-        d.outputs(&x, &u, &NOMINAL_XI, &mut y);
-        println!(
-            "{u:?}: outputs {y:?}, residuals {:?}",
-            relative_misfit(&d, &u)
+fn the_nominal_reproduces_the_noise_table() {
+    let r = relative_misfit(&plant(), &DEFAULT_NOMINAL).expect("steady state");
+    let documented = [-0.008, -0.00004, 0.013, -0.002, -0.025];
+    for (i, (r, want)) in r.iter().zip(documented).enumerate() {
+        assert!(
+            (r - want).abs() < 1e-3,
+            "output {i}: residual {r:.5}, documented {want}"
         );
     }
+}
+
+/// The free fit the nominal is rounded from, (0.00817 kg/s, 0.303, 0.745, 1514 rpm), is a
+/// minimum of the misfit along every input at the resolution it is quoted with.
+#[test]
+fn the_free_fit_is_a_coordinatewise_minimum() {
+    let d = plant();
+    let fit = [0.00817, 0.303, 0.745, 1514.0];
+    let step = [0.00002, 0.002, 0.002, 4.0];
+    let at_fit = misfit(&d, &fit).expect("feasible");
+    for i in 0..4 {
+        for sign in [-1.0, 1.0] {
+            let mut u = fit;
+            u[i] += sign * step[i];
+            let m = misfit(&d, &u).expect("feasible");
+            assert!(m > at_fit, "input {i} {sign:+}: {m:.4e} ≤ {at_fit:.4e}");
+        }
+    }
+    // and the rounded nominal is nearly as good
+    let rounded = misfit(&d, &DEFAULT_NOMINAL).expect("feasible");
+    assert!(rounded < 1e-3, "{rounded:.3e} (fit {at_fit:.3e})");
+}
+
+/// At the paper's printed fuel flow no (EGR, VGT, speed) on a grid over the design bounds
+/// brings every output within 20 % of Table 6's implied outputs: why the nominal is the free fit.
+#[test]
+fn no_setting_at_the_printed_fuel_flow_fits_the_noise_table() {
+    let d = plant();
+    let grid: Vec<[f64; 4]> = (0..=18)
+        .flat_map(|i| (0..=14).flat_map(move |j| (0..=30).map(move |k| (i, j, k))))
+        .map(|(i, j, k)| {
+            [
+                PAPER_NOMINAL_FUEL,
+                0.10 + 0.05 * f64::from(i),
+                0.30 + 0.05 * f64::from(j),
+                500.0 + 50.0 * f64::from(k),
+            ]
+        })
+        .collect();
+    let best = grid
+        .par_iter()
+        .filter_map(|u| relative_misfit(&d, u))
+        .map(|r| r.iter().fold(0.0f64, |m, v| m.max(v.abs())))
+        .reduce(|| f64::INFINITY, f64::min);
+    println!("best largest residual at {PAPER_NOMINAL_FUEL} kg/s: {best:.3}");
+    assert!(best.is_finite() && best > 0.2, "{best}");
 }
