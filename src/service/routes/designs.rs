@@ -10,16 +10,13 @@ use uuid::Uuid;
 use crate::design::criteria::Criterion;
 use crate::design::optimize::{DesignError, DesignOptions, optimize};
 use crate::service::app::AppState;
-use crate::service::clock::rfc3339 as timestamp;
 use crate::service::dto::{
     CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{
-    JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
-};
-use crate::service::routes::job_views::{self, JobView};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, Work, WorkError};
+use crate::service::routes::job_views::{self, JobHeader, JobView};
 
 /// A design request. Unset options take their defaults; unknown members are rejected.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -76,35 +73,13 @@ impl DesignRequest {
 /// A design job.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct DesignJob {
-    /// Id.
-    pub id: Uuid,
-    /// This job's URL.
-    pub url: String,
-    /// Its progress events (SSE).
-    pub events_url: String,
-    /// The case.
-    #[schema(value_type = CaseId)]
-    pub case: String,
-    /// Status.
-    pub status: JobStatus,
-    /// Fraction done.
-    #[schema(minimum = 0, maximum = 1)]
-    pub progress: f64,
-    /// When it was submitted (RFC 3339).
-    #[schema(format = DateTime)]
-    pub created_at: String,
-    /// When it started.
-    #[schema(format = DateTime)]
-    pub started_at: Option<String>,
-    /// When it finished.
-    #[schema(format = DateTime)]
-    pub finished_at: Option<String>,
+    /// What every job shows.
+    #[serde(flatten)]
+    pub job: JobHeader,
     /// The settings it runs with.
     pub settings: DesignSettings,
     /// The result, once succeeded.
     pub result: Option<DesignResultView>,
-    /// The error, once failed.
-    pub error: Option<JobError>,
 }
 
 impl JobView for DesignJob {
@@ -112,7 +87,7 @@ impl JobView for DesignJob {
     const NOUN: &'static str = "design job";
 
     fn url(&self) -> &str {
-        &self.url
+        &self.job.url
     }
 
     fn from_record(r: &JobRecord) -> Option<Self> {
@@ -124,18 +99,9 @@ impl JobView for DesignJob {
             _ => None,
         };
         Some(Self {
-            id: r.id,
-            url: format!("/designs/{}", r.id),
-            events_url: format!("/jobs/{}/events", r.id),
-            case: r.case.clone(),
-            status: r.status,
-            progress: r.progress,
-            created_at: timestamp(r.created_ms),
-            started_at: r.started_ms.map(timestamp),
-            finished_at: r.finished_ms.map(timestamp),
+            job: JobHeader::of(r, "/designs"),
             settings: settings.clone(),
             result,
-            error: r.error.clone(),
         })
     }
 }

@@ -6,11 +6,63 @@ use axum::Json;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
+use utoipa::ToSchema;
 use uuid::Uuid;
 
 use crate::service::app::AppState;
+use crate::service::clock::rfc3339 as timestamp;
+use crate::service::dto::CaseId;
 use crate::service::error::{ApiError, ApiResult};
-use crate::service::jobs::{CancelOutcome, JobKind, JobRecord};
+use crate::service::jobs::{CancelOutcome, JobError, JobKind, JobRecord, JobStatus};
+
+/// What every job shows, whatever its kind (the design and training views add their settings
+/// and result).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobHeader {
+    /// Id.
+    pub id: Uuid,
+    /// This job's URL.
+    pub url: String,
+    /// Its progress events (SSE).
+    pub events_url: String,
+    /// The case.
+    #[schema(value_type = CaseId)]
+    pub case: String,
+    /// Status.
+    pub status: JobStatus,
+    /// Fraction done.
+    #[schema(minimum = 0, maximum = 1)]
+    pub progress: f64,
+    /// When it was submitted (RFC 3339).
+    #[schema(format = DateTime)]
+    pub created_at: String,
+    /// When it started.
+    #[schema(format = DateTime)]
+    pub started_at: Option<String>,
+    /// When it finished.
+    #[schema(format = DateTime)]
+    pub finished_at: Option<String>,
+    /// The error, once failed.
+    pub error: Option<JobError>,
+}
+
+impl JobHeader {
+    /// The header of `record`, whose own path is under `collection` (`/designs`).
+    pub fn of(record: &JobRecord, collection: &str) -> Self {
+        Self {
+            id: record.id,
+            url: format!("{collection}/{}", record.id),
+            events_url: format!("/jobs/{}/events", record.id),
+            case: record.case.clone(),
+            status: record.status,
+            progress: record.progress,
+            created_at: timestamp(record.created_ms),
+            started_at: record.started_ms.map(timestamp),
+            finished_at: record.finished_ms.map(timestamp),
+            error: record.error.clone(),
+        }
+    }
+}
 
 /// The API's view of the job records of one kind.
 pub trait JobView: Serialize + Sized {

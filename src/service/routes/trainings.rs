@@ -22,17 +22,15 @@ use crate::diagnosis::training::{
 use crate::model::{Components, Plant};
 use crate::service::app::AppState;
 use crate::service::classifiers::StoredClassifier;
-use crate::service::clock::{self, rfc3339 as timestamp};
+use crate::service::clock;
 use crate::service::dto::{
     AssessmentView, CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{
-    JobError, JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError,
-};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError};
 use crate::service::routes::cases::max_runs;
-use crate::service::routes::job_views::{self, JobView};
+use crate::service::routes::job_views::{self, JobHeader, JobView};
 
 /// Default Monte Carlo runs per scenario (the paper's).
 pub const DEFAULT_RUNS_PER_SCENARIO: usize = 2000;
@@ -77,35 +75,13 @@ pub struct TrainingRequest {
 /// A training job.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct TrainingJob {
-    /// Id.
-    pub id: Uuid,
-    /// This job's URL.
-    pub url: String,
-    /// Its progress events (SSE).
-    pub events_url: String,
-    /// The case.
-    #[schema(value_type = CaseId)]
-    pub case: String,
-    /// Status.
-    pub status: JobStatus,
-    /// Fraction done.
-    #[schema(minimum = 0, maximum = 1)]
-    pub progress: f64,
-    /// When it was submitted (RFC 3339).
-    #[schema(format = DateTime)]
-    pub created_at: String,
-    /// When it started.
-    #[schema(format = DateTime)]
-    pub started_at: Option<String>,
-    /// When it finished.
-    #[schema(format = DateTime)]
-    pub finished_at: Option<String>,
+    /// What every job shows.
+    #[serde(flatten)]
+    pub job: JobHeader,
     /// The settings it runs with.
     pub settings: TrainingSettings,
     /// The result, once succeeded.
     pub result: Option<TrainingResultView>,
-    /// The error, once failed.
-    pub error: Option<JobError>,
 }
 
 impl JobView for TrainingJob {
@@ -113,7 +89,7 @@ impl JobView for TrainingJob {
     const NOUN: &'static str = "training job";
 
     fn url(&self) -> &str {
-        &self.url
+        &self.job.url
     }
 
     fn from_record(r: &JobRecord) -> Option<Self> {
@@ -125,18 +101,9 @@ impl JobView for TrainingJob {
             _ => None,
         };
         Some(Self {
-            id: r.id,
-            url: format!("/trainings/{}", r.id),
-            events_url: format!("/jobs/{}/events", r.id),
-            case: r.case.clone(),
-            status: r.status,
-            progress: r.progress,
-            created_at: timestamp(r.created_ms),
-            started_at: r.started_ms.map(timestamp),
-            finished_at: r.finished_ms.map(timestamp),
+            job: JobHeader::of(r, "/trainings"),
             settings: settings.clone(),
             result,
-            error: r.error.clone(),
         })
     }
 }
