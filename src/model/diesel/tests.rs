@@ -553,22 +553,25 @@ fn convergence(d: &Diesel, designs: &[[f64; 4]], xis: &[Vec<f64>]) -> (usize, Ve
     (designs.len() * xis.len(), failures)
 }
 
+/// Asserts that every solve of [`convergence`] converged, and prints the count under `label`.
+fn assert_converges(d: &Diesel, designs: &[[f64; 4]], xis: &[Vec<f64>], label: &str) {
+    let (n, failures) = convergence(d, designs, xis);
+    println!("{label}: {}/{n} converged", n - failures.len());
+    assert!(
+        failures.is_empty(),
+        "{label}: {:?}",
+        &failures[..failures.len().min(5)]
+    );
+}
+
 #[test]
 fn converges_over_the_design_box() {
     let d = plant();
-    let (n, failures) = convergence(
+    assert_converges(
         &d,
         &grid(6),
         &[ANTICIPATED_XI.to_vec(), NOMINAL_XI.to_vec()],
-    );
-    println!(
-        "6^4 grid at anticipated and nominal xi: {}/{n} converged",
-        n - failures.len()
-    );
-    assert!(
-        failures.is_empty(),
-        "{:?}",
-        &failures[..failures.len().min(5)]
+        "6^4 grid at anticipated and nominal xi",
     );
 }
 
@@ -577,16 +580,7 @@ fn converges_at_the_corners_of_every_scenario_box() {
     let d = plant();
     let xis: Vec<Vec<f64>> = corners(d.spec()).into_iter().map(|c| c.1).collect();
     assert_eq!(xis.len(), 4 + 4 * 8);
-    let (n, failures) = convergence(&d, &grid(3), &xis);
-    println!(
-        "3^4 grid at the 36 corners: {}/{n} converged",
-        n - failures.len()
-    );
-    assert!(
-        failures.is_empty(),
-        "{:?}",
-        &failures[..failures.len().min(5)]
-    );
+    assert_converges(&d, &grid(3), &xis, "3^4 grid at the 36 corners");
 }
 
 #[test]
@@ -594,27 +588,19 @@ fn converges_at_the_corners_of_every_scenario_box() {
 fn converges_over_the_full_grids() {
     let d = plant();
     for (name, xi) in [("anticipated", ANTICIPATED_XI), ("nominal", NOMINAL_XI)] {
-        let (n, failures) = convergence(&d, &grid(9), &[xi.to_vec()]);
-        println!(
-            "9^4 grid at {name} xi: {}/{n} converged",
-            n - failures.len()
-        );
-        assert!(
-            failures.is_empty(),
-            "{:?}",
-            &failures[..failures.len().min(5)]
+        assert_converges(
+            &d,
+            &grid(9),
+            &[xi.to_vec()],
+            &format!("9^4 grid at {name} xi"),
         );
     }
     let xis: Vec<Vec<f64>> = corners(d.spec()).into_iter().map(|c| c.1).collect();
-    let (n, failures) = convergence(&d, &grid(6), &xis);
-    println!(
-        "6^4 grid at the 36 corners of the 3-sigma boxes: {}/{n} converged",
-        n - failures.len()
-    );
-    assert!(
-        failures.is_empty(),
-        "{:?}",
-        &failures[..failures.len().min(5)]
+    assert_converges(
+        &d,
+        &grid(6),
+        &xis,
+        "6^4 grid at the 36 corners of the 3-sigma boxes",
     );
 }
 
