@@ -50,29 +50,23 @@ async fn a_body_over_the_limit_is_413() {
 #[tokio::test]
 async fn unknown_cases_are_404() {
     let app = spawn_app().await;
-    problem_at(
-        app.post("/designs", &json!({"case": "four-tank", "criterion": "d"}))
-            .await,
+    app.post_problem(
+        "/designs",
+        &json!({"case": "four-tank", "criterion": "d"}),
         404,
         "case",
     )
     .await;
-    problem_at(
-        app.post(
-            "/trainings",
-            &json!({"case": "four-tank", "design": {"u1": 0.0, "u2": 0.0}}),
-        )
-        .await,
+    app.post_problem(
+        "/trainings",
+        &json!({"case": "four-tank", "design": {"u1": 0.0, "u2": 0.0}}),
         404,
         "case",
     )
     .await;
-    problem_at(
-        app.post(
-            "/diagnose",
-            &json!({"case": "four-tank", "samples": [[0.1, 0.1, 0.1]]}),
-        )
-        .await,
+    app.post_problem(
+        "/diagnose",
+        &json!({"case": "four-tank", "samples": [[0.1, 0.1, 0.1]]}),
         404,
         "case",
     )
@@ -82,76 +76,49 @@ async fn unknown_cases_are_404() {
 #[tokio::test]
 async fn unknown_members_are_422_naming_them() {
     let app = spawn_app().await;
-    problem_at(
-        app.post(
-            "/designs",
-            &json!({"case": "three-tank", "criterion": "d", "colour": "red"}),
-        )
-        .await,
+    app.post_problem(
+        "/designs",
+        &json!({"case": "three-tank", "criterion": "d", "colour": "red"}),
         422,
         "colour",
     )
     .await;
-    problem_at(
-        app.post(
-            "/trainings",
-            &json!({"case": "three-tank", "design": {"u1": 0.0, "u2": 0.0}, "components": {"kind": "fixed", "n": 3, "m": 1}}),
-        )
-        .await,
-        422,
-        "components.m",
-    )
-    .await;
-    problem_at(
-        app.post(
-            "/diagnose",
-            &json!({"case": "three-tank", "samples": [], "delta": 0.5}),
-        )
-        .await,
+    app.post_problem("/trainings",
+            &json!({"case": "three-tank", "design": {"u1": 0.0, "u2": 0.0}, "components": {"kind": "fixed", "n": 3, "m": 1}}), 422, "components.m").await;
+    app.post_problem(
+        "/diagnose",
+        &json!({"case": "three-tank", "samples": [], "delta": 0.5}),
         422,
         "delta",
     )
     .await;
     // missing members and bad values are named too
-    problem_at(
-        app.post("/designs", &json!({"case": "three-tank"})).await,
+    app.post_problem("/designs", &json!({"case": "three-tank"}), 422, "criterion")
+        .await;
+    app.post_problem(
+        "/designs",
+        &json!({"case": "three-tank", "criterion": "z"}),
         422,
         "criterion",
     )
     .await;
-    problem_at(
-        app.post("/designs", &json!({"case": "three-tank", "criterion": "z"}))
-            .await,
-        422,
-        "criterion",
-    )
-    .await;
-    problem_at(
-        app.post(
-            "/designs",
-            &json!({"case": "three-tank", "criterion": "d", "prior": "maybe"}),
-        )
-        .await,
+    app.post_problem(
+        "/designs",
+        &json!({"case": "three-tank", "criterion": "d", "prior": "maybe"}),
         422,
         "prior",
     )
     .await;
-    problem_at(
-        app.post(
-            "/designs",
-            &json!({"case": "three-tank", "criterion": "d", "grid_points": 0}),
-        )
-        .await,
+    app.post_problem(
+        "/designs",
+        &json!({"case": "three-tank", "criterion": "d", "grid_points": 0}),
         422,
         "grid_points",
     )
     .await;
-    problem_at(
-        app.post(
-            "/designs",
-            &json!({"case": "three-tank", "criterion": "d", "seed": -1}),
-        )
-        .await,
+    app.post_problem(
+        "/designs",
+        &json!({"case": "three-tank", "criterion": "d", "seed": -1}),
         422,
         "seed",
     )
@@ -166,20 +133,12 @@ async fn diagnose_rejects_bad_shapes_and_values() {
     let good = vec![vec![0.4, 0.1, 0.2]; 10];
     let body = |samples: serde_json::Value| json!({"case": "three-tank", "samples": samples});
 
-    problem_at(
-        app.post("/diagnose", &body(json!(good[..9]))).await,
-        422,
-        "samples",
-    )
-    .await;
+    app.post_problem("/diagnose", &body(json!(good[..9])), 422, "samples")
+        .await;
     let mut short = good.clone();
     short[3] = vec![0.4, 0.1];
-    problem_at(
-        app.post("/diagnose", &body(json!(short))).await,
-        422,
-        "samples[3]",
-    )
-    .await;
+    app.post_problem("/diagnose", &body(json!(short)), 422, "samples[3]")
+        .await;
     // JSON has no NaN: a string is a wrong type, an overflowing literal is non-finite
     let text = r#"{"case": "three-tank", "samples": [[0.4, 0.1, 0.2], [0.4, "NaN", 0.2]]}"#;
     problem_at(
@@ -210,38 +169,25 @@ async fn diagnose_rejects_bad_shapes_and_values() {
     )
     .await;
 
-    problem_at(
-        app.post(
-            "/diagnose",
-            &json!({"case": "three-tank", "samples": good, "threshold": 1.5}),
-        )
-        .await,
+    app.post_problem(
+        "/diagnose",
+        &json!({"case": "three-tank", "samples": good, "threshold": 1.5}),
         422,
         "threshold",
     )
     .await;
-    problem_at(
-        app.post("/diagnose", &json!({"samples": good})).await,
-        422,
-        "case",
-    )
-    .await;
-    problem_at(
-        app.post(
-            "/diagnose",
-            &json!({"classifier_id": uuid::Uuid::nil(), "samples": good}),
-        )
-        .await,
+    app.post_problem("/diagnose", &json!({"samples": good}), 422, "case")
+        .await;
+    app.post_problem(
+        "/diagnose",
+        &json!({"classifier_id": uuid::Uuid::nil(), "samples": good}),
         404,
         "classifier_id",
     )
     .await;
-    problem_at(
-        app.post(
-            "/diagnose",
-            &json!({"case": "three-tank-dynamic", "samples": good}),
-        )
-        .await,
+    app.post_problem(
+        "/diagnose",
+        &json!({"case": "three-tank-dynamic", "samples": good}),
         409,
         "case",
     )
@@ -262,39 +208,30 @@ async fn designs_out_of_bounds_and_bad_run_counts_are_422() {
         }
         b
     };
-    problem_at(
-        app.post(
-            "/trainings",
-            &train(json!({"design": {"u1": 2e-4, "u2": 0.0}})),
-        )
-        .await,
+    app.post_problem(
+        "/trainings",
+        &train(json!({"design": {"u1": 2e-4, "u2": 0.0}})),
         422,
         "design.u1",
     )
     .await;
-    problem_at(
-        app.post(
-            "/trainings",
-            &train(json!({"design": {"u1": 1e-5, "u2": -1e-9}})),
-        )
-        .await,
+    app.post_problem(
+        "/trainings",
+        &train(json!({"design": {"u1": 1e-5, "u2": -1e-9}})),
         422,
         "design.u2",
     )
     .await;
-    problem_at(
-        app.post("/trainings", &train(json!({"design": {"u1": 1e-5}})))
-            .await,
+    app.post_problem(
+        "/trainings",
+        &train(json!({"design": {"u1": 1e-5}})),
         422,
         "design.u2",
     )
     .await;
-    problem_at(
-        app.post(
-            "/trainings",
-            &train(json!({"design": {"u1": 1e-5, "u2": 0.0, "u3": 0.0}})),
-        )
-        .await,
+    app.post_problem(
+        "/trainings",
+        &train(json!({"design": {"u1": 1e-5, "u2": 0.0, "u3": 0.0}})),
         422,
         "design.u3",
     )
@@ -307,28 +244,18 @@ async fn designs_out_of_bounds_and_bad_run_counts_are_422() {
         "design.u1",
     )
     .await;
-    problem_at(
-        app.post("/trainings", &train(json!({}))).await,
-        422,
-        "design",
-    )
-    .await;
-    problem_at(
-        app.post(
-            "/trainings",
-            &train(json!({"design": {"u1": 0.0, "u2": 0.0}, "design_id": uuid::Uuid::nil()})),
-        )
-        .await,
+    app.post_problem("/trainings", &train(json!({})), 422, "design")
+        .await;
+    app.post_problem(
+        "/trainings",
+        &train(json!({"design": {"u1": 0.0, "u2": 0.0}, "design_id": uuid::Uuid::nil()})),
         422,
         "design_id",
     )
     .await;
-    problem_at(
-        app.post(
-            "/trainings",
-            &train(json!({"design_id": uuid::Uuid::nil()})),
-        )
-        .await,
+    app.post_problem(
+        "/trainings",
+        &train(json!({"design_id": uuid::Uuid::nil()})),
         404,
         "design_id",
     )
@@ -336,40 +263,19 @@ async fn designs_out_of_bounds_and_bad_run_counts_are_422() {
 
     let design = json!({"u1": 8e-5, "u2": 0.0});
     let runs = |n: u64| json!({"case": "three-tank", "design": design, "runs_per_scenario": n});
-    let p = problem_at(
-        app.post("/trainings", &runs(20_001)).await,
-        422,
-        "runs_per_scenario",
-    )
-    .await;
+    let p = app
+        .post_problem("/trainings", &runs(20_001), 422, "runs_per_scenario")
+        .await;
     assert!(
         p["detail"].as_str().is_some_and(|d| d.contains("20000")),
         "{p}"
     );
-    problem_at(
-        app.post("/trainings", &runs(10)).await,
-        422,
-        "runs_per_scenario",
-    )
-    .await;
-    problem_at(
-        app.post("/trainings", &runs(u64::MAX)).await,
-        422,
-        "runs_per_scenario",
-    )
-    .await;
-    problem_at(
-        app.post("/trainings", &json!({"case": "three-tank", "design": design, "runs_per_scenario": 100, "k_candidates": [0]})).await,
-        422,
-        "k_candidates",
-    )
-    .await;
-    problem_at(
-        app.post("/trainings", &json!({"case": "three-tank", "design": design, "runs_per_scenario": 100, "components": {"kind": "fixed", "n": 31}})).await,
-        422,
-        "components",
-    )
-    .await;
+    app.post_problem("/trainings", &runs(10), 422, "runs_per_scenario")
+        .await;
+    app.post_problem("/trainings", &runs(u64::MAX), 422, "runs_per_scenario")
+        .await;
+    app.post_problem("/trainings", &json!({"case": "three-tank", "design": design, "runs_per_scenario": 100, "k_candidates": [0]}), 422, "k_candidates").await;
+    app.post_problem("/trainings", &json!({"case": "three-tank", "design": design, "runs_per_scenario": 100, "components": {"kind": "fixed", "n": 31}}), 422, "components").await;
     // nothing was queued
     assert_eq!(app.get_json("/trainings").await["items"], json!([]));
 }

@@ -198,12 +198,9 @@ async fn design_train_diagnose() {
         "id",
     )
     .await;
-    problem_at(
-        app.post(
-            "/diagnose",
-            &json!({"case": "three-tank", "samples": samples}),
-        )
-        .await,
+    app.post_problem(
+        "/diagnose",
+        &json!({"case": "three-tank", "samples": samples}),
         409,
         "case",
     )

@@ -104,6 +104,12 @@ impl TestApp {
         r.send().await.expect("request")
     }
 
+    /// POSTs `body` to `path` and checks that the answer is a problem with `status` naming
+    /// `field`; the problem.
+    pub async fn post_problem(&self, path: &str, body: &Value, status: u16, field: &str) -> Value {
+        problem_at(self.post(path, body).await, status, field).await
+    }
+
     pub async fn get_json(&self, path: &str) -> Value {
         let r = self.get(path).await;
         assert_eq!(r.status(), 200, "GET {path}");

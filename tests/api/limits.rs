@@ -11,7 +11,7 @@ use afdi::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
 use afdi::model::cases;
 use serde_json::{Value, json};
 
-use crate::helpers::{problem, problem_at, simulated_samples, small_limits, spawn_configured};
+use crate::helpers::{problem, simulated_samples, small_limits, spawn_configured};
 
 #[tokio::test]
 async fn a_flood_of_jobs_is_bounded_and_diagnose_keeps_answering() {
@@ -228,16 +228,14 @@ async fn the_largest_training_is_enforced_and_documented() {
                 .iter()
                 .map(|i| (i.name.clone(), json!(i.nominal)))
                 .collect();
-            let p = problem_at(
-                app.post(
+            let p = app
+                .post_problem(
                     "/trainings",
                     &json!({"case": spec.id, "design": design, "runs_per_scenario": expected + 1}),
+                    422,
+                    "runs_per_scenario",
                 )
-                .await,
-                422,
-                "runs_per_scenario",
-            )
-            .await;
+                .await;
             assert!(
                 p["detail"]
                     .as_str()
