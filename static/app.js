@@ -467,14 +467,28 @@ async function route({ focus = false } = {}) {
 
 const CHART = { w: 280, h: 268, l: 42, r: 8, t: 8, b: 38 };
 
+/** An accessible chart: an <svg> (width w, height H) labelled by its title and description. */
+function chartSvg(w, H, cls, title, desc) {
+  const uid = `chart-${Math.random().toString(36).slice(2, 9)}`;
+  return s("svg", { viewBox: `0 0 ${w} ${H}`, class: cls, role: "img", "aria-labelledby": `${uid}-t ${uid}-d` },
+    s("title", { id: `${uid}-t` }, title), s("desc", { id: `${uid}-d` }, desc));
+}
+
+/** Vertical gridlines with percentage ticks at 0, 25, 50, 75 and 100 % of a bar chart's x axis. */
+function percentGrid(svg, X, top, height) {
+  for (let i = 0; i <= 4; i += 1) {
+    const v = i / 4;
+    svg.append(s("line", { class: "gridline", x1: X(v), y1: top, x2: X(v), y2: top + height }),
+      s("text", { class: "tick", x: X(v), y: top + height + 12, "text-anchor": "middle" }, `${100 * v}%`));
+  }
+}
+
 function chartFrame({ xLabel, yLabel, title, desc }) {
   const { w, h: H, l, r, t, b } = CHART;
   const pw = w - l - r, ph = H - t - b;
   const X = (x) => l + Math.min(1, Math.max(0, x)) * pw;
   const Y = (y) => t + (1 - Math.min(1, Math.max(0, y))) * ph;
-  const uid = `chart-${Math.random().toString(36).slice(2, 9)}`;
-  const svg = s("svg", { viewBox: `0 0 ${w} ${H}`, class: "chart", role: "img", "aria-labelledby": `${uid}-t ${uid}-d` },
-    s("title", { id: `${uid}-t` }, title), s("desc", { id: `${uid}-d` }, desc));
+  const svg = chartSvg(w, H, "chart", title, desc);
   const grid = s("g", { class: "grid" });
   const ticks = s("g", { class: "ticks" });
   for (let i = 0; i <= 5; i += 1) {
@@ -528,15 +542,9 @@ function barChart({ title, desc, rows }) {
   const pw = w - l - r;
   const H = t + b + Math.max(1, rows.length) * rowH;
   const X = (x) => l + Math.min(1, Math.max(0, x)) * pw;
-  const uid = `chart-${Math.random().toString(36).slice(2, 9)}`;
-  const svg = s("svg", { viewBox: `0 0 ${w} ${H}`, class: "chart bars", role: "img", "aria-labelledby": `${uid}-t ${uid}-d` },
-    s("title", { id: `${uid}-t` }, title), s("desc", { id: `${uid}-d` }, desc));
+  const svg = chartSvg(w, H, "chart bars", title, desc);
   const ph = H - t - b;
-  for (let i = 0; i <= 4; i += 1) {
-    const v = i / 4;
-    svg.append(s("line", { class: "gridline", x1: X(v), y1: t, x2: X(v), y2: t + ph }),
-      s("text", { class: "tick", x: X(v), y: t + ph + 12, "text-anchor": "middle" }, `${100 * v}%`));
-  }
+  percentGrid(svg, X, t, ph);
   rows.forEach((row, i) => {
     const y = t + i * rowH;
     svg.append(
@@ -557,15 +565,9 @@ function groupedBarChart({ title, desc, groups }) {
   const groupH = (g) => groupPad + g.bars.length * (barH + gap);
   const H = t + b + groups.reduce((sum, g) => sum + groupH(g), 0);
   const X = (x) => l + Math.min(1, Math.max(0, x)) * pw;
-  const uid = `chart-${Math.random().toString(36).slice(2, 9)}`;
-  const svg = s("svg", { viewBox: `0 0 ${w} ${H}`, class: "chart bars", role: "img", "aria-labelledby": `${uid}-t ${uid}-d` },
-    s("title", { id: `${uid}-t` }, title), s("desc", { id: `${uid}-d` }, desc));
+  const svg = chartSvg(w, H, "chart bars", title, desc);
   const ph = H - t - b;
-  for (let i = 0; i <= 4; i += 1) {
-    const v = i / 4;
-    svg.append(s("line", { class: "gridline", x1: X(v), y1: t, x2: X(v), y2: t + ph }),
-      s("text", { class: "tick", x: X(v), y: t + ph + 12, "text-anchor": "middle" }, `${100 * v}%`));
-  }
+  percentGrid(svg, X, t, ph);
   let y = t;
   for (const g of groups) {
     svg.append(s("text", { class: "group-label", x: l, y: y + 13 }, g.label));
