@@ -86,12 +86,12 @@ pub const DESIGN_UPPER: [f64; 4] = [0.0189, 1.00, 1.00, 2000.0];
 /// The paper's Table 7 gives the nominal fuel flow, 0.0126 kg/s; the rest of its column is
 /// garbled, and the nominal "was based on the model validation" of Wahlström & Eriksson. Table 6's
 /// noise is 5 % of the nominal outputs, i.e. p_im 1.523 bar, p_em 1.562 bar, ω_t 60 000 rpm,
-/// W_c 0.253 kg/s, x_egr 0.0415. A least-squares fit (relative errors, healthy engine with the
-/// published efficiencies; the `the_free_fit…` and `no_setting_at_the_printed_fuel_flow…` tests) gives:
-/// - at W_f = 0.0126 kg/s, the best (EGR, VGT, speed) is (0.86, 0.30, 804 rpm), and only thanks
-///   to the u_δ saturation (the fuel is cut from 313 to 250 mg/cycle); its residuals are
-///   +26 %, +24 %, +12 %, −31 %, −2 %: no setting reproduces the noise table at this fuel flow
-///   (at 0.0126 kg/s the boost is ≥ 1.75 bar even with the VGT fully open);
+/// W_c 0.253 kg/s, x_egr 0.0415. Fitting the healthy engine (published efficiencies) to them in
+/// relative error (the `no_setting_at_the_printed_fuel_flow…` and `the_free_fit…` tests check
+/// what follows; run them with `--nocapture` for the figures):
+/// - at W_f = 0.0126 kg/s, the least-squares point of a grid over (EGR, VGT, speed) is
+///   (0.85, 0.30, 800 rpm), with residuals +26 %, +24 %, +12 %, −31 %, −8 %, and no grid point
+///   has every residual within 30 %: no setting reproduces the noise table at this fuel flow;
 /// - with the fuel free, (0.00817 kg/s, 0.303, 0.745, 1514 rpm), i.e. u_δ = 108 mg/cycle at
 ///   1514 rpm with the VGT at 75 %: Wahlström & Eriksson's own reference operating point
 ///   (110 mg/cycle, VGT 75 %, 1500 rpm). Rounded as Table 7 rounds, (0.0082, 0.30, 0.75,

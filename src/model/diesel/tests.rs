@@ -867,6 +867,11 @@ fn the_free_fit_is_a_coordinatewise_minimum() {
     let fit = [0.00817, 0.303, 0.745, 1514.0];
     let step = [0.00002, 0.002, 0.002, 4.0];
     let at_fit = misfit(&d, &fit).expect("feasible");
+    println!(
+        "free fit {fit:?}: u_delta {:.1} mg/cycle, residuals {:?}",
+        d.injected_fuel(fit[0], fit[3]),
+        relative_misfit(&d, &fit)
+    );
     for i in 0..4 {
         for sign in [-1.0, 1.0] {
             let mut u = fit;
@@ -896,11 +901,23 @@ fn no_setting_at_the_printed_fuel_flow_fits_the_noise_table() {
             ]
         })
         .collect();
-    let best = grid
+    let residuals: Vec<([f64; 4], [f64; 5])> = grid
         .par_iter()
-        .filter_map(|u| relative_misfit(&d, u))
-        .map(|r| r.iter().fold(0.0f64, |m, v| m.max(v.abs())))
-        .reduce(|| f64::INFINITY, f64::min);
-    println!("best largest residual at {PAPER_NOMINAL_FUEL} kg/s: {best:.3}");
+        .filter_map(|u| relative_misfit(&d, u).map(|r| (*u, r)))
+        .collect();
+    let largest = |r: &[f64; 5]| r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let sum_sq = |r: &[f64; 5]| r.iter().map(|v| v * v).sum::<f64>();
+    let best = residuals
+        .iter()
+        .map(|(_, r)| largest(r))
+        .fold(f64::INFINITY, f64::min);
+    let least_squares = residuals
+        .iter()
+        .min_by(|a, b| sum_sq(&a.1).total_cmp(&sum_sq(&b.1)))
+        .expect("some steady states");
+    println!(
+        "at {PAPER_NOMINAL_FUEL} kg/s: best largest residual {best:.3}; least squares at {:?}, residuals {:?}",
+        least_squares.0, least_squares.1
+    );
     assert!(best.is_finite() && best > 0.2, "{best}");
 }
