@@ -5,15 +5,15 @@
 
 use std::hint::black_box;
 
-use afdi::design::criteria::{Criterion as DesignCriterion, PacPairs, evaluate};
-use afdi::design::information::{Information, prior_information};
-use afdi::design::optimize::{DesignOptions, optimize};
-use afdi::design::sensitivity::{SensitivityMethod, sensitivities};
-use afdi::diagnosis::training::{TrainingOptions, train};
-use afdi::model::Plant;
-use afdi::model::three_tank::ThreeTank;
-use afdi::progress::Silent;
-use afdi::reproduce::reproduce;
+use afdi_core::design::criteria::{Criterion as DesignCriterion, PacPairs, evaluate};
+use afdi_core::design::information::{Information, prior_information};
+use afdi_core::design::optimize::{DesignOptions, optimize};
+use afdi_core::design::sensitivity::{SensitivityMethod, sensitivities};
+use afdi_core::diagnosis::training::{TrainingOptions, train};
+use afdi_core::model::Plant;
+use afdi_core::model::three_tank::ThreeTank;
+use afdi_core::progress::Silent;
+use afdi_core::reproduce::reproduce;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn small(c: &mut Criterion) {

@@ -28,9 +28,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use afdi::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
-use afdi::model::simulate::Fidelity;
-use afdi::model::{cases, run_test};
+use afdi_core::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
+use afdi_core::model::simulate::Fidelity;
+use afdi_core::model::{cases, run_test};
 use rand_distr::{Distribution, StandardNormal};
 use serde_json::{Value, json};
 

@@ -5,12 +5,12 @@
 
 use std::hint::black_box;
 
-use afdi::design::criteria::Criterion as DesignCriterion;
-use afdi::design::optimize::{DesignOptions, optimize};
-use afdi::diagnosis::training::TrainingOptions;
-use afdi::model::cases;
-use afdi::progress::Silent;
-use afdi::reproduce::reproduce;
+use afdi_core::design::criteria::Criterion as DesignCriterion;
+use afdi_core::design::optimize::{DesignOptions, optimize};
+use afdi_core::diagnosis::training::TrainingOptions;
+use afdi_core::model::cases;
+use afdi_core::progress::Silent;
+use afdi_core::reproduce::reproduce;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn diesel(c: &mut Criterion) {

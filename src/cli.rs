@@ -8,15 +8,15 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use crate::design::constraints::ConstraintMode;
-use crate::design::criteria::Criterion;
-use crate::design::information::PriorMode;
-use crate::design::optimize::{DesignOptions, optimize};
-use crate::diagnosis::training::{TrainingOptions, train};
-use crate::model::diesel::{DieselOptions, DriftUnit};
-use crate::model::{Components, InitialState, Plant, cases};
-use crate::progress::Progress;
-use crate::reproduce::{format_table, reproduce};
+use afdi_core::design::constraints::ConstraintMode;
+use afdi_core::design::criteria::Criterion;
+use afdi_core::design::information::PriorMode;
+use afdi_core::design::optimize::{DesignOptions, optimize};
+use afdi_core::diagnosis::training::{TrainingOptions, train};
+use afdi_core::model::diesel::{DieselOptions, DriftUnit};
+use afdi_core::model::{Components, InitialState, Plant, cases};
+use afdi_core::progress::Progress;
+use afdi_core::reproduce::{format_table, reproduce};
 
 /// Active fault diagnosis: optimal test designs and PCA/k-NN classifiers (Palmer & Bollas 2019).
 #[derive(Debug, Parser)]

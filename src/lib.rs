@@ -1,28 +1,8 @@
-//! # afdi: active fault diagnosis
+//! # afdi: the active fault diagnosis service and command line
 //!
-//! Optimal test design and PCA + k-nearest-neighbour fault classification for uncertain systems,
-//! after Palmer & Bollas, *Active fault diagnosis for uncertain systems using optimal test designs
-//! and detection through classification*, ISA Transactions 2019 (doi:10.1016/j.isatra.2019.02.034).
-//!
-//! The crate follows the method's pipeline, and its modules point one way:
-//! - [`model`]: what a plant is (inputs, ξ with roles, outputs, scenarios, the test) and the built-in
-//!   cases;
-//! - [`design`]: sensitivities → Fisher information → criterion → constrained optimiser;
-//! - [`diagnosis`]: Monte Carlo → PCA → k-NN → assessment, and the serialisable [`diagnosis::classifier::Classifier`];
-//! - [`reproduce`]: the paper's tables, side by side with ours;
-//! - [`service`]: the HTTP server (the only module that knows HTTP, files or tokio).
-//!
-//! [`numerics`] holds the small solvers the models use (dense LU, Newton, an SDIRK integrator), all
-//! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them.
+//! The HTTP service ([`service`]) and the command line ([`cli`]) over the method in
+//! [`afdi_core`]: design, training, assessment and diagnosis. This crate is the only one that
+//! knows HTTP, tokio or the file system.
 
 pub mod cli;
-pub mod design;
-pub mod diagnosis;
-pub mod model;
-pub mod numerics;
-pub mod progress;
-pub mod reproduce;
-pub mod scalar;
 pub mod service;
-
-pub use scalar::Scalar;

@@ -1,16 +1,21 @@
-//! Full-size reproductions of the paper's three-tank tables (Tables 4 and 5): 2000 Monte Carlo runs
-//! per scenario in each of the three sets, through the public library API.
+//! Full-size reproductions of the paper's tables (Tables 4, 5 and 8): 2000 Monte Carlo runs per
+//! scenario in each of the three sets, through the public library API.
 //!
-//! The paper's figures that are reached are asserted; where ours differ, the test asserts what we
-//! reach and the message states the paper's figure (see the issue notes for why).
+//! Each reproduction is checked twice:
+//! - against its golden fixture (`tests/fixtures/reproduce-*.json`, the output of
+//!   `afdi reproduce … --json` saved before the workspace split): every number to 1e-12
+//!   relative, everything else equal, so a refactor cannot move a result unnoticed;
+//! - against the figures we reach, each accuracy within three sampling errors, with the paper's
+//!   figure beside it in the message (see `docs/method.md`, "Reproduction").
 
-use afdi::design::criteria::Criterion;
-use afdi::design::optimize::DesignOptions;
-use afdi::diagnosis::training::TrainingOptions;
-use afdi::model::Plant;
-use afdi::model::three_tank::ThreeTank;
-use afdi::progress::Silent;
-use afdi::reproduce::{Reproduction, format_table, reproduce};
+use afdi_core::design::criteria::Criterion;
+use afdi_core::design::optimize::DesignOptions;
+use afdi_core::diagnosis::training::TrainingOptions;
+use afdi_core::model::Plant;
+use afdi_core::model::three_tank::ThreeTank;
+use afdi_core::progress::Silent;
+use afdi_core::reproduce::{Reproduction, format_table, reproduce};
+use serde_json::Value;
 
 fn run(plant: &dyn Plant) -> Reproduction {
     let training = TrainingOptions::default();
@@ -21,6 +26,50 @@ fn run(plant: &dyn Plant) -> Reproduction {
     r
 }
 
+/// Walks both trees; numbers agree to `rel` relative (absolute below 1), the rest exactly.
+fn same_json(path: &str, got: &Value, want: &Value, rel: f64, diffs: &mut Vec<String>) {
+    match (got, want) {
+        (Value::Number(a), Value::Number(b)) => {
+            let (a, b) = (
+                a.as_f64().unwrap_or(f64::NAN),
+                b.as_f64().unwrap_or(f64::NAN),
+            );
+            if (a - b).abs() > rel * a.abs().max(b.abs()).max(1.0) {
+                diffs.push(format!("{path}: {a:e} vs fixture {b:e}"));
+            }
+        }
+        (Value::Array(a), Value::Array(b)) if a.len() == b.len() => {
+            for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                same_json(&format!("{path}[{i}]"), x, y, rel, diffs);
+            }
+        }
+        (Value::Object(a), Value::Object(b))
+            if a.keys().collect::<Vec<_>>() == b.keys().collect::<Vec<_>>() =>
+        {
+            for (k, x) in a {
+                same_json(&format!("{path}.{k}"), x, &b[k], rel, diffs);
+            }
+        }
+        _ if got == want => {}
+        _ => diffs.push(format!("{path}: {got} vs fixture {want}")),
+    }
+}
+
+fn assert_matches_fixture(r: &Reproduction, fixture: &str) {
+    let path = format!("{}/tests/fixtures/{fixture}", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).expect("fixture readable");
+    let want: Value = serde_json::from_str(&text).expect("fixture is JSON");
+    let got = serde_json::to_value(r).expect("reproduction serialises");
+    let mut diffs = Vec::new();
+    same_json("$", &got, &want, 1e-12, &mut diffs);
+    assert!(
+        diffs.is_empty(),
+        "{} values differ from {fixture} (first 20):\n{}",
+        diffs.len(),
+        diffs[..diffs.len().min(20)].join("\n")
+    );
+}
+
 fn accuracy(r: &Reproduction, criterion: &str) -> f64 {
     r.results
         .iter()
@@ -28,15 +77,36 @@ fn accuracy(r: &Reproduction, criterion: &str) -> f64 {
         .map_or(f64::NAN, |e| e.accuracy)
 }
 
+/// Asserts each `(criterion, reached, paper)` accuracy within three sampling errors of the
+/// figure we reach, `sqrt(a(1 − a)/n)` over the `n` runs of the test set.
+fn assert_accuracies(r: &Reproduction, table: &[(&str, f64, Option<f64>)]) {
+    let n = (r.runs_per_scenario * r.scenarios.len()) as f64;
+    for &(criterion, reached, paper) in table {
+        let a = accuracy(r, criterion);
+        let sd = (reached * (1.0 - reached) / n).sqrt();
+        assert!(
+            (a - reached).abs() <= 3.0 * sd,
+            "{} {criterion}: accuracy {a:.4}, we reach {reached:.4} ± {:.4} (3 sampling errors); the paper has {paper:?}",
+            r.case,
+            3.0 * sd
+        );
+    }
+}
+
 /// Sampling error of an accuracy over 3 × 2000 test runs is about 0.004; a correct classifier can
 /// exceed the Bayes ceiling only by that much.
 const CEILING_SLACK: f64 = 0.015;
 
-#[test]
-fn steady_state_table_4() {
-    let r = run(&ThreeTank::steady());
+/// The Bayes ceiling of the three-tank cases from the confounding of rf and c2 (quadrature
+/// agrees to 1e-4; see `docs/method.md`).
+const THREE_TANK_CEILING: f64 = 0.903453;
+
+fn check_three_tank(r: &Reproduction) {
     let ceiling = r.accuracy_ceiling.expect("three-tank ceiling");
-    assert!((0.88..0.92).contains(&ceiling), "ceiling {ceiling}");
+    assert!(
+        (ceiling - THREE_TANK_CEILING).abs() <= 1e-3,
+        "ceiling {ceiling} vs {THREE_TANK_CEILING}"
+    );
     for e in &r.results {
         assert!(
             e.accuracy <= ceiling + CEILING_SLACK,
@@ -49,64 +119,58 @@ fn steady_state_table_4() {
             assert!((sum - 1.0).abs() < 1e-12);
         }
     }
-    // Table 4c: D and Ds 0.87
-    for c in ["d", "ds"] {
-        let a = accuracy(&r, c);
-        assert!((a - 0.87).abs() <= 0.03, "{c}: {a} vs the paper's 0.87");
-    }
-    // PAC is the lowest design (paper 0.54; ours is lower still, see the note)
-    let pac = accuracy(&r, "pac");
-    for c in ["nominal", "d", "ds", "e"] {
-        assert!(pac < accuracy(&r, c), "PAC {pac} not below {c}");
-    }
-    // Ds puts u2 at its lower bound and u1 at the robust level bound (paper's shape)
+}
+
+#[test]
+fn steady_state_table_4() {
+    let r = run(&ThreeTank::steady());
+    assert_matches_fixture(&r, "reproduce-three-tank.json");
+    check_three_tank(&r);
+    // The paper's Table 4c: nominal 0.65, D = Ds = E = 0.87, PAC 0.54. Our nominal design
+    // (1e-5, 4e-5) is our own choice (the paper's was lost in extraction). E: with the prior,
+    // E's smallest eigenvalue belongs to the leak/outflow direction that only the prior informs,
+    // and the optimum moves to u1 ≈ 0, u2 = 1e-4. PAC's optimum is a test that measures nothing
+    // (every level near 0), which scores chance.
+    assert_accuracies(
+        &r,
+        &[
+            ("nominal", 0.8868, Some(0.65)),
+            ("d", 0.8962, Some(0.87)),
+            ("ds", 0.8960, Some(0.87)),
+            ("e", 0.5577, Some(0.87)),
+            ("pac", 0.3338, Some(0.54)),
+        ],
+    );
+    // Ds puts u2 at its lower bound and u1 at the robust level bound (the paper's shape)
     let ds = r.results.iter().find(|e| e.criterion == "ds").expect("ds");
     assert!(ds.design["u2"] < 1e-7 && (ds.design["u1"] - 8.18e-5).abs() < 0.01e-5);
-    // E: the paper has 0.87 (identical to D); with the prior, E's smallest eigenvalue belongs to
-    // the leak/outflow direction that only the prior informs, and the optimum moves to
-    // u1 ≈ 0, u2 = 1e-4 (the paper's PAC design), where we reach about 0.56
-    let e = accuracy(&r, "e");
-    assert!((e - 0.56).abs() < 0.03, "E accuracy {e} (paper 0.87)");
-    // the nominal design (u1 = 1e-5, u2 = 4e-5) is reported, not asserted (paper: 0.65)
-    eprintln!(
-        "nominal accuracy {:.3} (paper 0.65)",
-        accuracy(&r, "nominal")
-    );
 }
 
 #[test]
 fn dynamic_table_5() {
     let r = run(&ThreeTank::dynamic());
-    let ceiling = r.accuracy_ceiling.expect("three-tank ceiling");
-    for e in &r.results {
-        assert!(
-            e.accuracy <= ceiling + CEILING_SLACK,
-            "{}: {}",
-            e.criterion,
-            e.accuracy
-        );
-    }
-    // Table 5b: D and Ds 0.92, above the ceiling; we reach about 0.895, just under it
-    for c in ["d", "ds"] {
-        let a = accuracy(&r, c);
-        assert!(
-            (0.87..=ceiling + CEILING_SLACK).contains(&a),
-            "{c}: {a} (paper 0.92)"
-        );
-        eprintln!("dynamic {c}: {a:.3} (paper 0.92, ceiling {ceiling:.3})");
-    }
-    assert!(accuracy(&r, "pac") < accuracy(&r, "ds"));
+    assert_matches_fixture(&r, "reproduce-three-tank-dynamic.json");
+    check_three_tank(&r);
+    // The paper's Table 5b: nominal 0.78, D = Ds = 0.92, the latter above the ceiling of 0.903;
+    // we reach 0.895, just under it.
+    assert_accuracies(
+        &r,
+        &[
+            ("nominal", 0.8868, Some(0.78)),
+            ("d", 0.8948, Some(0.92)),
+            ("ds", 0.8948, Some(0.92)),
+            ("e", 0.8660, None),
+            ("pac", 0.3338, None),
+        ],
+    );
 }
 
 #[test]
 fn diesel_table_8() {
-    let plant = afdi::model::cases::builtin("diesel").expect("diesel case");
+    let plant = afdi_core::model::cases::builtin("diesel").expect("diesel case");
     let r = run(plant.as_ref());
+    assert_matches_fixture(&r, "reproduce-diesel.json");
     for e in &r.results {
-        eprintln!(
-            "diesel {}: accuracy {:.3} (paper {:?}), N' = {}, k = {}, failed runs {}",
-            e.criterion, e.accuracy, e.paper_accuracy, e.components, e.k, e.failed_runs
-        );
         assert!(
             e.failed_runs == 0,
             "{} failed runs at {}",
@@ -114,19 +178,16 @@ fn diesel_table_8() {
             e.criterion
         );
     }
-    // The paper's Table 8: nominal 0.58, D 0.58, Ds 0.73, E 0.66, PAC 0.37 (Ds best).
-    // We reach Ds ≈ E ≈ 0.99 > nominal ≈ 0.64 > PAC ≈ 0.52 > D ≈ 0.49: Ds best, as in the paper.
-    let (nominal, d, ds, e, pac) = (
-        accuracy(&r, "nominal"),
-        accuracy(&r, "d"),
-        accuracy(&r, "ds"),
-        accuracy(&r, "e"),
-        accuracy(&r, "pac"),
-    );
-    let best = [nominal, d, e, pac].into_iter().fold(ds, f64::max);
-    assert!(ds >= best - 0.005, "Ds {ds} is not the best ({best})");
-    assert!(
-        ds.min(e) > nominal && nominal > d.max(pac),
-        "{nominal} {d} {ds} {e} {pac}"
+    // The paper's Table 8: nominal 0.58, D 0.58, Ds 0.73, E 0.66, PAC 0.37 (Ds best). We reach
+    // Ds ≈ E ≈ 0.99 > nominal 0.63 > PAC 0.52 > D 0.49: Ds best, as in the paper.
+    assert_accuracies(
+        &r,
+        &[
+            ("nominal", 0.6347, Some(0.58)),
+            ("d", 0.4907, Some(0.58)),
+            ("ds", 0.9896, Some(0.73)),
+            ("e", 0.9900, Some(0.66)),
+            ("pac", 0.5187, Some(0.37)),
+        ],
     );
 }

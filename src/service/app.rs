@@ -37,7 +37,7 @@ use super::jobs::{JobKind, JobLimits, JobOutput, Jobs};
 use super::metrics::{self, Metrics};
 use super::store::Store;
 use super::{openapi, routes};
-use crate::model::{Plant, cases};
+use afdi_core::model::{Plant, cases};
 
 /// Everything the handlers share.
 pub struct AppInner {

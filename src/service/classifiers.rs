@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
 use super::store::{Collection, Store, StoreError};
-use crate::diagnosis::classifier::Classifier;
-use crate::model::Plant;
+use afdi_core::diagnosis::classifier::Classifier;
+use afdi_core::model::Plant;
 
 /// A classifier with its identity, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use clap::Args;
 
-use crate::diagnosis::training::{MAX_RUNS_PER_SCENARIO, MIN_RUNS_PER_SCENARIO};
+use afdi_core::diagnosis::training::{MAX_RUNS_PER_SCENARIO, MIN_RUNS_PER_SCENARIO};
 
 /// `afdi serve`: the HTTP service.
 #[derive(Debug, Clone, Args)]

@@ -14,12 +14,12 @@ use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
 use utoipa::{PartialSchema, ToSchema};
 use uuid::Uuid;
 
-use crate::design::constraints::{BoundSide, ConstraintMode, Margin};
-use crate::design::criteria::{Criterion, CriterionValue, PacPairs};
-use crate::design::information::{InformationSummary, PriorMode};
-use crate::design::optimize::{DesignOptions, DesignResult};
-use crate::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
-use crate::model::{Components, NamedValue, cases};
+use afdi_core::design::constraints::{BoundSide, ConstraintMode, Margin};
+use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
+use afdi_core::design::information::{InformationSummary, PriorMode};
+use afdi_core::design::optimize::{DesignOptions, DesignResult};
+use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
+use afdi_core::model::{Components, NamedValue, cases};
 
 /// A design: input name → value (SI units, see the case's inputs).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]

@@ -36,7 +36,7 @@ use super::clock;
 use super::dto::{DesignResultView, DesignSettings, TrainingResultView, TrainingSettings};
 use super::error::{ApiError, ProblemKind, panic_message};
 use super::store::{Collection, Store};
-use crate::progress::{Progress, Tracker};
+use afdi_core::progress::{Progress, Tracker};
 
 /// What a job computes.
 #[derive(
@@ -894,9 +894,9 @@ impl Jobs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::design::criteria::Criterion;
-    use crate::design::optimize::DesignOptions;
     use crate::service::dto::{Constraint, Pac, Prior};
+    use afdi_core::design::criteria::Criterion;
+    use afdi_core::design::optimize::DesignOptions;
 
     fn settings() -> JobSpec {
         let d = DesignOptions::new(Criterion::D);

@@ -40,8 +40,8 @@ use super::auth::{Access, access};
 use super::config::{Limits, ServeArgs};
 use super::error::{PROBLEM_JSON, Problem, ProblemKind};
 use super::routes;
-use crate::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
-use crate::model::cases;
+use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use afdi_core::model::cases;
 
 const OVERVIEW: &str = "Active fault diagnosis (Palmer & Bollas, ISA Transactions 2019): optimal \
 test designs and PCA + k-nearest-neighbour classifiers for the built-in cases.\n\n\

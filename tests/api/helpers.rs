@@ -6,10 +6,10 @@ use std::path::Path;
 use std::sync::LazyLock;
 use std::time::{Duration, Instant};
 
-use afdi::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
-use afdi::model::simulate::Fidelity;
-use afdi::model::{cases, run_test};
 use afdi::service::{Limits, RunningServer, ServeArgs};
+use afdi_core::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
+use afdi_core::model::simulate::Fidelity;
+use afdi_core::model::{cases, run_test};
 use futures_util::StreamExt;
 use rand_distr::{Distribution, StandardNormal};
 use reqwest::header::CONTENT_TYPE;

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use afdi::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
-use afdi::model::cases;
+use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use afdi_core::model::cases;
 use serde_json::{Value, json};
 
 use crate::helpers::{problem, simulated_samples, small_limits, spawn_configured};

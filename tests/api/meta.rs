@@ -1,6 +1,6 @@
 //! Health, cases, the page, the docs and the metrics.
 
-use afdi::model::cases;
+use afdi_core::model::cases;
 use serde_json::json;
 
 use crate::helpers::{item_ids, problem_at, spawn_app};

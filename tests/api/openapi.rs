@@ -66,7 +66,7 @@ fn every_operation_declares_problem_responses() {
     }
     assert!(operations >= 17, "{operations} operations");
     let case_ids = &spec["components"]["schemas"]["CaseId"]["enum"];
-    let expected: Vec<String> = afdi::model::cases::all()
+    let expected: Vec<String> = afdi_core::model::cases::all()
         .iter()
         .map(|p| p.spec().id.clone())
         .collect();

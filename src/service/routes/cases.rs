@@ -9,13 +9,13 @@ use serde::Serialize;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::design::criteria::{Criterion, Sense};
-use crate::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
-use crate::model::{Distribution, Plant, Role, TestSpec};
 use crate::service::app::AppState;
 use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
 use crate::service::error::ApiResult;
 use crate::service::extract::ApiPath;
+use afdi_core::design::criteria::{Criterion, Sense};
+use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use afdi_core::model::{Distribution, Plant, Role, TestSpec};
 
 /// A designable input.
 #[derive(Debug, Serialize, ToSchema)]

@@ -7,8 +7,6 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::design::criteria::Criterion;
-use crate::design::optimize::{DesignError, DesignOptions, optimize};
 use crate::service::app::AppState;
 use crate::service::dto::{
     CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior,
@@ -17,6 +15,8 @@ use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, Work, WorkError};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
+use afdi_core::design::criteria::Criterion;
+use afdi_core::design::optimize::{DesignError, DesignOptions, optimize};
 
 /// A design request. Unset options take their defaults; unknown members are rejected.
 #[derive(Debug, Clone, Deserialize, ToSchema)]

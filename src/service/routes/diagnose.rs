@@ -11,12 +11,12 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::diagnosis::classifier::DiagnoseError;
 use crate::service::app::AppState;
 use crate::service::classifiers::Lookup;
 use crate::service::dto::CaseId;
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::ApiJson;
+use afdi_core::diagnosis::classifier::DiagnoseError;
 
 /// Default decision threshold δ.
 pub const DEFAULT_THRESHOLD: f64 = 0.5;

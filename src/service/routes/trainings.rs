@@ -16,10 +16,6 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::diagnosis::training::{
-    TrainingError, TrainingOptions, default_k_candidates, resolve_options, train,
-};
-use crate::model::{Components, Plant};
 use crate::service::app::AppState;
 use crate::service::classifiers::StoredClassifier;
 use crate::service::clock;
@@ -31,6 +27,10 @@ use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError};
 use crate::service::routes::cases::max_runs;
 use crate::service::routes::job_views::{self, JobHeader, JobView};
+use afdi_core::diagnosis::training::{
+    TrainingError, TrainingOptions, default_k_candidates, resolve_options, train,
+};
+use afdi_core::model::{Components, Plant};
 
 /// Default Monte Carlo runs per scenario (the paper's).
 pub const DEFAULT_RUNS_PER_SCENARIO: usize = 2000;

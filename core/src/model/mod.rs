@@ -23,7 +23,6 @@ pub use simulate::{TestRun, run_test};
 /// A failure of a model evaluation: no steady state, a failed integration step, a singular
 /// Jacobian or a non-finite value.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum ModelError {
     /// The steady-state solver did not converge (or converged to a point that is not a steady
     /// state).

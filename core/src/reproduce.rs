@@ -46,7 +46,6 @@ pub fn paper_accuracy(case: &str, design: &str) -> Option<f64> {
 
 /// Failures of a reproduction.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum ReproduceError {
     /// A design failed.
     #[error("design {criterion}: {source}")]

@@ -104,7 +104,6 @@ impl FailureCounts {
 
 /// Failures of a training.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum TrainingError {
     /// An option is out of range.
     #[error("invalid training option {field}: {message}")]

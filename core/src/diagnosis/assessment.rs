@@ -82,7 +82,6 @@ pub struct Decision {
 
 /// Why an assessment could not be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum AssessmentError {
     /// At least the fault-free class and one fault class are needed.
     #[error("assessment needs at least 2 classes, got {n_classes}")]

@@ -28,7 +28,6 @@ const EIGEN_MAX_ITERATIONS: usize = 100_000;
 
 /// Invalid input to [`fisher_information`] or [`Information::new`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum InformationError {
     /// `row_sd` does not have one entry per row of `Q`.
     #[error(

@@ -82,7 +82,6 @@ pub struct Diagnosis {
 
 /// Why a measurement cannot be diagnosed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum DiagnoseError {
     /// Wrong number of samples.
     #[error("expected {expected} samples, got {got}")]

@@ -47,7 +47,6 @@ pub struct Pca {
 
 /// Why a PCA could not be fitted, truncated or used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum PcaError {
     /// The covariance with `1/(n−1)` needs at least two rows.
     #[error("PCA needs at least {needed} rows of fault-free data, got {rows}")]

@@ -28,7 +28,6 @@ use crate::progress::{Progress, Scaled};
 
 /// Failures of a design computation.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
 pub enum DesignError {
     /// The model failed where it must not (e.g. at the nominal design).
     #[error(transparent)]

@@ -1,0 +1,30 @@
+//! # afdi-core: the method of active fault diagnosis, without a server
+//!
+//! Optimal test design and PCA + k-nearest-neighbour fault classification for uncertain systems,
+//! after Palmer & Bollas, *Active fault diagnosis for uncertain systems using optimal test designs
+//! and detection through classification*, ISA Transactions 2019 (doi:10.1016/j.isatra.2019.02.034).
+//!
+//! The crate follows the method's pipeline, and its modules point one way:
+//! - [`model`]: what a plant is (inputs, ξ with roles, outputs, scenarios, the test) and the built-in
+//!   cases;
+//! - [`design`]: sensitivities → Fisher information → criterion → constrained optimiser;
+//! - [`diagnosis`]: Monte Carlo → PCA → k-NN → assessment, and the serialisable [`diagnosis::classifier::Classifier`];
+//! - [`reproduce`]: the paper's tables, side by side with ours.
+//!
+//! [`numerics`] holds the small solvers the models use (dense LU, Newton, an SDIRK integrator), all
+//! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them.
+//!
+//! It knows no HTTP, no async runtime and no file system: the `afdi` service and command line
+//! stand on it.
+
+#![warn(missing_docs)]
+
+pub mod design;
+pub mod diagnosis;
+pub mod model;
+pub mod numerics;
+pub mod progress;
+pub mod reproduce;
+pub mod scalar;
+
+pub use scalar::Scalar;
