@@ -9,7 +9,8 @@ use afdi_core::design::criteria::{Criterion as DesignCriterion, PacPairs, evalua
 use afdi_core::design::information::{Information, prior_information};
 use afdi_core::design::optimize::{DesignOptions, optimize};
 use afdi_core::design::sensitivity::{SensitivityMethod, sensitivities};
-use afdi_core::diagnosis::training::{TrainingOptions, train};
+use afdi_core::diagnosis::params::TrainingParams;
+use afdi_core::diagnosis::training::train;
 use afdi_core::model::Plant;
 use afdi_core::model::three_tank::ThreeTank;
 use afdi_core::progress::Silent;
@@ -45,7 +46,9 @@ fn small(c: &mut Criterion) {
     let classifier = train(
         &steady,
         &[8.18e-5, 0.0],
-        &TrainingOptions::default(),
+        &TrainingParams::default()
+            .check(steady.spec())
+            .expect("valid"),
         &Silent,
     )
     .expect("trains");
@@ -61,7 +64,9 @@ fn large(c: &mut Criterion) {
     let steady = ThreeTank::steady();
     let dynamic = ThreeTank::dynamic();
     let design = DesignOptions::new(DesignCriterion::D);
-    let training = TrainingOptions::default();
+    let training = TrainingParams::default()
+        .check(steady.spec())
+        .expect("valid");
     group.bench_function(
         "three-tank training (3 sets × 3 scenarios × 2000 runs)",
         |b| b.iter(|| train(&steady, &[8.18e-5, 0.0], &training, &Silent)),

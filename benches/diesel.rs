@@ -7,7 +7,7 @@ use std::hint::black_box;
 
 use afdi_core::design::criteria::Criterion as DesignCriterion;
 use afdi_core::design::optimize::{DesignOptions, optimize};
-use afdi_core::diagnosis::training::TrainingOptions;
+use afdi_core::diagnosis::params::TrainingParams;
 use afdi_core::model::cases;
 use afdi_core::progress::Silent;
 use afdi_core::reproduce::reproduce;
@@ -40,7 +40,9 @@ fn diesel(c: &mut Criterion) {
                 reproduce(
                     plant.as_ref(),
                     &DesignOptions::new(DesignCriterion::D),
-                    &TrainingOptions::default(),
+                    &TrainingParams::default()
+                        .check(plant.spec())
+                        .expect("valid"),
                     &Silent,
                 )
             })

@@ -12,7 +12,9 @@ use afdi_core::design::constraints::ConstraintMode;
 use afdi_core::design::criteria::Criterion;
 use afdi_core::design::information::PriorMode;
 use afdi_core::design::optimize::{DesignOptions, optimize};
-use afdi_core::diagnosis::training::{TrainingOptions, train};
+use afdi_core::design::params::DesignParams;
+use afdi_core::diagnosis::params::TrainingParams;
+use afdi_core::diagnosis::training::train;
 use afdi_core::model::diesel::{DieselOptions, DriftUnit};
 use afdi_core::model::{Components, InitialState, Plant, cases};
 use afdi_core::progress::Progress;
@@ -64,9 +66,9 @@ enum Command {
         /// Prior information: auto (when the FIM is singular), on, off.
         #[arg(long, value_enum, default_value = "auto")]
         prior: PriorArg,
-        /// Seed of the random starts.
-        #[arg(long, default_value_t = 2019)]
-        seed: u64,
+        /// Seed of the random starts (default 2019).
+        #[arg(long)]
+        seed: Option<u64>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -156,12 +158,12 @@ enum DriftUnitArg {
 /// Training settings.
 #[derive(Debug, Args)]
 struct TrainingArgs {
-    /// Monte Carlo runs per scenario and set.
-    #[arg(long, default_value_t = 2000)]
-    runs: usize,
-    /// Master seed.
-    #[arg(long, default_value_t = 2019)]
-    seed: u64,
+    /// Monte Carlo runs per scenario and set (default 2000).
+    #[arg(long)]
+    runs: Option<usize>,
+    /// Master seed (default 2019).
+    #[arg(long)]
+    seed: Option<u64>,
     /// Principal components N': a number, or a range MIN-MAX chosen with k on the validation
     /// set (default: the case's).
     #[arg(long)]
@@ -173,17 +175,18 @@ struct TrainingArgs {
 }
 
 impl TrainingArgs {
-    fn options(&self) -> Result<TrainingOptions, String> {
+    /// The parameters as asked for; the library applies the defaults and limits.
+    fn params(&self) -> Result<TrainingParams, String> {
         let components = match &self.components {
             None => None,
             Some(text) => Some(parse_components(text)?),
         };
-        Ok(TrainingOptions {
+        Ok(TrainingParams {
             runs_per_scenario: self.runs,
             seed: self.seed,
             components,
             standardise: self.standardise,
-            ..TrainingOptions::default()
+            k_candidates: None,
         })
     }
 }
@@ -335,17 +338,21 @@ fn run(cli: Cli) -> Result<(), String> {
                     Criterion::ALL.map(|c| c.id()).join(", ")
                 )
             })?;
-            let mut options = DesignOptions::new(criterion);
-            options.constraint = match constraint {
-                ConstraintArg::Robust => ConstraintMode::Robust,
-                ConstraintArg::Anticipated => ConstraintMode::Anticipated,
-            };
-            options.prior = match prior {
-                PriorArg::Auto => PriorMode::Auto,
-                PriorArg::On => PriorMode::On,
-                PriorArg::Off => PriorMode::Off,
-            };
-            options.seed = seed;
+            let options = DesignParams {
+                constraint: Some(match constraint {
+                    ConstraintArg::Robust => ConstraintMode::Robust,
+                    ConstraintArg::Anticipated => ConstraintMode::Anticipated,
+                }),
+                prior: Some(match prior {
+                    PriorArg::Auto => PriorMode::Auto,
+                    PriorArg::On => PriorMode::On,
+                    PriorArg::Off => PriorMode::Off,
+                }),
+                seed,
+                ..DesignParams::new(criterion)
+            }
+            .check()
+            .map_err(|e| e.to_string())?;
             let result = optimize(plant.as_ref(), &options, &StderrProgress::new("design"))
                 .map_err(|e| e.to_string())?;
             if json {
@@ -386,7 +393,10 @@ fn run(cli: Cli) -> Result<(), String> {
             out,
         } => {
             let plant = case.model.plant(&case.case, case.dynamic)?;
-            let options = training.options()?;
+            let options = training
+                .params()?
+                .check(plant.spec())
+                .map_err(|e| e.to_string())?;
             let classifier = train(
                 plant.as_ref(),
                 &design,
@@ -414,7 +424,10 @@ fn run(cli: Cli) -> Result<(), String> {
             json,
         } => {
             let plant = model.plant(&case, dynamic)?;
-            let training = training.options()?;
+            let training = training
+                .params()?
+                .check(plant.spec())
+                .map_err(|e| e.to_string())?;
             let design = DesignOptions::new(Criterion::D);
             let r = reproduce(
                 plant.as_ref(),

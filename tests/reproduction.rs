@@ -10,7 +10,7 @@
 
 use afdi_core::design::criteria::Criterion;
 use afdi_core::design::optimize::DesignOptions;
-use afdi_core::diagnosis::training::TrainingOptions;
+use afdi_core::diagnosis::params::TrainingParams;
 use afdi_core::model::Plant;
 use afdi_core::model::three_tank::ThreeTank;
 use afdi_core::progress::Silent;
@@ -18,7 +18,9 @@ use afdi_core::reproduce::{Reproduction, format_table, reproduce};
 use serde_json::Value;
 
 fn run(plant: &dyn Plant) -> Reproduction {
-    let training = TrainingOptions::default();
+    let training = TrainingParams::default()
+        .check(plant.spec())
+        .expect("the default parameters are valid");
     assert_eq!(training.runs_per_scenario, 2000);
     let r = reproduce(plant, &DesignOptions::new(Criterion::D), &training, &Silent)
         .expect("reproduction runs");

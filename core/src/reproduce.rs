@@ -10,7 +10,8 @@ use crate::design::criteria::Criterion;
 use crate::design::optimize::{
     DesignError, DesignOptions, DesignResult, evaluate_design, optimize,
 };
-use crate::diagnosis::training::{TrainingError, TrainingOptions, train};
+use crate::diagnosis::params::ValidTrainingParams;
+use crate::diagnosis::training::{TrainingError, train};
 use crate::model::three_tank::leak_confounding_ceiling;
 use crate::model::{Plant, TestSpec};
 use crate::progress::{Progress, Scaled};
@@ -123,7 +124,7 @@ pub struct Reproduction {
 pub fn reproduce<P: Plant + ?Sized>(
     plant: &P,
     design: &DesignOptions,
-    training: &TrainingOptions,
+    training: &ValidTrainingParams,
     progress: &dyn Progress,
 ) -> Result<Reproduction, ReproduceError> {
     let spec = plant.spec();

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use clap::Args;
 
-use afdi_core::diagnosis::training::{MAX_RUNS_PER_SCENARIO, MIN_RUNS_PER_SCENARIO};
+use afdi_core::diagnosis::params::{MAX_RUNS_PER_SCENARIO, MIN_RUNS_PER_SCENARIO, TrainingLimits};
 
 /// `afdi serve`: the HTTP service.
 #[derive(Debug, Clone, Args)]
@@ -80,6 +80,15 @@ pub struct Limits {
     #[arg(long, env = "AFDI_SHUTDOWN_GRACE_SECS", default_value_t = 10,
           value_parser = clap::value_parser!(u32).range(1..=600))]
     pub shutdown_grace_secs: u32,
+}
+
+impl Limits {
+    /// The training limits these settings impose.
+    pub fn training(&self) -> TrainingLimits {
+        TrainingLimits {
+            max_runs_per_scenario: self.max_runs_per_scenario as usize,
+        }
+    }
 }
 
 impl Default for Limits {

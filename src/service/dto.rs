@@ -204,19 +204,38 @@ pub struct DesignSettings {
     pub max_local_evaluations: usize,
 }
 
+impl From<&DesignOptions> for DesignSettings {
+    /// The settings a job shows and stores (the sensitivities are always exact over HTTP).
+    fn from(o: &DesignOptions) -> Self {
+        Self {
+            criterion: o.criterion,
+            constraint: o.constraint.into(),
+            prior: o.prior.into(),
+            pac_pairs: o.pac_pairs.into(),
+            seed: o.seed,
+            random_starts: o.random_starts,
+            grid_points: o.grid_points,
+            local_starts: o.local_starts,
+            max_local_evaluations: o.max_local_evaluations,
+        }
+    }
+}
+
 impl DesignSettings {
     /// The library options (exact sensitivities).
     pub fn options(&self) -> DesignOptions {
-        let mut o = DesignOptions::new(self.criterion);
-        o.constraint = self.constraint.into();
-        o.prior = self.prior.into();
-        o.pac_pairs = self.pac_pairs.into();
-        o.seed = self.seed;
-        o.random_starts = self.random_starts;
-        o.grid_points = self.grid_points;
-        o.local_starts = self.local_starts;
-        o.max_local_evaluations = self.max_local_evaluations;
-        o
+        DesignOptions {
+            criterion: self.criterion,
+            constraint: self.constraint.into(),
+            prior: self.prior.into(),
+            pac_pairs: self.pac_pairs.into(),
+            seed: self.seed,
+            random_starts: self.random_starts,
+            grid_points: self.grid_points,
+            local_starts: self.local_starts,
+            max_local_evaluations: self.max_local_evaluations,
+            ..DesignOptions::new(self.criterion)
+        }
     }
 }
 

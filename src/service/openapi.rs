@@ -40,7 +40,9 @@ use super::auth::{Access, access};
 use super::config::{Limits, ServeArgs};
 use super::error::{PROBLEM_JSON, Problem, ProblemKind};
 use super::routes;
-use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use afdi_core::diagnosis::params::{
+    MAX_K_CANDIDATES, MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO, TrainingLimits,
+};
 use afdi_core::model::cases;
 
 const OVERVIEW: &str = "Active fault diagnosis (Palmer & Bollas, ISA Transactions 2019): optimal \
@@ -314,7 +316,10 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig) {
         let spec = plant.spec();
         let id = spec.id.as_str();
         let dim = spec.measurement_len();
-        let max_runs = routes::cases::max_runs(plant.as_ref(), config.max_runs_per_scenario);
+        let max_runs = TrainingLimits {
+            max_runs_per_scenario: config.max_runs_per_scenario,
+        }
+        .max_runs(spec);
         let design_name = format!("Design_{id}");
         let mut inputs = Map::new();
         for i in &spec.inputs {
@@ -398,7 +403,7 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig) {
                     "k_candidates": {
                         "type": ["array", "null"],
                         "minItems": 1,
-                        "maxItems": routes::trainings::MAX_K_CANDIDATES,
+                        "maxItems": MAX_K_CANDIDATES,
                         "items": {"type": "integer", "minimum": 1, "maximum": (max_runs / 2).max(1)},
                         "description": prop("k_candidates")["description"],
                     },

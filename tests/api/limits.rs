@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use afdi_core::diagnosis::params::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
 use afdi_core::model::cases;
 use serde_json::{Value, json};
 

@@ -5,4 +5,5 @@ pub mod constraints;
 pub mod criteria;
 pub mod information;
 pub mod optimize;
+pub mod params;
 pub mod sensitivity;

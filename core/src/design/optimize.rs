@@ -22,6 +22,11 @@ use super::information::{
     Information, InformationError, InformationSummary, PriorMode, RANK_TOLERANCE, numerical_rank,
     prior_information, summarise,
 };
+use super::params::{
+    DEFAULT_GRID_POINTS, DEFAULT_LOCAL_STARTS, DEFAULT_MAX_LOCAL_EVALUATIONS,
+    DEFAULT_RANDOM_STARTS, DEFAULT_SEED, MAX_GRID_POINTS, MAX_LOCAL_EVALUATIONS, MAX_LOCAL_STARTS,
+    MAX_RANDOM_STARTS,
+};
 use super::sensitivity::{SensitivityMethod, sensitivities};
 use crate::model::{ModelError, NamedValue, Plant};
 use crate::progress::{Progress, Scaled};
@@ -60,55 +65,31 @@ pub enum DesignError {
     Cancelled,
 }
 
-fn default_seed() -> u64 {
-    2019
-}
-fn default_random_starts() -> usize {
-    8
-}
-fn default_grid_points() -> usize {
-    256
-}
-fn default_local_starts() -> usize {
-    3
-}
-fn default_max_local_evaluations() -> usize {
-    200
-}
-
-/// What to optimise and how.
+/// What to optimise and how, every setting resolved: build it with [`DesignOptions::new`] or
+/// from a request through [`DesignParams::check`](super::params::DesignParams::check).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DesignOptions {
     /// The criterion to optimise.
     pub criterion: Criterion,
     /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
-    #[serde(default)]
     pub constraint: ConstraintMode,
     /// Whether the prior information Σ0⁻¹ is added (auto: when the data FIM is singular at the
     /// nominal design).
-    #[serde(default)]
     pub prior: PriorMode,
     /// PAC's correlation pairs.
-    #[serde(default)]
     pub pac_pairs: PacPairs,
     /// Sensitivity method.
-    #[serde(default)]
     pub sensitivity: SensitivityMethod,
     /// Seed of the random starts.
-    #[serde(default = "default_seed")]
     pub seed: u64,
     /// Number of uniform random starting points (besides the grid).
-    #[serde(default = "default_random_starts")]
     pub random_starts: usize,
     /// Budget of the coarse grid (points per input = ⌊budget^(1/d)⌋, at least 2).
-    #[serde(default = "default_grid_points")]
     pub grid_points: usize,
     /// Number of local COBYLA searches from the best distinct feasible points.
-    #[serde(default = "default_local_starts")]
     pub local_starts: usize,
     /// Evaluation budget of each local search.
-    #[serde(default = "default_max_local_evaluations")]
     pub max_local_evaluations: usize,
 }
 
@@ -121,22 +102,13 @@ impl DesignOptions {
             prior: PriorMode::default(),
             pac_pairs: PacPairs::default(),
             sensitivity: SensitivityMethod::default(),
-            seed: default_seed(),
-            random_starts: default_random_starts(),
-            grid_points: default_grid_points(),
-            local_starts: default_local_starts(),
-            max_local_evaluations: default_max_local_evaluations(),
+            seed: DEFAULT_SEED,
+            random_starts: DEFAULT_RANDOM_STARTS,
+            grid_points: DEFAULT_GRID_POINTS,
+            local_starts: DEFAULT_LOCAL_STARTS,
+            max_local_evaluations: DEFAULT_MAX_LOCAL_EVALUATIONS,
         }
     }
-
-    /// Upper limits on the search budgets (a request beyond them is rejected).
-    pub const MAX_GRID_POINTS: usize = 20_000;
-    /// See [`Self::MAX_GRID_POINTS`].
-    pub const MAX_RANDOM_STARTS: usize = 1_000;
-    /// See [`Self::MAX_GRID_POINTS`].
-    pub const MAX_LOCAL_STARTS: usize = 20;
-    /// See [`Self::MAX_GRID_POINTS`].
-    pub const MAX_LOCAL_EVALUATIONS: usize = 5_000;
 
     /// Checks the budgets.
     ///
@@ -153,19 +125,14 @@ impl DesignOptions {
                 Ok(())
             }
         };
-        check("grid_points", self.grid_points, 1, Self::MAX_GRID_POINTS)?;
-        check(
-            "random_starts",
-            self.random_starts,
-            0,
-            Self::MAX_RANDOM_STARTS,
-        )?;
-        check("local_starts", self.local_starts, 0, Self::MAX_LOCAL_STARTS)?;
+        check("grid_points", self.grid_points, 1, MAX_GRID_POINTS)?;
+        check("random_starts", self.random_starts, 0, MAX_RANDOM_STARTS)?;
+        check("local_starts", self.local_starts, 0, MAX_LOCAL_STARTS)?;
         check(
             "max_local_evaluations",
             self.max_local_evaluations,
             1,
-            Self::MAX_LOCAL_EVALUATIONS,
+            MAX_LOCAL_EVALUATIONS,
         )?;
         if let SensitivityMethod::FiniteDifference { relative_step } = self.sensitivity
             && !(relative_step > 0.0 && relative_step < 0.5)
@@ -334,7 +301,7 @@ pub fn evaluate_design<P: Plant + ?Sized>(
     options: &DesignOptions,
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
-    spec.check_design(u)?;
+    spec.check_design(u).map_err(ModelError::from)?;
     let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
     report(plant, u, options, prior.as_ref(), 1)
 }

@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use super::assessment::{Assessment, Decision, decide};
 use super::knn::{Neighbour, nearest, vote};
+use super::params::ValidTrainingParams;
 use super::pca::Pca;
-use super::training::{FailureCounts, TrainingOptions, ValidationScore};
 use crate::model::NamedValue;
 
 /// Version of the serialised classifier format.
@@ -62,9 +62,44 @@ pub struct Classifier {
     /// Validation scores of every (N', k) tried.
     pub validation: Vec<ValidationScore>,
     /// The options it was trained with (resolved).
-    pub options: TrainingOptions,
+    pub options: ValidTrainingParams,
     /// Monte Carlo runs that failed, per set and scenario.
     pub failures: FailureCounts,
+}
+
+/// The validation score of one (N', k).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValidationScore {
+    /// Principal components.
+    pub components: usize,
+    /// Neighbours.
+    pub k: usize,
+    /// Σ_j CCR_j on the validation set (the selection criterion).
+    pub ccr_sum: f64,
+    /// Accuracy on the validation set.
+    pub accuracy: f64,
+}
+
+/// Monte Carlo runs that failed (no steady state, integration failure), per scenario.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct FailureCounts {
+    /// Training set.
+    pub training: Vec<usize>,
+    /// Validation set.
+    pub validation: Vec<usize>,
+    /// Test set.
+    pub test: Vec<usize>,
+}
+
+impl FailureCounts {
+    /// Total failed runs.
+    pub fn total(&self) -> usize {
+        self.training
+            .iter()
+            .chain(&self.validation)
+            .chain(&self.test)
+            .sum()
+    }
 }
 
 /// The answer to one diagnosis.
@@ -251,7 +286,8 @@ impl Classifier {
 mod tests {
     use super::*;
     use crate::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
-    use crate::diagnosis::training::{TrainingOptions, train};
+    use crate::diagnosis::params::TrainingParams;
+    use crate::diagnosis::training::train;
     use crate::model::Plant;
     use crate::model::simulate::{Fidelity, run_test};
     use crate::model::three_tank::ThreeTank;
@@ -260,10 +296,12 @@ mod tests {
 
     fn classifier() -> (ThreeTank, Classifier) {
         let plant = ThreeTank::steady();
-        let options = TrainingOptions {
-            runs_per_scenario: 300,
-            ..TrainingOptions::default()
-        };
+        let options = TrainingParams {
+            runs_per_scenario: Some(300),
+            ..TrainingParams::default()
+        }
+        .check(plant.spec())
+        .expect("valid");
         let c = train(&plant, &[8.18e-5, 0.0], &options, &Silent).expect("trains");
         (plant, c)
     }

@@ -6,5 +6,6 @@ pub mod assessment;
 pub mod classifier;
 pub mod knn;
 pub mod monte_carlo;
+pub mod params;
 pub mod pca;
 pub mod training;

@@ -4,118 +4,28 @@
 //! assessment on the test set.
 
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 
 use super::assessment::{Assessment, AssessmentError, assess};
-use super::classifier::{CLASSIFIER_FORMAT_VERSION, ClassInfo, Classifier, MeasurementLayout};
+use super::classifier::{
+    CLASSIFIER_FORMAT_VERSION, ClassInfo, Classifier, FailureCounts, MeasurementLayout,
+    ValidationScore,
+};
 use super::knn::{Columns, Neighbour, Scratch, vote};
 use super::monte_carlo::{McData, McSet, simulate_set};
+use super::params::ValidTrainingParams;
 use super::pca::{Pca, PcaError};
-use crate::model::{Components, ModelError, Plant, TestSpec};
+use crate::model::{DesignVectorError, Plant, TestSpec};
 use crate::progress::{Progress, Scaled};
 
-/// Smallest number of runs per scenario accepted.
-pub const MIN_RUNS_PER_SCENARIO: usize = 25;
-/// Largest number of runs per scenario accepted (memory and time stay bounded).
-pub const MAX_RUNS_PER_SCENARIO: usize = 20_000;
-/// Largest number of measured values (runs × scenarios × samples × outputs) in one set.
-pub const MAX_VALUES_PER_SET: usize = 20_000_000;
 /// A scenario with more failed runs than this share makes the training fail.
 pub const MAX_FAILED_SHARE: f64 = 0.5;
-
-fn default_runs() -> usize {
-    2000
-}
-fn default_seed() -> u64 {
-    2019
-}
-/// The paper's candidates for k: odd 3, 5, …, 21.
-pub fn default_k_candidates() -> Vec<usize> {
-    (3..=21).step_by(2).collect()
-}
-
-/// Training settings (unset fields take the case's defaults).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainingOptions {
-    /// Monte Carlo runs per scenario in each of the three sets (the paper: 2000).
-    #[serde(default = "default_runs")]
-    pub runs_per_scenario: usize,
-    /// Master seed of every random stream.
-    #[serde(default = "default_seed")]
-    pub seed: u64,
-    /// Principal components N' (default: the case's).
-    #[serde(default)]
-    pub components: Option<Components>,
-    /// Standardise features by their fault-free standard deviation (default: the case's).
-    #[serde(default)]
-    pub standardise: Option<bool>,
-    /// Candidate k values (default odd 3..=21).
-    #[serde(default = "default_k_candidates")]
-    pub k_candidates: Vec<usize>,
-}
-
-impl Default for TrainingOptions {
-    fn default() -> Self {
-        Self {
-            runs_per_scenario: default_runs(),
-            seed: default_seed(),
-            components: None,
-            standardise: None,
-            k_candidates: default_k_candidates(),
-        }
-    }
-}
-
-/// The validation score of one (N', k).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ValidationScore {
-    /// Principal components.
-    pub components: usize,
-    /// Neighbours.
-    pub k: usize,
-    /// Σ_j CCR_j on the validation set (the selection criterion).
-    pub ccr_sum: f64,
-    /// Accuracy on the validation set.
-    pub accuracy: f64,
-}
-
-/// Monte Carlo runs that failed (no steady state, integration failure), per scenario.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
-pub struct FailureCounts {
-    /// Training set.
-    pub training: Vec<usize>,
-    /// Validation set.
-    pub validation: Vec<usize>,
-    /// Test set.
-    pub test: Vec<usize>,
-}
-
-impl FailureCounts {
-    /// Total failed runs.
-    pub fn total(&self) -> usize {
-        self.training
-            .iter()
-            .chain(&self.validation)
-            .chain(&self.test)
-            .sum()
-    }
-}
 
 /// Failures of a training.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TrainingError {
-    /// An option is out of range.
-    #[error("invalid training option {field}: {message}")]
-    InvalidOption {
-        /// The option's name.
-        field: &'static str,
-        /// What is wrong.
-        message: String,
-    },
     /// The design is not admissible.
     #[error(transparent)]
-    Design(#[from] ModelError),
+    Design(#[from] DesignVectorError),
     /// Too many Monte Carlo runs failed in a scenario.
     #[error(
         "{failed} of {runs} Monte Carlo runs of scenario {scenario} failed in the {set:?} set (the model found no steady state or could not integrate)"
@@ -136,69 +46,12 @@ pub enum TrainingError {
     /// Assessment failed.
     #[error(transparent)]
     Assessment(#[from] AssessmentError),
+    /// No (N', k) was evaluated (checked parameters always have one).
+    #[error("no (N', k) candidate was evaluated")]
+    NoCandidate,
     /// Cancelled.
     #[error("cancelled")]
     Cancelled,
-}
-
-/// The options with the case's defaults filled in, checked.
-///
-/// # Errors
-/// [`TrainingError::InvalidOption`] naming the field.
-pub fn resolve_options<P: Plant + ?Sized>(
-    plant: &P,
-    options: &TrainingOptions,
-) -> Result<TrainingOptions, TrainingError> {
-    let spec = plant.spec();
-    let invalid = |field, message: String| Err(TrainingError::InvalidOption { field, message });
-    let runs = options.runs_per_scenario;
-    if !(MIN_RUNS_PER_SCENARIO..=MAX_RUNS_PER_SCENARIO).contains(&runs) {
-        return invalid(
-            "runs_per_scenario",
-            format!("{runs} is outside [{MIN_RUNS_PER_SCENARIO}, {MAX_RUNS_PER_SCENARIO}]"),
-        );
-    }
-    let dim = spec.measurement_len();
-    let values = runs
-        .saturating_mul(spec.scenarios.len())
-        .saturating_mul(dim);
-    if values > MAX_VALUES_PER_SET {
-        return invalid(
-            "runs_per_scenario",
-            format!(
-                "{runs} runs × {} scenarios × {dim} measured values exceeds {MAX_VALUES_PER_SET}",
-                spec.scenarios.len()
-            ),
-        );
-    }
-    let mut k = options.k_candidates.clone();
-    k.sort_unstable();
-    k.dedup();
-    let min_class = runs / 2;
-    if k.is_empty() || k.iter().any(|&k| k == 0 || k > min_class) {
-        return invalid(
-            "k_candidates",
-            format!("need at least one k, each in [1, {min_class}] (half the runs per scenario)"),
-        );
-    }
-    let components = options.components.unwrap_or(spec.diagnosis.components);
-    let (lo, hi) = match components {
-        Components::Fixed { n } => (n, n),
-        Components::Select { min, max } => (min, max),
-    };
-    if lo == 0 || lo > hi || hi > dim {
-        return invalid(
-            "components",
-            format!("need 1 ≤ min ≤ max ≤ {dim} (the measured values per test), got {lo}..={hi}"),
-        );
-    }
-    Ok(TrainingOptions {
-        runs_per_scenario: runs,
-        seed: options.seed,
-        components: Some(components),
-        standardise: Some(options.standardise.unwrap_or(spec.diagnosis.standardise)),
-        k_candidates: k,
-    })
 }
 
 /// The k nearest training points of every row of `queries` (parallel, in order).
@@ -285,17 +138,19 @@ fn check_failures(
 
 /// Trains and assesses a classifier for the case's test at design `u`.
 ///
+/// The parameters are checked ones (see [`TrainingParams::check`](super::params::TrainingParams::check)):
+/// they were checked against this case.
+///
 /// # Errors
-/// [`TrainingError`] for bad options or design, too many failed runs, or cancellation.
+/// [`TrainingError`] for an inadmissible design, too many failed runs, or cancellation.
 pub fn train<P: Plant + ?Sized>(
     plant: &P,
     u: &[f64],
-    options: &TrainingOptions,
+    options: &ValidTrainingParams,
     progress: &dyn Progress,
 ) -> Result<Classifier, TrainingError> {
     let spec = plant.spec();
     spec.check_design(u)?;
-    let options = resolve_options(plant, options)?;
     let runs = options.runs_per_scenario;
     let n_classes = spec.scenarios.len();
     let names: Vec<String> = spec.scenarios.iter().map(|s| s.id.clone()).collect();
@@ -318,11 +173,8 @@ pub fn train<P: Plant + ?Sized>(
     let validation = sets.pop().ok_or(TrainingError::Cancelled)?;
     let training = sets.pop().ok_or(TrainingError::Cancelled)?;
 
-    let (lo, hi) = match options.components.unwrap_or(spec.diagnosis.components) {
-        Components::Fixed { n } => (n, n),
-        Components::Select { min, max } => (min, max),
-    };
-    let standardise = options.standardise.unwrap_or(false);
+    let (lo, hi) = options.component_range();
+    let standardise = options.standardise;
     let healthy = training.scenario_rows(0);
     let full = Pca::fit(&healthy, training.dim, hi, standardise)?;
     let k_max = options.k_candidates.iter().copied().max().unwrap_or(1);
@@ -359,10 +211,7 @@ pub fn train<P: Plant + ?Sized>(
         }
         progress.report(0.84 + 0.1 * (step + 1) as f64 / (hi - lo + 1) as f64);
     }
-    let best = best.ok_or(TrainingError::InvalidOption {
-        field: "k_candidates",
-        message: "no candidate evaluated".into(),
-    })?;
+    let best = best.ok_or(TrainingError::NoCandidate)?;
 
     let pca = full.truncated(best.components)?;
     let tp = pca.project_rows(&training.rows);
@@ -408,7 +257,7 @@ pub fn train<P: Plant + ?Sized>(
         training_labels: training.labels,
         assessment,
         validation: table,
-        options,
+        options: options.clone(),
         failures: FailureCounts {
             training: training.failed,
             validation: validation.failed,
@@ -420,14 +269,22 @@ pub fn train<P: Plant + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::diagnosis::params::{TrainingParams, default_k_candidates};
+    use crate::model::Components;
     use crate::model::three_tank::ThreeTank;
     use crate::progress::{Silent, Tracker};
 
-    fn options(runs: usize) -> TrainingOptions {
-        TrainingOptions {
-            runs_per_scenario: runs,
-            ..TrainingOptions::default()
+    fn params(runs: usize) -> TrainingParams {
+        TrainingParams {
+            runs_per_scenario: Some(runs),
+            ..TrainingParams::default()
         }
+    }
+
+    fn options(runs: usize) -> ValidTrainingParams {
+        params(runs)
+            .check(ThreeTank::steady().spec())
+            .expect("valid parameters")
     }
 
     #[test]
@@ -467,7 +324,7 @@ mod tests {
         let other = train(
             &plant,
             &[6e-5, 1e-5],
-            &TrainingOptions {
+            &ValidTrainingParams {
                 seed: 7,
                 ..options(150)
             },
@@ -478,46 +335,25 @@ mod tests {
     }
 
     #[test]
-    fn rejects_bad_options_and_designs_before_any_work() {
+    fn rejects_bad_designs_before_any_work() {
         let plant = ThreeTank::steady();
-        let u = [5e-5, 5e-5];
-        let field = |r: Result<Classifier, TrainingError>| match r {
-            Err(TrainingError::InvalidOption { field, .. }) => field,
-            other => panic!("expected an invalid option, got {other:?}"),
-        };
-        assert_eq!(
-            field(train(&plant, &u, &options(0), &Silent)),
-            "runs_per_scenario"
-        );
-        assert_eq!(
-            field(train(&plant, &u, &options(usize::MAX), &Silent)),
-            "runs_per_scenario"
-        );
-        let mut o = options(100);
-        o.k_candidates = vec![];
-        assert_eq!(field(train(&plant, &u, &o, &Silent)), "k_candidates");
-        o.k_candidates = vec![0, 3];
-        assert_eq!(field(train(&plant, &u, &o, &Silent)), "k_candidates");
-        let mut o = options(100);
-        o.components = Some(Components::Fixed { n: 31 });
-        assert_eq!(field(train(&plant, &u, &o, &Silent)), "components");
-        o.components = Some(Components::Select { min: 3, max: 2 });
-        assert_eq!(field(train(&plant, &u, &o, &Silent)), "components");
-        assert!(matches!(
-            train(&plant, &[2e-4, 0.0], &options(100), &Silent),
-            Err(TrainingError::Design(_))
-        ));
-        assert!(matches!(
-            train(&plant, &[f64::NAN, 0.0], &options(100), &Silent),
-            Err(TrainingError::Design(_))
-        ));
+        for u in [[2e-4, 0.0], [f64::NAN, 0.0]] {
+            assert!(matches!(
+                train(&plant, &u, &options(100), &Silent),
+                Err(TrainingError::Design(_))
+            ));
+        }
     }
 
     #[test]
     fn chooses_components_on_the_validation_set() {
         let plant = ThreeTank::steady();
-        let mut o = options(100);
-        o.components = Some(Components::Select { min: 1, max: 4 });
+        let o = TrainingParams {
+            components: Some(Components::Select { min: 1, max: 4 }),
+            ..params(100)
+        }
+        .check(plant.spec())
+        .expect("valid");
         let c = train(&plant, &[8e-5, 0.0], &o, &Silent).expect("trains");
         assert_eq!(c.validation.len(), 4 * 10);
         assert!((1..=4).contains(&c.pca.n_components));

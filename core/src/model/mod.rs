@@ -53,9 +53,80 @@ pub enum ModelError {
         /// Which quantity.
         context: String,
     },
+    /// A design vector that is not admissible for the case.
+    #[error(transparent)]
+    Design(#[from] DesignVectorError),
     /// An argument has the wrong length or an inadmissible value.
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+}
+
+/// Why a design vector is not admissible for a case: each variant names the input at fault, so
+/// every layer can name the field (`design.<name>` in the HTTP API).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DesignVectorError {
+    /// The vector has the wrong number of values.
+    #[error("design has {got} values, the case has {expected} inputs")]
+    Length {
+        /// The case's inputs.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// A name that is not an input of the case.
+    #[error("unknown input {name:?}; the inputs are {known}")]
+    Unknown {
+        /// The name given.
+        name: String,
+        /// The case's inputs, comma-separated.
+        known: String,
+    },
+    /// An input given twice.
+    #[error("input {name:?} given twice")]
+    Duplicate {
+        /// The input.
+        name: String,
+    },
+    /// An input not given.
+    #[error("input {name:?} is missing")]
+    Missing {
+        /// The input.
+        name: String,
+    },
+    /// A value that is NaN or infinite.
+    #[error("input {name} is not a finite number")]
+    NotFinite {
+        /// The input.
+        name: String,
+    },
+    /// A value outside the input's bounds.
+    #[error("input {name} = {value} {unit} is outside [{lower}, {upper}]")]
+    OutOfBounds {
+        /// The input.
+        name: String,
+        /// The value given (SI).
+        value: f64,
+        /// The input's unit.
+        unit: String,
+        /// Lower bound (SI).
+        lower: f64,
+        /// Upper bound (SI).
+        upper: f64,
+    },
+}
+
+impl DesignVectorError {
+    /// The input at fault, when one is.
+    pub fn input(&self) -> Option<&str> {
+        match self {
+            Self::Length { .. } => None,
+            Self::Unknown { name, .. }
+            | Self::Duplicate { name }
+            | Self::Missing { name }
+            | Self::NotFinite { name }
+            | Self::OutOfBounds { name, .. } => Some(name),
+        }
+    }
 }
 
 /// The role of an element of ξ (Eq. 7): a fault to diagnose or an uncertain (nuisance) parameter.
@@ -366,21 +437,28 @@ impl PlantSpec {
     /// Checks that a design has one finite value per input, inside its bounds.
     ///
     /// # Errors
-    /// [`ModelError::InvalidArgument`] naming the offending input.
-    pub fn check_design(&self, u: &[f64]) -> Result<(), ModelError> {
+    /// [`DesignVectorError`] naming the offending input.
+    pub fn check_design(&self, u: &[f64]) -> Result<(), DesignVectorError> {
         if u.len() != self.inputs.len() {
-            return Err(ModelError::InvalidArgument(format!(
-                "design has {} values, the case has {} inputs",
-                u.len(),
-                self.inputs.len()
-            )));
+            return Err(DesignVectorError::Length {
+                expected: self.inputs.len(),
+                got: u.len(),
+            });
         }
-        for (v, i) in u.iter().zip(&self.inputs) {
-            if !v.is_finite() || *v < i.lower || *v > i.upper {
-                return Err(ModelError::InvalidArgument(format!(
-                    "input {} = {v} {} is outside [{}, {}]",
-                    i.name, i.unit, i.lower, i.upper
-                )));
+        for (&value, i) in u.iter().zip(&self.inputs) {
+            if !value.is_finite() {
+                return Err(DesignVectorError::NotFinite {
+                    name: i.name.clone(),
+                });
+            }
+            if value < i.lower || value > i.upper {
+                return Err(DesignVectorError::OutOfBounds {
+                    name: i.name.clone(),
+                    value,
+                    unit: i.unit.clone(),
+                    lower: i.lower,
+                    upper: i.upper,
+                });
             }
         }
         Ok(())
@@ -416,41 +494,41 @@ impl PlantSpec {
     /// inside the bounds.
     ///
     /// # Errors
-    /// [`ModelError::InvalidArgument`] naming the missing, unknown, duplicated or out-of-bounds
-    /// input.
+    /// [`DesignVectorError`] naming the unknown, duplicated, missing or out-of-bounds input
+    /// (unknown and duplicated names first, in the order given; then missing inputs and bounds
+    /// in input order).
     pub fn design_from_pairs<'a>(
         &self,
         pairs: impl IntoIterator<Item = (&'a str, f64)>,
-    ) -> Result<Vec<f64>, ModelError> {
-        let mut u = vec![f64::NAN; self.inputs.len()];
+    ) -> Result<Vec<f64>, DesignVectorError> {
+        let mut u: Vec<Option<f64>> = vec![None; self.inputs.len()];
         for (name, value) in pairs {
             let i = self
                 .inputs
                 .iter()
                 .position(|i| i.name == name)
-                .ok_or_else(|| {
-                    ModelError::InvalidArgument(format!(
-                        "unknown input {name:?}; the inputs are {}",
-                        self.inputs
-                            .iter()
-                            .map(|i| i.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ))
+                .ok_or_else(|| DesignVectorError::Unknown {
+                    name: name.into(),
+                    known: self
+                        .inputs
+                        .iter()
+                        .map(|i| i.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", "),
                 })?;
-            if !u[i].is_nan() {
-                return Err(ModelError::InvalidArgument(format!(
-                    "input {name:?} given twice"
-                )));
+            if u[i].replace(value).is_some() {
+                return Err(DesignVectorError::Duplicate { name: name.into() });
             }
-            u[i] = value;
         }
-        if let Some(missing) = self.inputs.iter().zip(&u).find(|(_, v)| v.is_nan()) {
-            return Err(ModelError::InvalidArgument(format!(
-                "input {:?} is missing",
-                missing.0.name
-            )));
-        }
+        let u = u
+            .into_iter()
+            .zip(&self.inputs)
+            .map(|(v, i)| {
+                v.ok_or_else(|| DesignVectorError::Missing {
+                    name: i.name.clone(),
+                })
+            })
+            .collect::<Result<Vec<f64>, _>>()?;
         self.check_design(&u)?;
         Ok(u)
     }
@@ -526,4 +604,48 @@ macro_rules! forward_equations {
             self.outputs_generic(x, u, xi, y)
         }
     };
+}
+
+#[cfg(test)]
+mod design_vector_tests {
+    use super::three_tank::ThreeTank;
+    use super::*;
+
+    fn error(pairs: &[(&str, f64)]) -> DesignVectorError {
+        ThreeTank::steady()
+            .spec()
+            .design_from_pairs(pairs.iter().copied())
+            .expect_err("refused")
+    }
+
+    #[test]
+    fn design_vector_errors_name_the_input() {
+        let spec = ThreeTank::steady().spec().clone();
+        assert_eq!(
+            spec.design_from_pairs([("u2", 0.0), ("u1", 8e-5)]),
+            Ok(vec![8e-5, 0.0])
+        );
+        let e = error(&[("u1", 1e-5), ("u3", 0.0)]);
+        assert!(matches!(&e, DesignVectorError::Unknown { known, .. } if known == "u1, u2"));
+        assert_eq!(e.input(), Some("u3"));
+        let e = error(&[("u1", 1e-5), ("u1", 2e-5)]);
+        assert_eq!(e, DesignVectorError::Duplicate { name: "u1".into() });
+        let e = error(&[("u2", 1e-5)]);
+        assert_eq!(e, DesignVectorError::Missing { name: "u1".into() });
+        let e = error(&[("u1", 1e-5), ("u2", 2e-4)]);
+        assert!(
+            matches!(&e, DesignVectorError::OutOfBounds { name, upper, .. } if name == "u2" && *upper == 1e-4)
+        );
+        let e = error(&[("u1", f64::NAN), ("u2", 0.0)]);
+        assert_eq!(e, DesignVectorError::NotFinite { name: "u1".into() });
+        let e = spec.check_design(&[0.0]).expect_err("refused");
+        assert_eq!(
+            e,
+            DesignVectorError::Length {
+                expected: 2,
+                got: 1
+            }
+        );
+        assert_eq!(e.input(), None);
+    }
 }

@@ -14,7 +14,7 @@ use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
 use crate::service::error::ApiResult;
 use crate::service::extract::ApiPath;
 use afdi_core::design::criteria::{Criterion, Sense};
-use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
+use afdi_core::diagnosis::params::MIN_RUNS_PER_SCENARIO;
 use afdi_core::model::{Distribution, Plant, Role, TestSpec};
 
 /// A designable input.
@@ -228,14 +228,6 @@ pub struct CaseList {
     pub items: Vec<CaseView>,
 }
 
-/// The most runs per scenario a training of `plant` may ask for on a server allowing
-/// `configured`.
-pub fn max_runs(plant: &dyn Plant, configured: usize) -> usize {
-    let spec = plant.spec();
-    let per_run = spec.scenarios.len().max(1) * spec.measurement_len().max(1);
-    configured.min(MAX_VALUES_PER_SET / per_run)
-}
-
 fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
     let spec = plant.spec();
     let (switch_time_s, sample_times_s) = match &spec.test {
@@ -349,11 +341,11 @@ fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
             standardise: spec.diagnosis.standardise,
         },
         training_limits: {
-            let max = max_runs(plant, state.config.limits.max_runs_per_scenario as usize);
+            let limits = state.config.limits.training();
             TrainingLimitsView {
                 min_runs_per_scenario: MIN_RUNS_PER_SCENARIO,
-                max_runs_per_scenario: max,
-                default_runs_per_scenario: crate::service::routes::trainings::default_runs(max),
+                max_runs_per_scenario: limits.max_runs(spec),
+                default_runs_per_scenario: limits.default_runs(spec),
             }
         },
         active_classifier_id: state.classifiers.active_id(&spec.id),

@@ -16,7 +16,8 @@ use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, Work, WorkError};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
 use afdi_core::design::criteria::Criterion;
-use afdi_core::design::optimize::{DesignError, DesignOptions, optimize};
+use afdi_core::design::optimize::{DesignError, optimize};
+use afdi_core::design::params::DesignParams;
 
 /// A design request. Unset options take their defaults; unknown members are rejected.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -52,20 +53,18 @@ pub struct DesignRequest {
 }
 
 impl DesignRequest {
-    fn settings(&self) -> DesignSettings {
-        let d = DesignOptions::new(self.criterion);
-        DesignSettings {
-            criterion: self.criterion,
-            constraint: self.constraint.unwrap_or_default(),
-            prior: self.prior.unwrap_or_default(),
-            pac_pairs: self.pac_pairs.unwrap_or_default(),
-            seed: self.seed.unwrap_or(d.seed),
-            random_starts: self.random_starts.unwrap_or(d.random_starts),
-            grid_points: self.grid_points.unwrap_or(d.grid_points),
-            local_starts: self.local_starts.unwrap_or(d.local_starts),
-            max_local_evaluations: self
-                .max_local_evaluations
-                .unwrap_or(d.max_local_evaluations),
+    /// The settings as asked for; [`DesignParams::check`] applies the defaults and limits.
+    fn params(&self) -> DesignParams {
+        DesignParams {
+            constraint: self.constraint.map(Into::into),
+            prior: self.prior.map(Into::into),
+            pac_pairs: self.pac_pairs.map(Into::into),
+            seed: self.seed,
+            random_starts: self.random_starts,
+            grid_points: self.grid_points,
+            local_starts: self.local_starts,
+            max_local_evaluations: self.max_local_evaluations,
+            ..DesignParams::new(self.criterion)
         }
     }
 }
@@ -141,9 +140,8 @@ pub async fn create_design(
     ApiJson(request): ApiJson<DesignRequest>,
 ) -> ApiResult<Response> {
     let plant = state.case(&request.case, "case")?;
-    let settings = request.settings();
-    let options = settings.options();
-    options.validate().map_err(option_error)?;
+    let options = request.params().check().map_err(option_error)?;
+    let settings = DesignSettings::from(&options);
     let work: Work =
         Box::new(
             move |_id, progress| match optimize(plant.as_ref(), &options, progress) {
@@ -214,14 +212,16 @@ pub async fn cancel_design(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use afdi_core::design::params::{
+        MAX_GRID_POINTS, MAX_LOCAL_EVALUATIONS, MAX_LOCAL_STARTS, MAX_RANDOM_STARTS,
+    };
 
     #[test]
     fn schema_bounds_match_the_library() {
-        // the literals in the schema attributes above
-        assert_eq!(DesignOptions::MAX_RANDOM_STARTS, 1000);
-        assert_eq!(DesignOptions::MAX_GRID_POINTS, 20000);
-        assert_eq!(DesignOptions::MAX_LOCAL_STARTS, 20);
-        assert_eq!(DesignOptions::MAX_LOCAL_EVALUATIONS, 5000);
+        // the literals in the schema attributes above (utoipa takes literals only)
+        assert_eq!(MAX_RANDOM_STARTS, 1000);
+        assert_eq!(MAX_GRID_POINTS, 20000);
+        assert_eq!(MAX_LOCAL_STARTS, 20);
+        assert_eq!(MAX_LOCAL_EVALUATIONS, 5000);
     }
 }

@@ -5,7 +5,8 @@
 //! inside its bounds) or the design job it names (404 if unknown; 409 if not succeeded or of
 //! another case), the run count (at
 //! least 25, at most the case's `training_limits.max_runs_per_scenario`), the components and
-//! the k candidates (via the library's `resolve_options`).
+//! the k candidates (all through the library's `TrainingParams::check_within`, the one place of
+//! their defaults and limits, which the command line uses too).
 
 use std::sync::Arc;
 
@@ -25,23 +26,10 @@ use crate::service::dto::{
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError};
-use crate::service::routes::cases::max_runs;
 use crate::service::routes::job_views::{self, JobHeader, JobView};
-use afdi_core::diagnosis::training::{
-    TrainingError, TrainingOptions, default_k_candidates, resolve_options, train,
-};
+use afdi_core::diagnosis::params::{ParamError, TrainingParams, ValidTrainingParams};
+use afdi_core::diagnosis::training::{TrainingError, train};
 use afdi_core::model::{Components, Plant};
-
-/// Default Monte Carlo runs per scenario (the paper's).
-pub const DEFAULT_RUNS_PER_SCENARIO: usize = 2000;
-
-/// The default runs per scenario on a server whose maximum for the case is `max`: the paper's
-/// 2000, or the maximum when that is lower.
-pub fn default_runs(max: usize) -> usize {
-    DEFAULT_RUNS_PER_SCENARIO.min(max)
-}
-/// Most k candidates one training may try.
-pub const MAX_K_CANDIDATES: usize = 100;
 
 /// A training request: the case, and either `design` or `design_id`. Unset options take the
 /// case's defaults; unknown members are rejected.
@@ -125,24 +113,15 @@ pub fn result_view(c: &StoredClassifier) -> TrainingResultView {
     }
 }
 
-/// The design vector of `values`, or a 422 naming the first bad input as `design.<name>`.
+/// The design vector of `values`, or a 422 naming the bad input as `design.<name>`.
 fn design_vector(plant: &dyn Plant, values: &DesignValues) -> ApiResult<Vec<f64>> {
-    let spec = plant.spec();
-    spec.design_from_pairs(values.iter().map(|(k, v)| (k.as_str(), *v)))
+    plant
+        .spec()
+        .design_from_pairs(values.iter().map(|(k, v)| (k.as_str(), *v)))
         .map_err(|e| {
-            let unknown_or_out = values.iter().find(|(name, v)| {
-                spec.inputs
-                    .iter()
-                    .find(|i| &i.name == *name)
-                    .is_none_or(|i| !v.is_finite() || **v < i.lower || **v > i.upper)
-            });
-            let field = match unknown_or_out {
-                Some((name, _)) => format!("design.{name}"),
-                None => match spec.inputs.iter().find(|i| !values.contains_key(&i.name)) {
-                    Some(missing) => format!("design.{}", missing.name),
-                    None => "design".into(),
-                },
-            };
+            let field = e
+                .input()
+                .map_or_else(|| "design".to_string(), |name| format!("design.{name}"));
             ApiError::validation(field, e.to_string())
         })
 }
@@ -174,20 +153,14 @@ fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValu
     }
 }
 
-fn option_error(e: TrainingError) -> ApiError {
-    match e {
-        TrainingError::InvalidOption { field, message } => {
-            ApiError::validation(field, format!("{field}: {message}"))
-        }
-        TrainingError::Design(e) => ApiError::validation("design", e.to_string()),
-        other => ApiError::validation("case", other.to_string()),
-    }
+fn param_error(e: ParamError) -> ApiError {
+    ApiError::validation(e.field, e.to_string())
 }
 
 struct Prepared {
     plant: Arc<dyn Plant>,
     design: Vec<f64>,
-    options: TrainingOptions,
+    options: ValidTrainingParams,
     settings: TrainingSettings,
 }
 
@@ -210,50 +183,17 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
         (None, Some(id)) => (design_of_job(state, id, &request.case)?, Some(id)),
     };
     let design = design_vector(plant.as_ref(), &values)?;
-    let max = max_runs(
-        plant.as_ref(),
-        state.config.limits.max_runs_per_scenario as usize,
-    );
-    let runs = request
-        .runs_per_scenario
-        .unwrap_or_else(|| default_runs(max));
-    if runs > max {
-        return Err(ApiError::validation(
-            "runs_per_scenario",
-            format!(
-                "runs_per_scenario: {runs} exceeds the maximum {max} for case {} on this server",
-                request.case
-            ),
-        ));
-    }
-    let k_candidates = match &request.k_candidates {
-        Some(k) if k.len() > MAX_K_CANDIDATES => {
-            return Err(ApiError::validation(
-                "k_candidates",
-                format!(
-                    "k_candidates: {} values, at most {MAX_K_CANDIDATES}",
-                    k.len()
-                ),
-            ));
-        }
-        Some(k) => k.clone(),
-        None => {
-            let k: Vec<usize> = default_k_candidates()
-                .into_iter()
-                .filter(|&k| k <= runs / 2)
-                .collect();
-            if k.is_empty() { vec![1] } else { k }
-        }
-    };
-    let options = TrainingOptions {
-        runs_per_scenario: runs,
-        seed: request.seed.unwrap_or(TrainingOptions::default().seed),
+    let spec = plant.spec();
+    let limits = state.config.limits.training();
+    let options = TrainingParams {
+        runs_per_scenario: request.runs_per_scenario,
+        seed: request.seed,
         components: request.components.map(Components::from),
         standardise: request.standardise,
-        k_candidates,
-    };
-    let options = resolve_options(plant.as_ref(), &options).map_err(option_error)?;
-    let spec = plant.spec();
+        k_candidates: request.k_candidates.clone(),
+    }
+    .check_within(spec, &limits)
+    .map_err(param_error)?;
     let settings = TrainingSettings {
         design: spec
             .inputs
@@ -264,11 +204,8 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
         design_id,
         runs_per_scenario: options.runs_per_scenario,
         seed: options.seed,
-        components: options
-            .components
-            .unwrap_or(spec.diagnosis.components)
-            .into(),
-        standardise: options.standardise.unwrap_or(spec.diagnosis.standardise),
+        components: options.components.into(),
+        standardise: options.standardise,
         k_candidates: options.k_candidates.clone(),
     };
     Ok(Prepared {

@@ -679,7 +679,10 @@ fn dual_steady_state_matches_the_implicit_function_theorem_on_the_full_model() {
 fn bad_input_is_a_typed_error() {
     let d = plant();
     let bad = |u: &[f64], xi: &[f64]| {
-        matches!(d.steady_state(u, xi), Err(ModelError::InvalidArgument(_)))
+        matches!(
+            d.steady_state(u, xi),
+            Err(ModelError::InvalidArgument(_) | ModelError::Design(_))
+        )
     };
     assert!(bad(&[0.01, 0.5, 0.5], &NOMINAL_XI));
     assert!(bad(&[0.01, 0.5, 0.5, 1500.0], &NOMINAL_XI[..5]));

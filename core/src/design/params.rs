@@ -1,0 +1,160 @@
+//! Design settings: as asked for ([`DesignParams`], every member but the criterion optional),
+//! then checked ([`DesignOptions`], every member resolved and within its limits).
+//!
+//! [`DesignParams::check`] is the one place where the defaults and the budget limits apply;
+//! the HTTP route, the command line and the OpenAPI document read them from here.
+
+use serde::{Deserialize, Serialize};
+
+use super::constraints::ConstraintMode;
+use super::criteria::{Criterion, PacPairs};
+use super::information::PriorMode;
+use super::optimize::{DesignError, DesignOptions};
+use super::sensitivity::SensitivityMethod;
+
+/// Seed of the random starts when none is given.
+pub const DEFAULT_SEED: u64 = 2019;
+/// Uniform random starts besides the grid, by default.
+pub const DEFAULT_RANDOM_STARTS: usize = 8;
+/// Budget of the coarse grid, by default (points per input = ⌊budget^(1/d)⌋, at least 2).
+pub const DEFAULT_GRID_POINTS: usize = 256;
+/// Local COBYLA searches, by default.
+pub const DEFAULT_LOCAL_STARTS: usize = 3;
+/// Evaluations of each local search, by default.
+pub const DEFAULT_MAX_LOCAL_EVALUATIONS: usize = 200;
+
+/// Most grid points a design may ask for.
+pub const MAX_GRID_POINTS: usize = 20_000;
+/// Most random starts a design may ask for.
+pub const MAX_RANDOM_STARTS: usize = 1_000;
+/// Most local searches a design may ask for.
+pub const MAX_LOCAL_STARTS: usize = 20;
+/// Most evaluations of one local search a design may ask for.
+pub const MAX_LOCAL_EVALUATIONS: usize = 5_000;
+
+/// Design settings as asked for; `None` takes the default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesignParams {
+    /// The criterion to optimise.
+    pub criterion: Criterion,
+    /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
+    pub constraint: Option<ConstraintMode>,
+    /// Whether the prior information is added (default: auto).
+    pub prior: Option<PriorMode>,
+    /// PAC's correlation pairs (default: fault–fault and fault–uncertain).
+    pub pac_pairs: Option<PacPairs>,
+    /// Sensitivity method (default: exact).
+    pub sensitivity: Option<SensitivityMethod>,
+    /// Seed of the random starts (default 2019).
+    pub seed: Option<u64>,
+    /// Uniform random starts besides the grid (default 8, at most 1000).
+    pub random_starts: Option<usize>,
+    /// Budget of the coarse grid (default 256, 1 to 20000).
+    pub grid_points: Option<usize>,
+    /// Local COBYLA searches (default 3, at most 20).
+    pub local_starts: Option<usize>,
+    /// Evaluations of each local search (default 200, 1 to 5000).
+    pub max_local_evaluations: Option<usize>,
+}
+
+impl DesignParams {
+    /// Every default, for a criterion.
+    pub fn new(criterion: Criterion) -> Self {
+        Self {
+            criterion,
+            constraint: None,
+            prior: None,
+            pac_pairs: None,
+            sensitivity: None,
+            seed: None,
+            random_starts: None,
+            grid_points: None,
+            local_starts: None,
+            max_local_evaluations: None,
+        }
+    }
+
+    /// Applies the defaults and checks the budgets.
+    ///
+    /// # Errors
+    /// [`DesignError::InvalidOption`] naming the member.
+    pub fn check(&self) -> Result<DesignOptions, DesignError> {
+        let options = DesignOptions {
+            criterion: self.criterion,
+            constraint: self.constraint.unwrap_or_default(),
+            prior: self.prior.unwrap_or_default(),
+            pac_pairs: self.pac_pairs.unwrap_or_default(),
+            sensitivity: self.sensitivity.unwrap_or_default(),
+            seed: self.seed.unwrap_or(DEFAULT_SEED),
+            random_starts: self.random_starts.unwrap_or(DEFAULT_RANDOM_STARTS),
+            grid_points: self.grid_points.unwrap_or(DEFAULT_GRID_POINTS),
+            local_starts: self.local_starts.unwrap_or(DEFAULT_LOCAL_STARTS),
+            max_local_evaluations: self
+                .max_local_evaluations
+                .unwrap_or(DEFAULT_MAX_LOCAL_EVALUATIONS),
+        };
+        options.validate()?;
+        Ok(options)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_check_to_the_default_options() {
+        let o = DesignParams::new(Criterion::Ds).check().expect("valid");
+        assert_eq!(o, DesignOptions::new(Criterion::Ds));
+        assert_eq!(
+            (o.seed, o.random_starts, o.grid_points, o.local_starts),
+            (2019, 8, 256, 3)
+        );
+        assert_eq!(o.max_local_evaluations, 200);
+    }
+
+    #[test]
+    fn budgets_outside_their_limits_name_the_member() {
+        let field = |p: DesignParams| match p.check() {
+            Err(DesignError::InvalidOption { field, .. }) => field,
+            other => panic!("expected a refusal, got {other:?}"),
+        };
+        let base = DesignParams::new(Criterion::D);
+        assert_eq!(
+            field(DesignParams {
+                grid_points: Some(0),
+                ..base.clone()
+            }),
+            "grid_points"
+        );
+        assert_eq!(
+            field(DesignParams {
+                random_starts: Some(MAX_RANDOM_STARTS + 1),
+                ..base.clone()
+            }),
+            "random_starts"
+        );
+        assert_eq!(
+            field(DesignParams {
+                local_starts: Some(MAX_LOCAL_STARTS + 1),
+                ..base.clone()
+            }),
+            "local_starts"
+        );
+        assert_eq!(
+            field(DesignParams {
+                max_local_evaluations: Some(MAX_LOCAL_EVALUATIONS + 1),
+                ..base.clone()
+            }),
+            "max_local_evaluations"
+        );
+        assert_eq!(
+            field(DesignParams {
+                sensitivity: Some(SensitivityMethod::FiniteDifference { relative_step: 0.5 }),
+                ..base
+            }),
+            "sensitivity.relative_step"
+        );
+    }
+}
