@@ -11,6 +11,7 @@ pub mod simulate;
 #[cfg(test)]
 pub mod test_models;
 pub mod three_tank;
+pub mod user;
 
 use num_dual::Dual64;
 use serde::{Deserialize, Serialize};
