@@ -204,6 +204,7 @@ pub struct StateSpec {
 
 /// The distribution of one element of ξ in a scenario (method.md §1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Distribution {
     /// A fixed value.
@@ -320,6 +321,7 @@ impl TestSpec {
 
 /// How many principal components N' the classifier keeps (Appendix A).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Components {
     /// Exactly `n` components (the paper: 3 for the three-tank case).

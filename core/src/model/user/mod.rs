@@ -1,6 +1,250 @@
-//! Plants defined as data: a JSON definition whose equations are expressions, parsed once and
-//! compiled to flat instruction lists evaluated over [`Scalar`](crate::Scalar), so that their
-//! sensitivities are exact through the same forward AD as the built-in plants.
+//! Plants defined as data: a JSON definition ([`definition::ModelDefinition`]) whose equations
+//! are expressions, parsed once and compiled to flat instruction lists ([`tape::Tape`])
+//! evaluated over [`Scalar`](crate::Scalar), so that their sensitivities are exact through the
+//! same forward AD as the built-in plants'.
+//!
+//! **The steady state** of a user plant (a steady test, or the start of a dynamic test at the
+//! nominal design) is found in three stages, each accepted only at a point where the residual
+//! is at rounding level and every eigenvalue of `∂f/∂x` has a negative real part (a stable
+//! equilibrium, which a simulation can reach):
+//! 1. Newton's method from the states' `start` values;
+//! 2. Newton's method from the steady state at the nominal design and ξ̃ (a continuation in
+//!    the parameters: Monte Carlo draws lie near it);
+//! 3. the simulated approach: integrating from the `start` values over growing horizons
+//!    (10⁻³ to 10¹² time units), polishing by Newton after each.
+//!
+//! When a model has several stable steady states, the one meant is the one reached by
+//! simulating from the `start` values; stages 1 and 2 find another one only if the start
+//! values lie in its basin, so give start values near the operating point meant.
 
+pub mod definition;
 pub mod expr;
 pub mod tape;
+
+use std::cell::RefCell;
+
+use nalgebra::DMatrix;
+use num_dual::Dual64;
+
+use self::definition::{Compiled, DefinitionError, ModelDefinition};
+use self::tape::Tape;
+use crate::Scalar;
+use crate::model::{ModelError, Plant, PlantSpec};
+use crate::numerics::jacobian::state_jacobian;
+use crate::numerics::newton::{NewtonOptions, solve_steady_state};
+use crate::numerics::ode::{OdeOptions, integrate};
+
+/// Scaled residual below which a point is a steady state (see [`UserPlant::residual_scale`]).
+const STEADY_TOLERANCE: f64 = 1e-10;
+
+thread_local! {
+    static VALUE_REGISTERS: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
+    static DUAL_REGISTERS: RefCell<Vec<Dual64>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Scratch registers per thread and scalar type, so evaluations allocate nothing.
+trait Registers: Scalar {
+    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R;
+}
+
+impl Registers for f64 {
+    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
+        VALUE_REGISTERS.with(|r| match r.try_borrow_mut() {
+            Ok(mut regs) => f(&mut regs),
+            Err(_) => f(&mut Vec::new()),
+        })
+    }
+}
+
+impl Registers for Dual64 {
+    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
+        DUAL_REGISTERS.with(|r| match r.try_borrow_mut() {
+            Ok(mut regs) => f(&mut regs),
+            Err(_) => f(&mut Vec::new()),
+        })
+    }
+}
+
+/// A plant compiled from a [`ModelDefinition`].
+#[derive(Debug, Clone)]
+pub struct UserPlant {
+    definition: ModelDefinition,
+    compiled: Compiled,
+    /// The steady state at the nominal design and ξ̃, when one was found (the continuation's
+    /// starting point).
+    nominal_steady: Option<Vec<f64>>,
+}
+
+impl UserPlant {
+    /// Compiles a definition.
+    ///
+    /// # Errors
+    /// [`DefinitionError`] naming the member at fault.
+    pub fn new(definition: ModelDefinition) -> Result<Self, DefinitionError> {
+        let compiled = definition.compile()?;
+        let mut plant = Self {
+            definition,
+            compiled,
+            nominal_steady: None,
+        };
+        let (u, xi) = (plant.spec().nominal_design(), plant.spec().anticipated());
+        plant.nominal_steady = plant.steady_from_start(&u, &xi).ok();
+        Ok(plant)
+    }
+
+    /// The definition as given.
+    pub fn definition(&self) -> &ModelDefinition {
+        &self.definition
+    }
+
+    /// Instructions of the compiled right-hand side and outputs.
+    pub fn instructions(&self) -> (usize, usize) {
+        (self.compiled.rhs.len(), self.compiled.outputs.len())
+    }
+
+    fn eval<D: Registers>(tape: &Tape, x: &[D], u: &[f64], xi: &[D], out: &mut [D]) {
+        D::with_registers(|regs| tape.eval(x, u, xi, regs, out));
+    }
+
+    /// Per-state residual scales: `Σ_j |∂f_i/∂x_j| s_j` at `x`, with `s_j` the typical size of
+    /// state j, so that `|f_i| / scale_i` is a relative distance to the steady state whatever
+    /// the model's units.
+    fn residual_scale(&self, x: &[f64], u: &[f64], xi: &[f64]) -> Vec<f64> {
+        let n = x.len();
+        let jac = state_jacobian(self, x, u, xi);
+        let size: Vec<f64> = (0..n)
+            .map(|j| {
+                let s = &self.spec().states[j];
+                [
+                    x[j],
+                    self.compiled.start[j],
+                    s.lower.unwrap_or(0.0),
+                    s.upper.unwrap_or(0.0),
+                ]
+                .iter()
+                .fold(0.0f64, |m, v| m.max(v.abs()))
+            })
+            .collect();
+        (0..n)
+            .map(|i| {
+                let scale: f64 = (0..n).map(|j| jac[i * n + j].abs() * size[j]).sum();
+                if scale.is_finite() && scale > 0.0 {
+                    scale
+                } else {
+                    1.0
+                }
+            })
+            .collect()
+    }
+
+    /// Whether `x` is a stable equilibrium: every eigenvalue of `∂f/∂x` has a negative real
+    /// part.
+    fn is_stable(&self, x: &[f64], u: &[f64], xi: &[f64]) -> bool {
+        let n = x.len();
+        let jac = DMatrix::from_row_slice(n, n, &state_jacobian(self, x, u, xi));
+        if jac.iter().any(|v| !v.is_finite()) {
+            return false;
+        }
+        jac.complex_eigenvalues().iter().all(|l| l.re < 0.0)
+    }
+
+    fn newton(&self, from: &[f64], u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
+        let mut options = NewtonOptions::new(from.len());
+        options.residual_scale = self.residual_scale(from, u, xi);
+        options.tolerance = STEADY_TOLERANCE;
+        options.max_iterations = 100;
+        let x = solve_steady_state(self, u, xi, from, &options)?;
+        if !self.is_stable(&x, u, xi) {
+            return Err(ModelError::SteadyStateNotFound {
+                reason: "Newton reached an unstable equilibrium".into(),
+                residual: 0.0,
+            });
+        }
+        Ok(x)
+    }
+
+    /// Stages 1 and 3 of the module's steady-state search (no continuation).
+    fn steady_from_start(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
+        self.newton(&self.compiled.start, u, xi)
+            .or_else(|_| self.simulated_steady_state(u, xi))
+    }
+
+    /// Stage 3: integrate from the start values over growing horizons, polishing by Newton.
+    fn simulated_steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
+        let mut x = self.compiled.start.clone();
+        let atol: Vec<f64> = self
+            .residual_scale(&x, u, xi)
+            .iter()
+            .zip(&self.spec().states)
+            .zip(&self.compiled.start)
+            .map(|((_, s), &start)| {
+                let size = [start, s.lower.unwrap_or(0.0), s.upper.unwrap_or(0.0)]
+                    .iter()
+                    .fold(0.0f64, |m, v| m.max(v.abs()));
+                1e-8 * size.max(1e-12)
+            })
+            .collect();
+        let options = OdeOptions {
+            rtol: 1e-6,
+            atol,
+            max_step_s: None,
+            max_steps: 20_000,
+        };
+        let mut t = 0.0;
+        let mut last = ModelError::SteadyStateNotFound {
+            reason: "the simulation did not settle".into(),
+            residual: f64::INFINITY,
+        };
+        for k in -3..=12 {
+            let horizon = 10f64.powi(k);
+            let run = integrate(self, u, xi, &x, t, &[horizon], &options)?;
+            x = run
+                .states
+                .into_iter()
+                .next()
+                .ok_or_else(|| ModelError::InvalidArgument("empty trajectory".into()))?;
+            t = horizon;
+            match self.newton(&x, u, xi) {
+                Ok(steady) => return Ok(steady),
+                Err(e) => last = e,
+            }
+        }
+        Err(last)
+    }
+}
+
+impl Plant for UserPlant {
+    fn spec(&self) -> &PlantSpec {
+        &self.compiled.spec
+    }
+
+    fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
+        Self::eval(&self.compiled.rhs, x, u, xi, dx);
+    }
+
+    fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]) {
+        Self::eval(&self.compiled.rhs, x, u, xi, dx);
+    }
+
+    fn outputs(&self, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
+        Self::eval(&self.compiled.outputs, x, u, xi, y);
+    }
+
+    fn outputs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], y: &mut [Dual64]) {
+        Self::eval(&self.compiled.outputs, x, u, xi, y);
+    }
+
+    fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
+        if xi.iter().any(|v| !v.is_finite()) {
+            return Err(ModelError::NonFinite {
+                context: "xi".into(),
+            });
+        }
+        self.newton(&self.compiled.start, u, xi)
+            .or_else(|first| match &self.nominal_steady {
+                Some(x0) => self.newton(x0, u, xi).map_err(|_| first),
+                None => Err(first),
+            })
+            .or_else(|_| self.simulated_steady_state(u, xi))
+    }
+}

@@ -34,6 +34,11 @@ enum Op {
     Xi(u32),
     State(u32),
     Neg(u32),
+    /// `a + c`, `a * c`, `a / c`, `c - a` with a constant `c` (one scalar-by-number operation)
+    AddC(u32, f64),
+    MulC(u32, f64),
+    DivC(u32, f64),
+    RSubC(f64, u32),
     Add(u32, u32),
     Sub(u32, u32),
     Mul(u32, u32),
@@ -51,7 +56,14 @@ enum Op {
 impl Op {
     fn operands(&self) -> Vec<u32> {
         match *self {
-            Op::Neg(a) | Op::Unary(_, a) | Op::PowI(a, _) | Op::PowF(a, _) => vec![a],
+            Op::Neg(a)
+            | Op::Unary(_, a)
+            | Op::PowI(a, _)
+            | Op::PowF(a, _)
+            | Op::AddC(a, _)
+            | Op::MulC(a, _)
+            | Op::DivC(a, _)
+            | Op::RSubC(_, a) => vec![a],
             Op::Add(a, b)
             | Op::Sub(a, b)
             | Op::Mul(a, b)
@@ -69,6 +81,10 @@ impl Op {
         let m = |r: u32| to[r as usize];
         match self {
             Op::Neg(a) => Op::Neg(m(a)),
+            Op::AddC(a, c) => Op::AddC(m(a), c),
+            Op::MulC(a, c) => Op::MulC(m(a), c),
+            Op::DivC(a, c) => Op::DivC(m(a), c),
+            Op::RSubC(c, a) => Op::RSubC(c, m(a)),
             Op::Unary(f, a) => Op::Unary(f, m(a)),
             Op::PowI(a, n) => Op::PowI(m(a), n),
             Op::PowF(a, e) => Op::PowF(m(a), e),
@@ -180,12 +196,26 @@ impl Compiler<'_> {
             Expr::Binary(op, a, b) => {
                 let a = self.compile(a)?;
                 let b = self.compile(b)?;
-                let op = match op {
-                    BinaryOp::Add => Op::Add(a, b),
-                    BinaryOp::Sub => Op::Sub(a, b),
-                    BinaryOp::Mul => Op::Mul(a, b),
-                    BinaryOp::Div => Op::Div(a, b),
-                    BinaryOp::Pow => self.power(a, b),
+                let op = match (op, self.constant_of(a), self.constant_of(b)) {
+                    // both constant: folded below
+                    (_, Some(_), Some(_)) | (BinaryOp::Pow, _, _) => match op {
+                        BinaryOp::Add => Op::Add(a, b),
+                        BinaryOp::Sub => Op::Sub(a, b),
+                        BinaryOp::Mul => Op::Mul(a, b),
+                        BinaryOp::Div => Op::Div(a, b),
+                        BinaryOp::Pow => self.power(a, b),
+                    },
+                    (BinaryOp::Add, _, Some(c)) => Op::AddC(a, c),
+                    (BinaryOp::Add, Some(c), _) => Op::AddC(b, c),
+                    (BinaryOp::Sub, _, Some(c)) => Op::AddC(a, -c),
+                    (BinaryOp::Sub, Some(c), _) => Op::RSubC(c, b),
+                    (BinaryOp::Mul, _, Some(c)) => Op::MulC(a, c),
+                    (BinaryOp::Mul, Some(c), _) => Op::MulC(b, c),
+                    (BinaryOp::Div, _, Some(c)) => Op::DivC(a, c),
+                    (BinaryOp::Add, None, None) => Op::Add(a, b),
+                    (BinaryOp::Sub, None, None) => Op::Sub(a, b),
+                    (BinaryOp::Mul, None, None) => Op::Mul(a, b),
+                    (BinaryOp::Div, _, None) => Op::Div(a, b),
                 };
                 self.fold(op)
             }
@@ -258,6 +288,10 @@ fn apply<D: Scalar>(op: &Op, regs: &[D], x: &[D], u: &[f64], xi: &[D]) -> D {
         Op::Xi(i) => xi[i as usize],
         Op::State(i) => x[i as usize],
         Op::Neg(a) => -r(a),
+        Op::AddC(a, c) => r(a) + c,
+        Op::MulC(a, c) => r(a) * c,
+        Op::DivC(a, c) => r(a) / c,
+        Op::RSubC(c, a) => -r(a) + c,
         Op::Add(a, b) => r(a) + r(b),
         Op::Sub(a, b) => r(a) - r(b),
         Op::Mul(a, b) => r(a) * r(b),
@@ -454,9 +488,9 @@ mod tests {
 
     #[test]
     fn constants_fold_and_lets_compile_once() {
-        // 2 * g * 3 folds to one constant; q is used twice but compiled once
+        // 2 * g * 3 folds into one constant addition; q is used twice but compiled once
         let t = tape(&["2 * g * 3 + q + q"], &[("q", "a * h")]);
-        assert_eq!(t.len(), 3 + 1 + 2, "{t:?}");
+        assert_eq!(t.len(), 3 + 1 + 1, "{t:?}");
         let mut out = [0.0];
         t.eval(&[2.0], &[0.0], &[5.0, 0.0], &mut Vec::new(), &mut out);
         assert_eq!(out[0], 2.0 * 9.81 * 3.0 + 20.0);
