@@ -7,12 +7,17 @@
 # AFDI_ALLOW_UNAUTHENTICATED_REMOTE=true serves without authentication (trusted networks only).
 
 # --- build -------------------------------------------------------------------------------
+# Every path the build needs, and only those: the workspace manifest and lock file, each member
+# (the root package `afdi`: src/, static/ embedded in the binary; the library `core/`), and the
+# benches, which the root manifest declares, so cargo wants their files even for `--bin`.
+# `.ci/dockerfile-check.sh` (run by .ci/run) checks this list with `cargo metadata` on a copy of
+# exactly these paths.
 FROM rust:1.95-slim-trixie AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
+COPY core ./core
 COPY src ./src
 COPY static ./static
-# the manifest declares the benches, so cargo wants their files even for `--bin`
 COPY benches ./benches
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/src/target \
