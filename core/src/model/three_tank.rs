@@ -450,9 +450,13 @@ mod tests {
         assert!(run.state_max[0] <= target[0] + 1e-9);
     }
 
+    /// The ceiling docs/method.md §11 quotes (independent quadrature agrees to 1e-4); the same
+    /// for the dynamic case, whose scenarios are the same.
     #[test]
-    fn ceiling_is_near_ninety_percent() {
-        let ceiling = leak_confounding_ceiling(ThreeTank::steady().spec());
-        assert!(ceiling > 0.85 && ceiling < 0.95, "ceiling {ceiling}");
+    fn ceiling_is_0_903453() {
+        for plant in [ThreeTank::steady(), ThreeTank::dynamic()] {
+            let ceiling = leak_confounding_ceiling(plant.spec());
+            assert!((ceiling - 0.903453).abs() <= 1e-3, "ceiling {ceiling}");
+        }
     }
 }

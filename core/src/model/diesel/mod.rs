@@ -87,12 +87,13 @@ pub const DESIGN_UPPER: [f64; 4] = [0.0189, 1.00, 1.00, 2000.0];
 /// garbled, and the nominal "was based on the model validation" of Wahlström & Eriksson. Table 6's
 /// noise is 5 % of the nominal outputs, i.e. p_im 1.523 bar, p_em 1.562 bar, ω_t 60 000 rpm,
 /// W_c 0.253 kg/s, x_egr 0.0415. Fitting the healthy engine (published efficiencies) to them in
-/// relative error (the `no_setting_at_the_printed_fuel_flow…` and `the_free_fit…` tests check
-/// what follows; run them with `--nocapture` for the figures):
-/// - at W_f = 0.0126 kg/s, the least-squares point of a grid over (EGR, VGT, speed) is
-///   (0.85, 0.30, 800 rpm), with residuals +26 %, +24 %, +12 %, −31 %, −8 %, and no grid point
-///   has every residual within 30 %: no setting reproduces the noise table at this fuel flow;
-/// - with the fuel free, (0.00817 kg/s, 0.303, 0.745, 1514 rpm), i.e. u_δ = 108 mg/cycle at
+/// relative error (the `no_setting_at_the_printed_fuel_flow…`, `the_free_fit…` and
+/// `the_nominal_reproduces…` tests assert what follows; `--nocapture` prints the figures):
+/// - at W_f = 0.0126 kg/s, the least-squares point of a grid over (EGR, VGT, speed) (steps of
+///   0.05, 0.05 and 50 rpm) is (0.85, 0.30, 800 rpm), with residuals +25.5 %, +23.8 %, +11.7 %,
+///   −31.2 %, −7.8 %, and no grid point has every residual within 30 % (the best has 30.3 %): no
+///   setting reproduces the noise table at this fuel flow;
+/// - with the fuel free, (0.00817 kg/s, 0.303, 0.745, 1514 rpm), i.e. u_δ = 107.9 mg/cycle at
 ///   1514 rpm with the VGT at 75 %: Wahlström & Eriksson's own reference operating point
 ///   (110 mg/cycle, VGT 75 %, 1500 rpm). Rounded as Table 7 rounds, (0.0082, 0.30, 0.75,
 ///   1514 rpm) has residuals −0.8 %, −0.004 %, +1.3 %, −0.2 %, −2.5 %.

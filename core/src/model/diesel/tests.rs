@@ -849,6 +849,18 @@ fn misfit(d: &Diesel, u: &[f64; 4]) -> Option<f64> {
 /// [`DEFAULT_NOMINAL`]'s documented residuals against the outputs Table 6's noise is 5 % of.
 #[test]
 fn the_nominal_reproduces_the_noise_table() {
+    // the outputs Table 6's σ are 5 % of: 1.523 bar, 1.562 bar, 60 000 rpm, 0.253 kg/s, 0.0415
+    let implied = table6_nominal_outputs();
+    let printed = [1.523e5, 1.562e5, 60_000.0 * RPM, 0.253, 0.0415];
+    let digit = [100.0, 100.0, 1000.0 * RPM, 1e-3, 1e-4];
+    for i in 0..5 {
+        assert!(
+            (implied[i] - printed[i]).abs() <= 0.5 * digit[i],
+            "output {i}: {} vs documented {}",
+            implied[i],
+            printed[i]
+        );
+    }
     let r = relative_misfit(&plant(), &DEFAULT_NOMINAL).expect("steady state");
     let documented = [-0.008, -0.00004, 0.013, -0.002, -0.025];
     for (i, (r, want)) in r.iter().zip(documented).enumerate() {
@@ -867,6 +879,11 @@ fn the_free_fit_is_a_coordinatewise_minimum() {
     let fit = [0.00817, 0.303, 0.745, 1514.0];
     let step = [0.00002, 0.002, 0.002, 4.0];
     let at_fit = misfit(&d, &fit).expect("feasible");
+    // u_δ = 2e7 W_f / n_e: 107.9 mg/cycle, near Wahlström & Eriksson's 110 mg/cycle
+    assert!((d.injected_fuel(fit[0], fit[3]) - 107.9).abs() < 0.05);
+    // the paper's printed fuel flow is 1.54 times the fit's (and the rounded nominal's)
+    assert!((PAPER_NOMINAL_FUEL / fit[0] - 1.54).abs() < 0.005);
+    assert!((PAPER_NOMINAL_FUEL / DEFAULT_NOMINAL[0] - 1.54).abs() < 0.005);
     println!(
         "free fit {fit:?}: u_delta {:.1} mg/cycle, residuals {:?}",
         d.injected_fuel(fit[0], fit[3]),
@@ -885,8 +902,11 @@ fn the_free_fit_is_a_coordinatewise_minimum() {
     assert!(rounded < 1e-3, "{rounded:.3e} (fit {at_fit:.3e})");
 }
 
-/// At the paper's printed fuel flow no (EGR, VGT, speed) on a grid over the design bounds
-/// brings every output within 20 % of Table 6's implied outputs: why the nominal is the free fit.
+/// At the paper's printed fuel flow no (EGR, VGT, speed) on a grid over the design bounds (EGR
+/// and VGT in steps of 0.05, speed in steps of 50 rpm) brings every output within 30 % of Table
+/// 6's implied outputs (the best grid point's largest residual is 30.3 %), and the least-squares
+/// grid point is (0.85, 0.30, 800 rpm) with the residuals [`DEFAULT_NOMINAL`] documents: why the
+/// nominal is the free fit.
 #[test]
 fn no_setting_at_the_printed_fuel_flow_fits_the_noise_table() {
     let d = plant();
@@ -919,5 +939,15 @@ fn no_setting_at_the_printed_fuel_flow_fits_the_noise_table() {
         "at {PAPER_NOMINAL_FUEL} kg/s: best largest residual {best:.3}; least squares at {:?}, residuals {:?}",
         least_squares.0, least_squares.1
     );
-    assert!(best.is_finite() && best > 0.2, "{best}");
+    assert!(best.is_finite() && best > 0.30, "{best}");
+    assert!((best - 0.303).abs() < 5e-4, "best largest residual {best:.4}, documented 0.303");
+    let (u, r) = least_squares;
+    assert_eq!(*u, [PAPER_NOMINAL_FUEL, 0.85, 0.30, 800.0]);
+    let documented = [0.255, 0.238, 0.117, -0.312, -0.078];
+    for (i, (r, want)) in r.iter().zip(documented).enumerate() {
+        assert!(
+            (r - want).abs() < 1e-3,
+            "output {i}: residual {r:.4}, documented {want}"
+        );
+    }
 }
