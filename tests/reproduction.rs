@@ -6,7 +6,7 @@
 //!   `afdi reproduce … --json` saved before the workspace split): every number to 1e-12
 //!   relative, everything else equal, so a refactor cannot move a result unnoticed;
 //! - against the figures we reach, each accuracy within three sampling errors, with the paper's
-//!   figure beside it in the message (see `docs/method.md`, "Reproduction").
+//!   figure beside it in the message (see `docs/method.md` §15, "Reproduction").
 
 use afdi_core::design::criteria::Criterion;
 use afdi_core::design::optimize::DesignOptions;
@@ -98,7 +98,7 @@ fn assert_accuracies(r: &Reproduction, table: &[(&str, f64, Option<f64>)]) {
 const CEILING_SLACK: f64 = 0.015;
 
 /// The Bayes ceiling of the three-tank cases from the confounding of rf and c2 (quadrature
-/// agrees to 1e-4; see `docs/method.md`).
+/// agrees to 1e-4; see `docs/method.md` §11).
 const THREE_TANK_CEILING: f64 = 0.903453;
 
 fn check_three_tank(r: &Reproduction) {

@@ -1,4 +1,4 @@
-//! Design criteria: scalar measures Ψ of the information matrix (method.md §2, Eqs. 13-19, and
+//! Design criteria: scalar measures Ψ of the information matrix (docs/method.md §5, Eqs. 13-19, and
 //! the supplement's Es, modified E, G and the textbook A).
 //!
 //! Every criterion is evaluated on `H = info.matrix` (the data FIM of Eq. 9, plus the prior when
@@ -14,7 +14,7 @@ use super::information::{
     rank_of_eigenvalues, spd_inverse, symmetrise,
 };
 
-/// A design criterion Ψ (method.md §2).
+/// A design criterion Ψ (docs/method.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Criterion {
@@ -127,7 +127,7 @@ impl Criterion {
 
 /// Which correlation pairs PAC penalises (Eq. 19). The text says fault–fault and
 /// fault–uncertain pairs; the extracted Eq. 19 indexes read like fault–fault and
-/// uncertain–uncertain pairs (method.md §2). Each unordered pair `i < j` counts once.
+/// uncertain–uncertain pairs (docs/method.md §5, §14). Each unordered pair `i < j` counts once.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PacPairs {
@@ -282,7 +282,7 @@ fn schur_complement(info: &Information) -> Result<DMatrix<f64>, CriterionValue> 
     Ok(s)
 }
 
-/// Evaluates a criterion on `info.matrix` (method.md §2):
+/// Evaluates a criterion on `info.matrix` (docs/method.md §5):
 ///
 /// - [`Criterion::D`] (Eq. 13): `log det H = 2 Σ ln L_ii` (Cholesky `H = LLᵀ`);
 /// - [`Criterion::E`] (Eq. 14): `λ_min(H)`;

@@ -1,8 +1,8 @@
-//! The Fisher information matrix of a test (method.md §2, Eq. 9), the prior information that
+//! The Fisher information matrix of a test (docs/method.md §4, Eq. 9), the prior information that
 //! regularises it when the data alone cannot identify ξ, and the summary every design reports
 //! (rank, eigenvalues, correlations of Eq. 18, condition number).
 //!
-//! Conventions (method.md §2): the sensitivities are **normalised**, so column k of `Q` is
+//! Conventions (docs/method.md §3-4): the sensitivities are **normalised**, so column k of `Q` is
 //! `∂ŷ/∂ξ_k · ξ̃_k` and the information is that on `η_k = ξ_k / ξ̃_k`. `Q` has one row per
 //! measured value (`Nsp` samples × `Ny` outputs, sample-major) and `Nξ` columns, faults first;
 //! `row_sd\[r\]` is the standard deviation σ of the noise on row r. With diagonal noise Eq. 9 reads
@@ -85,7 +85,7 @@ pub enum InformationError {
     },
 }
 
-/// The information used by the criteria (method.md §2).
+/// The information used by the criteria (docs/method.md §4).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Information {
     /// `H` used by the criteria: the data FIM `Hξ`, plus the prior `Σ0⁻¹` when `prior_used`.
@@ -100,7 +100,7 @@ pub struct Information {
     pub prior_used: bool,
 }
 
-/// Whether to add the prior information `Σ0⁻¹` to the data FIM (method.md §2, "Singular
+/// Whether to add the prior information `Σ0⁻¹` to the data FIM (docs/method.md §4, "Singular
 /// information").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -198,7 +198,7 @@ pub fn fisher_information(
 }
 
 /// The diagonal of the normalised prior information `Σ0⁻¹` from the scenario distributions
-/// (method.md §2, "Singular information"; normalised like `Q`, so on `η_k = ξ_k / ξ̃_k`).
+/// (docs/method.md §4, "Singular information"; normalised like `Q`, so on `η_k = ξ_k / ξ̃_k`).
 ///
 /// For element k it is `ξ̃_k² / var_k`, with `var_k` the **largest** variance among the scenarios
 /// in which element k is Gaussian (the least informative choice), and 0 where element k is fixed
@@ -379,7 +379,7 @@ pub(crate) fn correlation_matrix(v: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     c.iter().all(|x| x.is_finite()).then_some(c)
 }
 
-/// What every design reports about its information (method.md §2).
+/// What every design reports about its information (docs/method.md §4).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct InformationSummary {
     /// Numerical rank of `matrix` (with the prior when used), [`RANK_TOLERANCE`].

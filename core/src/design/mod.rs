@@ -1,5 +1,5 @@
-//! Test design (method.md §2, Eqs. 9-19, Table 1): sensitivities of the outputs with respect to
-//! ξ, the Fisher information matrix, the design criteria and the constrained optimiser.
+//! Test design (docs/method.md §3-6, Eqs. 9-19, Table 1): sensitivities of the outputs with
+//! respect to ξ, the Fisher information matrix, the design criteria and the constrained optimiser.
 
 pub mod constraints;
 pub mod criteria;

@@ -1,4 +1,4 @@
-//! Normalised output sensitivities `Q` (method.md §2): column k is `∂ŷ/∂ξ_k · ξ̃_k` at the
+//! Normalised output sensitivities `Q` (docs/method.md §3): column k is `∂ŷ/∂ξ_k · ξ̃_k` at the
 //! anticipated values ξ̃, one row per measured value (sample-major, `Nsp × Ny` rows).
 //!
 //! Two methods, which must agree: exact derivatives by forward-mode AD (through the steady-state

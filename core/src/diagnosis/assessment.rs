@@ -1,4 +1,4 @@
-//! Assessment of a trained classifier on an independent Monte Carlo set (method.md §4,
+//! Assessment of a trained classifier on an independent Monte Carlo set (docs/method.md §10,
 //! Eqs. 20-22): confusion matrix, per-class correct classification rates (CCR), the overall
 //! accuracy ACCR, and per-fault ROC curves with their areas.
 //!
@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 /// multiples of `1/k` (spacing `≥ 1/k ≫ 1e-9`) are never confused.
 pub const DECISION_TOLERANCE: f64 = 1e-9;
 
-/// Result of assessing a classifier with a given `k` (method.md §4).
+/// Result of assessing a classifier with a given `k` (docs/method.md §10).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Assessment {
     /// Number of neighbours the votes were taken with.
@@ -173,7 +173,7 @@ pub fn decide(probabilities: &[f64], threshold: f64) -> Decision {
     Decision { healthy, fault }
 }
 
-/// Assesses a classifier on an independent test set (method.md §4).
+/// Assesses a classifier on an independent test set (docs/method.md §10).
 ///
 /// `actual`: true class per run; `probabilities`: row-major `runs × n_classes` vote shares
 /// (Eq. B.2, multiples of `1/k`); `majority`: the Eq. 20 prediction per run. Builds the confusion

@@ -1,4 +1,4 @@
-//! Diagnosis (method.md §3-4, Appendices A-B): Monte Carlo simulation of every scenario at a
+//! Diagnosis (docs/method.md §7-10, Appendices A-B): Monte Carlo simulation of every scenario at a
 //! design, the fault-free PCA projection, k-nearest-neighbour votes, the assessment (confusion
 //! matrix, CCR, ACCR, ROC, AUC) and the trained, serialisable classifier.
 

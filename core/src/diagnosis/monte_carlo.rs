@@ -1,4 +1,5 @@
-//! Seeded, parallel Monte Carlo simulation of every scenario at a design (method.md §3, Eq. A.1).
+//! Seeded, parallel Monte Carlo simulation of every scenario at a design (docs/method.md §7,
+//! Eq. A.1).
 //!
 //! Each run draws ξ from its scenario's distribution and fresh measurement noise, simulates the
 //! test, and records the `Nsp × Ny` noisy measurements as one row. Every run has its own random

@@ -6,7 +6,7 @@
 //! largest eigenvalues (Eqs. A.4-A.6). Every row of every scenario, and every test measurement
 //! (Eq. B.1), is then projected with `T = (Y − ȳ0) P` (Eq. A.2, centred on the fault-free mean).
 //!
-//! Because outputs may have different units (Pa vs kg/s in the diesel case, method.md §3), the
+//! Because outputs may have different units (Pa vs kg/s in the diesel case, docs/method.md §8), the
 //! features can optionally be standardised by their fault-free sample standard deviation before
 //! the covariance is formed; then `C_Y` is the fault-free correlation matrix.
 //!

@@ -1,4 +1,4 @@
-//! Training and assessment (method.md §3-4): three independent Monte Carlo sets at the design
+//! Training and assessment (docs/method.md §7-10): three independent Monte Carlo sets at the design
 //! (training, validation, test), the fault-free PCA, k (and optionally N') chosen on the
 //! validation set by the highest sum of per-class correct classification rates, and the
 //! assessment on the test set.

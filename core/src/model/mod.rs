@@ -1,5 +1,5 @@
 //! What a plant is: design inputs, the target vector ξ with roles, outputs with noise, state
-//! bounds, fault scenarios and the test (method.md §1, Eqs. 1-8), and the built-in cases.
+//! bounds, fault scenarios and the test (docs/method.md §2, Eqs. 1-8), and the built-in cases.
 //!
 //! A model implements [`Plant`]: its equations `dx/dt = f(x, u, ξ)` and `y = h(x, u, ξ)` (Eqs. 1-2)
 //! in `f64` and in [`Dual64`], usually by forwarding both to one generic function
@@ -130,7 +130,7 @@ pub struct StateSpec {
     pub lower_strict: bool,
 }
 
-/// The distribution of one element of ξ in a scenario (method.md §1).
+/// The distribution of one element of ξ in a scenario (docs/method.md §2, §14).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Distribution {

@@ -1,4 +1,5 @@
-//! Case study I: the three-tank system (Palmer & Bollas §3.1, Eq. 23 as corrected in method.md §5).
+//! Case study I: the three-tank system (Palmer & Bollas §3.1, Eq. 23 as corrected in
+//! docs/method.md §11, §14).
 //!
 //! States and outputs are the levels `h1, h2, h3` \[m\]; the design inputs are the pump flows
 //! `u1, u2` \[m³/s\]; ξ = [α, rf, c1, c2, c3] with faults α (pump-1 actuator gain) and rf (tank-2
@@ -303,7 +304,7 @@ impl Plant for ThreeTank {
     }
 }
 
-/// The accuracy ceiling set by the leak/outflow confounding (method.md §5).
+/// The accuracy ceiling set by the leak/outflow confounding (docs/method.md §11).
 ///
 /// Healthy and leak scenarios differ only through `κ = c2 (1 + π rf²/Sp)`; even with κ known
 /// exactly, a classifier must err on the overlap of its two distributions. With equal scenario
