@@ -1,5 +1,5 @@
 //! The compressor: ellipse flow model, quadratic-form efficiency and power
-//! (diesel-model.md §1.9; Wahlström & Eriksson 2011, §6).
+//! (docs/diesel-model.md §6; Wahlström & Eriksson 2011, §6).
 
 use std::f64::consts::PI;
 

@@ -1,6 +1,6 @@
 //! The cylinders: gas flow (volumetric efficiency), fuel flow, the Seliger-cycle cylinder-out
 //! temperature with its residual-gas fixed point, and the exhaust-pipe heat loss
-//! (diesel-model.md §1.3, §1.5, §1.6; Wahlström & Eriksson 2011, §3).
+//! (docs/diesel-model.md §3; Wahlström & Eriksson 2011, §3).
 
 use num_dual::Dual64;
 
@@ -217,7 +217,8 @@ pub fn exhaust_manifold_temperature<D: Real>(p: &Parameters, t_e: D, w_eo: D) ->
     (t_e - p.t_w) * (-(w_eo.recip() * k)).exp() + p.t_w
 }
 
-/// Engine torque `M_e = (W_ig − W_p − W_fric) / 4π` \[N m\] (not used by the air path, §1.11), from
+/// Engine torque `M_e = (W_ig − W_p − W_fric) / 4π` \[N m\] (not used by the air path,
+/// docs/diesel-model.md §3), from
 /// u_δ \[mg/cycle\], λ_O, p_im, p_em \[Pa\] and n_e \[rpm\].
 pub fn torque<D: Real>(
     p: &Parameters,

@@ -1,4 +1,5 @@
-//! The EGR valve: effective area and flow (diesel-model.md §1.7; Wahlström & Eriksson 2011, §4).
+//! The EGR valve: effective area and flow (docs/diesel-model.md §4; Wahlström & Eriksson 2011,
+//! §4).
 //!
 //! The actuator dynamics (transport delay and two lags with overshoot) are not modelled: at steady
 //! state the actuator position equals the (saturated) command.

@@ -1,6 +1,6 @@
 //! Manifold leaks (fault injection; not part of Wahlström & Eriksson's model): a compressible
-//! isentropic orifice to ambient on each manifold (diesel-model.md §3.1), in the standard form of
-//! Eriksson & Nielsen and of the LiU TCSI test bed's "Psi function" blocks, but with the physical
+//! isentropic orifice to ambient on each manifold (docs/diesel-model.md §8), in the standard form
+//! of Eriksson & Nielsen and of the LiU TCSI test bed's "Psi function" blocks, but with the physical
 //! upstream state in the prefactor:
 //!
 //! ```text

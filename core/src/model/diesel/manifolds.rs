@@ -1,5 +1,5 @@
 //! The manifold balances: the state derivatives with the integrator limits, and the oxygen mass
-//! fractions in closed form at steady state (diesel-model.md §1.2, §4.1; Wahlström & Eriksson
+//! fractions in closed form at steady state (docs/diesel-model.md §7; Wahlström & Eriksson
 //! 2011, §2).
 //!
 //! The intake manifold is isothermal at T_im (ideal intercooler and EGR cooler); the exhaust

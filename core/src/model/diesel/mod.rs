@@ -4,7 +4,7 @@
 //! dynamics*, Proc. IMechE Part D 225(7):960–986 (2011), doi:10.1177/0954407011398177, with the
 //! parameters of their published Simulink model (`TCDI_EGR_VGT`, LGPL-3.0, © 2010-2011 Johan
 //! Wahlström and Lars Eriksson), as used by Palmer & Bollas (2019, §3.2). The equations follow
-//! the Simulink model's block expressions (transcribed in `docs/diesel-model.md`), in
+//! the Simulink model's block expressions (described in `docs/diesel-model.md`), in
 //! mathematical form.
 //!
 //! ## States, inputs, outputs
@@ -108,7 +108,7 @@ pub const DEFAULT_NOMINAL: [f64; 4] = [0.0082, 0.30, 0.75, 1514.0];
 pub const PAPER_NOMINAL_FUEL: f64 = 0.0126;
 
 /// The unit of the additive actuator drifts δ_vgt and δ_egr (ξ elements 3 and 4); the paper does
-/// not state it (diesel-model.md §3.2, §7).
+/// not state it (docs/diesel-model.md §8, §11).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum DriftUnit {
@@ -122,7 +122,7 @@ pub enum DriftUnit {
     RelativeToCommand,
 }
 
-/// The modelling choices the paper leaves open (diesel-model.md §7).
+/// The modelling choices the paper leaves open (docs/diesel-model.md §11).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DieselOptions {
     /// Unit of the actuator drifts (default [`DriftUnit::FractionOfRange`]).

@@ -1,6 +1,6 @@
 //! The 69 parameters of the Wahlström & Eriksson (2011) model, as distributed with the original
-//! Simulink model (`parameterData.mat`, 12 Feb 2010; diesel-model.md §2), in SI units unless the
-//! field says otherwise.
+//! Simulink model (`parameterData.mat`, 12 Feb 2010; docs/diesel-model.md §9), in SI units unless
+//! the field says otherwise.
 //!
 //! The model's own units are kept where its correlations were fitted in them: engine speed in rpm
 //! (η_vol, friction), actuator positions in % (f_egr, f_vgt), fuel in mg/cycle/cylinder.

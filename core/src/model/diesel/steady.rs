@@ -1,9 +1,9 @@
 //! The steady state the engine reaches from the reference initial state.
 //!
 //! The model has more than one stable steady state at some inputs and parameters (a second,
-//! low-pressure branch with an efficiency on its 0.2 floor; diesel-model.md §4.1). The steady state
-//! is **defined** as the one reached by simulating from the reference initial state of the Simulink
-//! model (p_im = p_em = p_amb, ω_t = 50 000 rpm; §1.12).
+//! low-pressure branch with an efficiency on its 0.2 floor; docs/diesel-model.md §10). The steady
+//! state is **defined** as the one reached by simulating from the reference initial state of the
+//! Simulink model (p_im = p_em = p_amb, ω_t = 50 000 rpm).
 //!
 //! [`solve`] follows that trajectory, cheaply, on the reduced air path `z = (p_im, p_em, ω_t)`
 //! (the oxygen fractions do not feed back, so this is exactly the 5-state trajectory; they follow

@@ -1,4 +1,4 @@
-//! Tests of the diesel case: the test vectors of diesel-model.md §4.3, the closed-form oxygen
+//! Diesel case tests: the test vectors of docs/diesel-test-vectors.md, the closed-form oxygen
 //! fractions against the integrated ODE, the steady state against long simulations from the
 //! reference start (grids and seeded Monte Carlo draws), convergence over the design box and the
 //! ±3σ boxes, sensitivities (AD through the steady state vs central differences) and timing.
@@ -149,7 +149,8 @@ fn reference_and_mid_points_match_the_test_vectors() {
     close(y[0] / 1e5, 3.53, 0.01, "extreme p_im");
     close(y[1] / 1e5, 6.13, 0.01, "extreme p_em");
     close(y[2], 12537.0, 1.0, "extreme omega_t");
-    // oxygen fractions at reference B (§4.2) and at the bold mid point
+    // oxygen fractions at reference B and at the mid point with EGR at 80 %
+    // (docs/diesel-test-vectors.md §1)
     let (_, b) = outputs_at(&d, &rows[1].0, &NOMINAL_XI);
     close(b.state[2], 0.1997, 1e-4, "B X_Oim");
     close(b.state[3], 0.1090, 1e-4, "B X_Oem");

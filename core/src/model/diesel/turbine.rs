@@ -1,5 +1,5 @@
 //! The turbine with variable geometry: flow, blade-speed-ratio efficiency and power
-//! (diesel-model.md §1.8; Wahlström & Eriksson 2011, §5).
+//! (docs/diesel-model.md §5; Wahlström & Eriksson 2011, §5).
 //!
 //! The VGT actuator dynamics (delay and lag) are not modelled: at steady state the actuator
 //! position equals the (saturated) command.
