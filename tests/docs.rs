@@ -3,7 +3,8 @@
 //!
 //! - the README's configuration table against `afdi serve --help`, its training limits, its
 //!   diagnosis example (the answer of a classifier trained as the README's flow trains it), and
-//!   the settings it quotes from the Dockerfile and the schema-fuzzing script;
+//!   the settings it quotes from the Dockerfile, the schema-fuzzing script, the load bench and
+//!   the store;
 //! - `docs/method.md`: the case data of §11-12, the defaults of §6, §7 and §9, and the
 //!   reproduction table of §15 against the golden fixtures (which `tests/reproduction.rs` holds
 //!   to the code);
@@ -227,10 +228,10 @@ fn training_limits_and_defaults_are_the_documented_ones() {
     }
 }
 
-/// What the README's Docker and schema-fuzzing sections quote from the Dockerfile and
-/// `.ci/schemathesis.sh`.
+/// What the README quotes from the Dockerfile, `.ci/schemathesis.sh`, the load bench and the
+/// store.
 #[test]
-fn docker_and_fuzzing_settings_are_the_files_s() {
+fn settings_quoted_from_files_are_the_files_s() {
     let dockerfile = read("Dockerfile");
     for line in [
         "ENV AFDI_ADDR=0.0.0.0:8080",
@@ -251,8 +252,20 @@ fn docker_and_fuzzing_settings_are_the_files_s() {
     ] {
         assert!(script.contains(setting), ".ci/schemathesis.sh: {setting}");
     }
+    let bench = read("benches/diagnose_load.rs");
+    for default in ["rate: 20_000.0", "connections: 64"] {
+        assert!(
+            bench.contains(default),
+            "benches/diagnose_load.rs: {default}"
+        );
+    }
+    assert_eq!(afdi::service::store::STORE_FORMAT, "afdi-store");
+    assert_eq!(afdi::service::store::STORE_VERSION, 1);
     let readme = read("README.md");
     for phrase in [
+        "from 64 keep-alive connections",
+        "open\nloop at 20,000 req/s",
+        "{\"format\": \"afdi-store\", \"version\": 1,",
         "installs schemathesis 4.32.5",
         "100 runs per scenario, 5 s per job, 2 running and 4 queued jobs",
         "50\nexamples per operation",
