@@ -316,20 +316,43 @@ fn the_core_crate_knows_no_server_runtime_or_file_system() {
 fn the_core_modules_import_one_way() {
     let core = sources("core/src");
     assert_acyclic(&core, &["crate::"], "afdi-core");
-    // the arrows the README states: numerics at the bottom, then model, design, diagnosis
+    // the README's arrows: reproduce → design, diagnosis → model → numerics, with design and
+    // diagnosis independent; `crate::Scalar` is the numerics' scalar type and the macros belong
+    // to the module that defines them
+    let allowed: &[(&str, &[&str])] = &[
+        (
+            "reproduce",
+            &["design", "diagnosis", "model", "numerics", "progress"],
+        ),
+        ("design", &["model", "numerics", "progress"]),
+        ("diagnosis", &["model", "numerics", "progress"]),
+        ("model", &["numerics"]),
+        ("numerics", &[]),
+        ("progress", &[]),
+    ];
+    let alias = |m: &str| match m {
+        "Scalar" | "scalar" | "forward_rhs" => "numerics".to_string(),
+        "forward_equations" => "model".to_string(),
+        other => other.to_string(),
+    };
     let top = graph(&core, &["crate::"], &[], 1);
-    let below = |a: &str, b: &str| !top.get(a).is_some_and(|e| e.contains(b));
-    for (lower, upper) in [
-        ("numerics", "model"),
-        ("numerics", "design"),
-        ("numerics", "diagnosis"),
-        ("model", "design"),
-        ("model", "diagnosis"),
-        ("design", "diagnosis"),
-        ("scalar", "model"),
-    ] {
-        assert!(below(lower, upper), "{lower} imports {upper}: {top:?}");
+    let mut wrong = Vec::new();
+    for (from, targets) in &top {
+        let from = alias(from);
+        for to in targets.iter().map(|t| alias(t)).filter(|t| *t != from) {
+            let ok = allowed
+                .iter()
+                .find(|(m, _)| *m == from)
+                .is_some_and(|(_, ok)| ok.contains(&to.as_str()));
+            if !ok {
+                wrong.push(format!("{from} → {to}"));
+            }
+        }
     }
+    assert!(
+        wrong.is_empty(),
+        "imports against the README's arrows: {wrong:?}"
+    );
 }
 
 #[test]

@@ -18,10 +18,11 @@ use afdi_core::design::information::{PriorMode, RANK_TOLERANCE};
 use afdi_core::design::optimize::{DesignOptions, optimize};
 use afdi_core::design::sensitivity::SensitivityMethod;
 use afdi_core::diagnosis::assessment::DECISION_TOLERANCE;
-use afdi_core::diagnosis::training::{
-    MAX_FAILED_SHARE, MAX_RUNS_PER_SCENARIO, MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO,
-    TrainingOptions, default_k_candidates, train,
+use afdi_core::diagnosis::params::{
+    MAX_RUNS_PER_SCENARIO, MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO, TrainingParams,
+    default_k_candidates,
 };
+use afdi_core::diagnosis::training::{MAX_FAILED_SHARE, train};
 use afdi_core::model::diesel::{self, Diesel, DieselOptions, DriftUnit};
 use afdi_core::model::three_tank::{self, ThreeTank};
 use afdi_core::model::{
@@ -172,7 +173,9 @@ fn diagnosis_example_answers_as_shown() {
     let plant = ThreeTank::steady();
     let design = optimize(&plant, &DesignOptions::new(Criterion::Ds), &Silent).expect("design");
     let u: Vec<f64> = design.design.iter().map(|v| v.value).collect();
-    let options = TrainingOptions::default();
+    let options = TrainingParams::default()
+        .check(plant.spec())
+        .expect("valid");
     assert_eq!(options.runs_per_scenario, 2000);
     let classifier = train(&plant, &u, &options, &Silent).expect("training");
     let d = classifier.diagnose(&samples, 0.5).expect("diagnosis");
@@ -207,7 +210,9 @@ fn training_limits_and_defaults_are_the_documented_ones() {
     assert_eq!(MAX_RUNS_PER_SCENARIO, 20_000);
     assert_eq!(MAX_VALUES_PER_SET, 20_000_000);
     assert_eq!(MAX_FAILED_SHARE, 0.5);
-    let t = TrainingOptions::default();
+    let t = TrainingParams::default()
+        .check(ThreeTank::steady().spec())
+        .expect("valid");
     assert_eq!((t.runs_per_scenario, t.seed), (2000, 2019));
     let doc: Value = serde_json::from_str(&read("openapi/openapi.json")).expect("document");
     for id in cases::CASE_IDS {
@@ -273,94 +278,6 @@ fn settings_quoted_from_files_are_the_files_s() {
     ] {
         assert!(readme.contains(phrase), "README no longer says {phrase:?}");
     }
-}
-
-/// The README's arrows inside `afdi-core`: `reproduce → design, diagnosis → model → numerics`,
-/// with `design` and `diagnosis` independent. Every `crate::…` path in the non-test code of each
-/// top-level module (a file is read up to its first `#[cfg(test)]`; comments are skipped) must
-/// follow an allowed edge.
-#[test]
-fn core_modules_import_along_the_readme_s_arrows() {
-    use std::collections::BTreeSet;
-    let allowed: &[(&str, &[&str])] = &[
-        (
-            "reproduce",
-            &["design", "diagnosis", "model", "progress", "scalar"],
-        ),
-        ("design", &["model", "numerics", "progress", "scalar"]),
-        ("diagnosis", &["model", "progress", "scalar"]),
-        ("model", &["numerics", "scalar"]),
-        ("numerics", &["scalar"]),
-        ("scalar", &[]),
-        ("progress", &[]),
-    ];
-    // Known until the numerics branch lands (issue 9, point 2: numerics owns its contract, and
-    // `Plant` builds on it): then delete these two, and the arrows hold without exception.
-    let pending: &[(&str, &str)] = &[("numerics", "model"), ("scalar", "model")];
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("core/src");
-    let mut files = Vec::new();
-    let mut stack = vec![root.clone()];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).expect("core/src") {
-            let path = entry.expect("entry").path();
-            if path.is_dir() {
-                stack.push(path);
-            } else if path.extension().is_some_and(|e| e == "rs") {
-                files.push(path);
-            }
-        }
-    }
-    let mut edges = BTreeSet::new();
-    for path in files {
-        let relative = path.strip_prefix(&root).expect("under core/src");
-        let first = relative.components().next().expect("component");
-        let module = first
-            .as_os_str()
-            .to_str()
-            .expect("utf-8")
-            .trim_end_matches(".rs");
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if module == "lib" || name == "tests.rs" || name == "test_models.rs" {
-            continue;
-        }
-        let text = std::fs::read_to_string(&path).expect("source");
-        for line in text.lines().take_while(|l| l.trim() != "#[cfg(test)]") {
-            if line.trim_start().starts_with("//") {
-                continue;
-            }
-            for (i, _) in line.match_indices("crate::") {
-                let rest = &line[i + "crate::".len()..];
-                let ident: String = rest
-                    .chars()
-                    .take_while(|c| c.is_alphanumeric() || *c == '_')
-                    .collect();
-                let target = match ident.as_str() {
-                    "Scalar" => "scalar".to_string(),
-                    "forward_equations" => "model".to_string(),
-                    other => other.to_string(),
-                };
-                if target != module {
-                    edges.insert((module.to_string(), target, relative.display().to_string()));
-                }
-            }
-        }
-    }
-    let mut wrong = Vec::new();
-    for (from, to, file) in &edges {
-        let ok = allowed
-            .iter()
-            .find(|(m, _)| m == from)
-            .is_some_and(|(_, targets)| targets.contains(&to.as_str()))
-            || pending.contains(&(from.as_str(), to.as_str()));
-        if !ok {
-            wrong.push(format!("{file}: {from} → {to}"));
-        }
-    }
-    assert!(
-        wrong.is_empty(),
-        "imports against the README's arrows:\n{}",
-        wrong.join("\n")
-    );
 }
 
 // --- docs/method.md ----------------------------------------------------------------------------

@@ -944,7 +944,10 @@ fn no_setting_at_the_printed_fuel_flow_fits_the_noise_table() {
         least_squares.0, least_squares.1
     );
     assert!(best.is_finite() && best > 0.30, "{best}");
-    assert!((best - 0.303).abs() < 5e-4, "best largest residual {best:.4}, documented 0.303");
+    assert!(
+        (best - 0.303).abs() < 5e-4,
+        "best largest residual {best:.4}, documented 0.303"
+    );
     let (u, r) = least_squares;
     assert_eq!(*u, [PAPER_NOMINAL_FUEL, 0.85, 0.30, 800.0]);
     let documented = [0.255, 0.238, 0.117, -0.312, -0.078];
