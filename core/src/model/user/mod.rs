@@ -36,6 +36,8 @@ use crate::numerics::ode::{OdeOptions, integrate};
 
 /// Scaled residual below which a point is a steady state (see [`UserPlant::residual_scale`]).
 const STEADY_TOLERANCE: f64 = 1e-10;
+/// Scaled residual the accepted steady state is polished to, when rounding allows.
+const POLISH_TOLERANCE: f64 = 1e-15;
 
 thread_local! {
     static VALUE_REGISTERS: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
@@ -153,7 +155,14 @@ impl UserPlant {
         options.residual_scale = self.residual_scale(from, u, xi);
         options.tolerance = STEADY_TOLERANCE;
         options.max_iterations = 100;
-        let x = solve_steady_state(self, u, xi, from, &options)?;
+        let mut x = solve_steady_state(self, u, xi, from, &options)?;
+        // polish to rounding level (quadratic convergence: one or two more steps), keeping the
+        // converged point if rounding stalls the line search
+        options.tolerance = POLISH_TOLERANCE;
+        options.max_iterations = 3;
+        if let Ok(polished) = solve_steady_state(self, u, xi, &x, &options) {
+            x = polished;
+        }
         if !self.is_stable(&x, u, xi) {
             return Err(ModelError::SteadyStateNotFound {
                 reason: "Newton reached an unstable equilibrium".into(),
@@ -246,5 +255,100 @@ impl Plant for UserPlant {
                 None => Err(first),
             })
             .or_else(|_| self.simulated_steady_state(u, xi))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::definition::ModelDefinition;
+    use super::*;
+    use crate::model::three_tank::ThreeTank;
+
+    fn example(text: &str) -> UserPlant {
+        let definition: ModelDefinition = serde_json::from_str(text).expect("the example parses");
+        UserPlant::new(definition).expect("the example compiles")
+    }
+
+    pub(crate) fn three_tank() -> UserPlant {
+        example(include_str!("../../../../examples/three-tank.json"))
+    }
+
+    #[test]
+    fn the_three_tank_file_computes_what_the_built_in_case_does() {
+        let user = three_tank();
+        let builtin = ThreeTank::steady();
+        assert_eq!(user.spec().inputs, builtin.spec().inputs);
+        assert_eq!(user.spec().outputs, builtin.spec().outputs);
+        assert_eq!(user.spec().states, builtin.spec().states);
+        assert_eq!(user.spec().scenarios, builtin.spec().scenarios);
+        assert_eq!(user.spec().test, builtin.spec().test);
+        for (a, b) in user.spec().xi.iter().zip(&builtin.spec().xi) {
+            assert_eq!(
+                (&a.name, a.role, a.anticipated),
+                (&b.name, b.role, b.anticipated)
+            );
+        }
+        let points = [
+            ([0.5, 0.2, 0.35], [8e-5, 1e-5], [1.0, 0.0, 0.95, 0.8, 0.95]),
+            ([0.1, 0.1, 0.1], [0.0, 1e-4], [0.6, 0.002, 0.9, 0.85, 1.0]),
+            ([0.3, 0.4, 0.2], [5e-5, 5e-5], [0.8, 0.003, 1.0, 0.75, 0.9]),
+        ];
+        for (x, u, xi) in points {
+            let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+            user.rhs(&x, &u, &xi, &mut a);
+            builtin.rhs(&x, &u, &xi, &mut b);
+            assert_eq!(a, b, "rhs at {x:?}, bit for bit");
+            user.outputs(&x, &u, &xi, &mut a);
+            assert_eq!(a, x);
+            let steady = user.steady_state(&u, &xi).expect("steady state");
+            let closed = builtin.steady_state(&u, &xi).expect("closed form");
+            for (s, c) in steady.iter().zip(&closed) {
+                assert!((s - c).abs() <= 1e-12 * c.abs(), "{steady:?} vs {closed:?}");
+            }
+            // exact derivatives along every ξ direction, as the built-in's
+            for k in 0..5 {
+                let xd: Vec<Dual64> = x.iter().map(|&v| Dual64::from_re(v)).collect();
+                let xid: Vec<Dual64> = xi
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &v)| Dual64::new(v, f64::from(u8::from(j == k))))
+                    .collect();
+                let (mut a, mut b) = ([Dual64::from_re(0.0); 3], [Dual64::from_re(0.0); 3]);
+                user.rhs_dual(&xd, &u, &xid, &mut a);
+                builtin.rhs_dual(&xd, &u, &xid, &mut b);
+                for (p, q) in a.iter().zip(&b) {
+                    assert_eq!(p.re, q.re);
+                    assert!((p.eps - q.eps).abs() <= 1e-14 * q.eps.abs().max(1e-300));
+                }
+            }
+        }
+        let (rhs, outputs) = user.instructions();
+        assert!(rhs < 60 && outputs == 3, "{rhs} + {outputs} instructions");
+    }
+
+    #[test]
+    fn an_unstable_or_missing_steady_state_is_a_typed_error() {
+        // dx/dt = x (unstable at 0), and dx/dt = 1 + x² (no equilibrium)
+        for rhs in ["x", "1 + x ^ 2"] {
+            let text = format!(
+                r#"{{"id": "toy", "title": "t", "inputs": [{{"name": "u", "unit": "1", "lower": 0, "upper": 1, "nominal": 0.5}}],
+                "xi": [{{"name": "f", "role": "fault", "unit": "1", "anticipated": 1}}],
+                "states": [{{"name": "x", "unit": "1", "start": 0.5}}],
+                "equations": {{"x": "{rhs}"}},
+                "outputs": [{{"name": "y", "unit": "1", "expr": "x * f + u", "noise_sd": 0.1}}],
+                "scenarios": [{{"id": "ok", "xi": {{"f": {{"kind": "fixed", "value": 1}}}}}}, {{"id": "bad", "xi": {{"f": {{"kind": "fixed", "value": 2}}}}}}],
+                "test": {{"kind": "steady", "samples": 2}},
+                "diagnosis": {{"components": {{"kind": "fixed", "n": 1}}}}}}"#
+            );
+            let plant = example(&text);
+            let r = plant.steady_state(&[0.5], &[1.0]);
+            assert!(
+                matches!(
+                    r,
+                    Err(ModelError::SteadyStateNotFound { .. } | ModelError::StepFailed { .. })
+                ),
+                "{rhs}: {r:?}"
+            );
+        }
     }
 }
