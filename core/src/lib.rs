@@ -31,6 +31,7 @@ pub mod diagnosis;
 pub mod model;
 pub mod numerics;
 pub mod progress;
+pub mod report;
 pub mod reproduce;
 pub mod scalar;
 
