@@ -25,6 +25,5 @@ pub mod model;
 pub mod numerics;
 pub mod progress;
 pub mod reproduce;
-pub mod scalar;
 
-pub use scalar::Scalar;
+pub use numerics::Scalar;

@@ -10,3 +10,6 @@ pub mod jacobian;
 pub mod lu;
 pub mod newton;
 pub mod ode;
+pub mod scalar;
+
+pub use scalar::Scalar;
