@@ -12,6 +12,7 @@ use afdi_core::design::sensitivity::{SensitivityMethod, sensitivities};
 use afdi_core::diagnosis::training::{TrainingOptions, train};
 use afdi_core::model::Plant;
 use afdi_core::model::three_tank::ThreeTank;
+use afdi_core::numerics::SteadySystem;
 use afdi_core::progress::Silent;
 use afdi_core::reproduce::reproduce;
 use criterion::{Criterion, criterion_group, criterion_main};

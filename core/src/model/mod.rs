@@ -1,9 +1,11 @@
 //! What a plant is: design inputs, the target vector ξ with roles, outputs with noise, state
 //! bounds, fault scenarios and the test (method.md §1, Eqs. 1-8), and the built-in cases.
 //!
-//! A model implements [`Plant`]: its equations `dx/dt = f(x, u, ξ)` and `y = h(x, u, ξ)` (Eqs. 1-2)
-//! in `f64` and in [`Dual64`], usually by forwarding both to one generic function
-//! (see [`forward_equations!`](crate::forward_equations)), and a robust steady-state solve.
+//! A model implements [`Plant`] on the solvers' contract: its equations `dx/dt = f(x, u, ξ)`
+//! ([`OdeSystem`](crate::numerics::OdeSystem), Eq. 1) with a robust steady-state solve
+//! ([`SteadySystem`]), then `y = h(x, u, ξ)` (Eq. 2) and its [`PlantSpec`]. Equations come in
+//! `f64` and in [`Dual64`], usually by forwarding both to one generic function (see
+//! [`forward_rhs!`](crate::forward_rhs) and [`forward_outputs!`](crate::forward_outputs)).
 
 pub mod cases;
 pub mod diesel;
@@ -15,8 +17,9 @@ pub mod three_tank;
 use num_dual::Dual64;
 use serde::{Deserialize, Serialize};
 
-use crate::numerics::implicit::lift_steady_state;
+use crate::Scalar;
 use crate::numerics::ode::OdeOptions;
+use crate::numerics::{SolverError, SteadySystem};
 
 pub use simulate::{TestRun, run_test};
 
@@ -456,63 +459,69 @@ impl PlantSpec {
     }
 }
 
-/// A plant model: equations, outputs and a robust steady state, in `f64` and [`Dual64`].
+impl From<SolverError> for ModelError {
+    /// The solver's failure as the model's, with the same message.
+    fn from(e: SolverError) -> Self {
+        match e {
+            SolverError::SteadyStateNotFound { reason, residual } => {
+                Self::SteadyStateNotFound { reason, residual }
+            }
+            SolverError::StepFailed { time_s, reason } => Self::StepFailed { time_s, reason },
+            SolverError::SingularJacobian { context } => Self::SingularJacobian { context },
+            e @ (SolverError::InvalidTimes
+            | SolverError::NoStates
+            | SolverError::SensitivityShape { .. }) => Self::InvalidArgument(e.to_string()),
+        }
+    }
+}
+
+/// A plant model: an [`OdeSystem`](crate::numerics::OdeSystem) (Eq. 1) with a robust steady
+/// state ([`SteadySystem`]), its outputs (Eq. 2) and its case definition.
 ///
-/// Implementations write the equations once, generic over [`Scalar`](crate::Scalar), and forward
-/// both scalar types to them with [`forward_equations!`](crate::forward_equations).
-pub trait Plant: Send + Sync {
+/// Implementations write the equations once, generic over [`Scalar`], and forward both scalar
+/// types to them with [`forward_rhs!`](crate::forward_rhs) and
+/// [`forward_outputs!`](crate::forward_outputs).
+pub trait Plant: SteadySystem<Error = ModelError> + Send + Sync {
     /// The case definition.
     fn spec(&self) -> &PlantSpec;
-
-    /// `dx = f(x, u, ξ)` (Eq. 1), values.
-    fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]);
-
-    /// `dx = f(x, u, ξ)` with one directional derivative.
-    fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]);
 
     /// `y = h(x, u, ξ)` (Eq. 2), values.
     fn outputs(&self, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]);
 
     /// `y = h(x, u, ξ)` with one directional derivative.
     fn outputs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], y: &mut [Dual64]);
+}
 
-    /// The steady state `f(x, u, ξ) = 0` that the plant actually reaches (values).
-    ///
-    /// # Errors
-    /// [`ModelError`] when it cannot be found.
-    fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError>;
+/// A [`Scalar`] a plant's outputs are evaluated in: `y = h(x, u, ξ)` (Eq. 2) dispatched to
+/// [`Plant::outputs`] (`f64`) or [`Plant::outputs_dual`] ([`Dual64`]).
+pub trait PlantScalar: Scalar {
+    /// `y = h(x, u, ξ)` for this scalar type.
+    fn outputs<P: Plant + ?Sized>(plant: &P, x: &[Self], u: &[f64], xi: &[Self], y: &mut [Self]);
+}
 
-    /// The steady state with one directional derivative along the derivative parts of `xi`.
-    ///
-    /// The default solves for the values, then lifts them by the implicit function theorem,
-    /// `dx* = −(∂f/∂x)⁻¹ (∂f/∂ξ) dξ`.
-    ///
-    /// # Errors
-    /// [`ModelError`] when the steady state is not found or `∂f/∂x` is singular there.
-    fn steady_state_dual(&self, u: &[f64], xi: &[Dual64]) -> Result<Vec<Dual64>, ModelError> {
-        let xi_values: Vec<f64> = xi.iter().map(|v| v.re).collect();
-        let x = self.steady_state(u, &xi_values)?;
-        lift_steady_state(self, u, xi, &x)
+impl PlantScalar for f64 {
+    fn outputs<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
+        plant.outputs(x, u, xi, y);
     }
 }
 
-/// Implements the four equation methods of [`Plant`] by forwarding to the type's generic
-/// `rhs_generic` and `outputs_generic` methods.
+impl PlantScalar for Dual64 {
+    fn outputs<P: Plant + ?Sized>(
+        plant: &P,
+        x: &[Dual64],
+        u: &[f64],
+        xi: &[Dual64],
+        y: &mut [Dual64],
+    ) {
+        plant.outputs_dual(x, u, xi, y);
+    }
+}
+
+/// Implements both output methods of [`Plant`] by forwarding to the type's generic
+/// `outputs_generic` method.
 #[macro_export]
-macro_rules! forward_equations {
+macro_rules! forward_outputs {
     () => {
-        fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
-            self.rhs_generic(x, u, xi, dx)
-        }
-        fn rhs_dual(
-            &self,
-            x: &[::num_dual::Dual64],
-            u: &[f64],
-            xi: &[::num_dual::Dual64],
-            dx: &mut [::num_dual::Dual64],
-        ) {
-            self.rhs_generic(x, u, xi, dx)
-        }
         fn outputs(&self, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
             self.outputs_generic(x, u, xi, y)
         }
@@ -526,4 +535,53 @@ macro_rules! forward_equations {
             self.outputs_generic(x, u, xi, y)
         }
     };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solver_errors_keep_their_messages_as_model_errors() {
+        let cases = [
+            (
+                SolverError::SteadyStateNotFound {
+                    reason: "Newton line search stalled".into(),
+                    residual: 2.5e-3,
+                },
+                "steady state not found: Newton line search stalled (residual 2.500e-3)",
+            ),
+            (
+                SolverError::StepFailed {
+                    time_s: 1.5,
+                    reason: "step size underflow".into(),
+                },
+                "integration step failed at t = 1.5 s: step size underflow",
+            ),
+            (
+                SolverError::SingularJacobian {
+                    context: "sensitivity stage matrix".into(),
+                },
+                "singular Jacobian: sensitivity stage matrix",
+            ),
+            (
+                SolverError::InvalidTimes,
+                "invalid argument: output times must be finite and increase from the start time",
+            ),
+            (
+                SolverError::NoStates,
+                "invalid argument: the integrator needs at least one state",
+            ),
+            (
+                SolverError::SensitivityShape {
+                    got: 4,
+                    expected: 6,
+                },
+                "invalid argument: initial sensitivity has 4 entries, expected 6",
+            ),
+        ];
+        for (solver, message) in cases {
+            assert_eq!(ModelError::from(solver).to_string(), message);
+        }
+    }
 }

@@ -4,7 +4,7 @@
 use num_dual::Dual64;
 
 use crate::Scalar;
-use crate::model::{InitialState, ModelError, Plant, TestSpec};
+use crate::model::{InitialState, ModelError, Plant, PlantScalar, TestSpec};
 use crate::numerics::ode::{OdeOptions, integrate, integrate_with_sensitivities};
 
 /// The noise-free result of one test.
@@ -36,7 +36,7 @@ pub enum Fidelity {
 ///
 /// # Errors
 /// [`ModelError`] from the steady-state solve or the integrator.
-pub fn run_test<D: Scalar, P: Plant + ?Sized>(
+pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
     plant: &P,
     u: &[f64],
     xi: &[D],

@@ -6,6 +6,7 @@ use crate::model::{
     OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
 use crate::numerics::ode::OdeOptions;
+use crate::numerics::{OdeSystem, SteadySystem};
 
 /// First-order tank `dx/dt = u − (k + c) x` with fault `k` and uncertain `c`; `y = x`.
 ///
@@ -102,14 +103,22 @@ impl Decay {
     }
 }
 
-impl Plant for Decay {
-    crate::forward_equations!();
+impl OdeSystem for Decay {
+    crate::forward_rhs!();
+}
 
-    fn spec(&self) -> &PlantSpec {
-        &self.spec
-    }
+impl SteadySystem for Decay {
+    type Error = ModelError;
 
     fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
         Ok(vec![u[0] / (xi[0] + xi[1])])
+    }
+}
+
+impl Plant for Decay {
+    crate::forward_outputs!();
+
+    fn spec(&self) -> &PlantSpec {
+        &self.spec
     }
 }

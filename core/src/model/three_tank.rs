@@ -30,6 +30,7 @@ use crate::model::{
 };
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::OdeOptions;
+use crate::numerics::{OdeSystem, SteadySystem};
 
 /// Tank cross-section A \[m²\] (standard benchmark value; not printed in the paper).
 pub const TANK_AREA_M2: f64 = 0.0154;
@@ -283,16 +284,16 @@ impl ThreeTank {
         let mut options = NewtonOptions::new(3);
         options.residual_scale = vec![1e-9; 3];
         options.tolerance = 1e-6;
-        solve_steady_state(self, u, xi, &[0.1, 0.1, 0.1], &options)
+        Ok(solve_steady_state(self, u, xi, &[0.1, 0.1, 0.1], &options)?)
     }
 }
 
-impl Plant for ThreeTank {
-    crate::forward_equations!();
+impl OdeSystem for ThreeTank {
+    crate::forward_rhs!();
+}
 
-    fn spec(&self) -> &PlantSpec {
-        &self.spec
-    }
+impl SteadySystem for ThreeTank {
+    type Error = ModelError;
 
     fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
         Ok(self.steady_state_closed_form(u, xi))
@@ -300,6 +301,14 @@ impl Plant for ThreeTank {
 
     fn steady_state_dual(&self, u: &[f64], xi: &[Dual64]) -> Result<Vec<Dual64>, ModelError> {
         Ok(self.steady_state_closed_form(u, xi))
+    }
+}
+
+impl Plant for ThreeTank {
+    crate::forward_outputs!();
+
+    fn spec(&self) -> &PlantSpec {
+        &self.spec
     }
 }
 
@@ -348,6 +357,7 @@ pub fn leak_confounding_ceiling(spec: &PlantSpec) -> f64 {
 mod tests {
     use super::*;
     use crate::model::simulate::{Fidelity, run_test};
+    use crate::numerics::SolverError;
 
     fn anticipated() -> Vec<f64> {
         ThreeTank::steady().spec().anticipated()
@@ -398,6 +408,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn newton_converges_and_checks_its_residual() {
+        let plant = ThreeTank::steady();
+        let xi = [1.0, 0.0, 0.95, 0.8, 0.95];
+        let mut options = NewtonOptions::new(3);
+        options.residual_scale = vec![1e-9; 3];
+        options.tolerance = 1e-6;
+        let x = solve_steady_state(&plant, &[5e-5, 5e-5], &xi, &[0.2, 0.2, 0.2], &options)
+            .expect("converges");
+        let mut f = [0.0; 3];
+        plant.rhs(&x, &[5e-5, 5e-5], &xi, &mut f);
+        assert!(f.iter().all(|v| v.abs() <= 1e-15));
+    }
+
+    #[test]
+    fn an_exhausted_newton_budget_is_a_typed_error() {
+        let plant = ThreeTank::steady();
+        let mut options = NewtonOptions::new(3);
+        options.max_iterations = 1;
+        let r = solve_steady_state(
+            &plant,
+            &[5e-5, 5e-5],
+            &[1.0, 0.0, 0.95, 0.8, 0.95],
+            &[0.7, 0.01, 0.7],
+            &options,
+        );
+        assert!(
+            matches!(r, Err(SolverError::SteadyStateNotFound { .. })),
+            "{r:?}"
+        );
     }
 
     #[test]

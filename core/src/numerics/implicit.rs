@@ -2,28 +2,29 @@
 
 use num_dual::Dual64;
 
+use super::error::SolverError;
 use super::jacobian::{parameter_directional, state_jacobian};
 use super::lu::DenseLu;
-use crate::model::{ModelError, Plant};
+use super::system::OdeSystem;
 
 /// Lifts a converged steady state `x*` of `f(x, u, ξ) = 0` to dual numbers:
 /// `dx* = −(∂f/∂x)⁻¹ (∂f/∂ξ) dξ`, the direction `dξ` being the derivative parts of `xi`.
 ///
 /// # Errors
-/// [`ModelError::SingularJacobian`] when `∂f/∂x` is singular at `x*`.
-pub fn lift_steady_state<P: Plant + ?Sized>(
-    plant: &P,
+/// [`SolverError::SingularJacobian`] when `∂f/∂x` is singular at `x*`.
+pub fn lift_steady_state<S: OdeSystem + ?Sized>(
+    system: &S,
     u: &[f64],
     xi: &[Dual64],
     x: &[f64],
-) -> Result<Vec<Dual64>, ModelError> {
+) -> Result<Vec<Dual64>, SolverError> {
     let n = x.len();
     let xi_values: Vec<f64> = xi.iter().map(|v| v.re).collect();
-    let jac = state_jacobian(plant, x, u, &xi_values);
-    let lu = DenseLu::factor(&jac, n).ok_or_else(|| ModelError::SingularJacobian {
+    let jac = state_jacobian(system, x, u, &xi_values);
+    let lu = DenseLu::factor(&jac, n).ok_or_else(|| SolverError::SingularJacobian {
         context: "steady-state sensitivity (implicit function theorem)".into(),
     })?;
-    let mut rhs: Vec<f64> = parameter_directional(plant, x, u, xi)
+    let mut rhs: Vec<f64> = parameter_directional(system, x, u, xi)
         .into_iter()
         .map(|v| -v)
         .collect();

@@ -1,8 +1,8 @@
-//! Jacobians of a plant's right-hand side by forward-mode AD (one dual pass per column).
+//! Jacobians of a system's right-hand side by forward-mode AD (one dual pass per column).
 
 use num_dual::Dual64;
 
-use crate::model::Plant;
+use super::system::OdeSystem;
 
 /// Reusable buffers for [`state_jacobian_into`].
 #[derive(Debug, Clone, Default)]
@@ -14,8 +14,8 @@ pub struct JacobianWork {
 
 /// `∂f/∂x` at `(x, u, ξ)` into `jac` (row-major `n × n`), exact to rounding, allocating nothing
 /// once `work` has grown to size.
-pub fn state_jacobian_into<P: Plant + ?Sized>(
-    plant: &P,
+pub fn state_jacobian_into<S: OdeSystem + ?Sized>(
+    system: &S,
     x: &[f64],
     u: &[f64],
     xi: &[f64],
@@ -30,7 +30,7 @@ pub fn state_jacobian_into<P: Plant + ?Sized>(
     work.f.resize(n, Dual64::from_re(0.0));
     for j in 0..n {
         work.x[j].eps = 1.0;
-        plant.rhs_dual(&work.x, u, &work.xi, &mut work.f);
+        system.rhs_dual(&work.x, u, &work.xi, &mut work.f);
         for i in 0..n {
             jac[i * n + j] = work.f[i].eps;
         }
@@ -39,21 +39,26 @@ pub fn state_jacobian_into<P: Plant + ?Sized>(
 }
 
 /// `∂f/∂x` at `(x, u, ξ)`, row-major `n × n`.
-pub fn state_jacobian<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64]) -> Vec<f64> {
+pub fn state_jacobian<S: OdeSystem + ?Sized>(
+    system: &S,
+    x: &[f64],
+    u: &[f64],
+    xi: &[f64],
+) -> Vec<f64> {
     let mut jac = vec![0.0; x.len() * x.len()];
-    state_jacobian_into(plant, x, u, xi, &mut JacobianWork::default(), &mut jac);
+    state_jacobian_into(system, x, u, xi, &mut JacobianWork::default(), &mut jac);
     jac
 }
 
 /// `(∂f/∂ξ) dξ` at `(x, u, ξ)` for the direction held in the derivative parts of `xi`.
-pub fn parameter_directional<P: Plant + ?Sized>(
-    plant: &P,
+pub fn parameter_directional<S: OdeSystem + ?Sized>(
+    system: &S,
     x: &[f64],
     u: &[f64],
     xi: &[Dual64],
 ) -> Vec<f64> {
     let xd: Vec<Dual64> = x.iter().map(|&v| Dual64::from_re(v)).collect();
     let mut f = vec![Dual64::from_re(0.0); x.len()];
-    plant.rhs_dual(&xd, u, xi, &mut f);
+    system.rhs_dual(&xd, u, xi, &mut f);
     f.iter().map(|v| v.eps).collect()
 }

@@ -1,8 +1,9 @@
 //! A safeguarded (damped, backtracking) Newton solver for steady states `f(x, u, ξ) = 0`.
 
+use super::error::SolverError;
 use super::jacobian::state_jacobian;
 use super::lu::DenseLu;
-use crate::model::{ModelError, Plant};
+use super::system::OdeSystem;
 
 /// Settings of [`solve_steady_state`].
 #[derive(Debug, Clone, PartialEq)]
@@ -43,15 +44,15 @@ fn scaled_norm(f: &[f64], scale: &[f64]) -> f64 {
 /// scaled residual; the result is always checked against the tolerance.
 ///
 /// # Errors
-/// [`ModelError::SteadyStateNotFound`] when the iteration stalls, diverges or exhausts its budget,
-/// [`ModelError::SingularJacobian`] when a Newton matrix is singular.
-pub fn solve_steady_state<P: Plant + ?Sized>(
-    plant: &P,
+/// [`SolverError::SteadyStateNotFound`] when the iteration stalls, diverges or exhausts its budget,
+/// [`SolverError::SingularJacobian`] when a Newton matrix is singular.
+pub fn solve_steady_state<S: OdeSystem + ?Sized>(
+    system: &S,
     u: &[f64],
     xi: &[f64],
     x0: &[f64],
     options: &NewtonOptions,
-) -> Result<Vec<f64>, ModelError> {
+) -> Result<Vec<f64>, SolverError> {
     let n = x0.len();
     let project = |x: &mut [f64]| {
         if let Some((lo, hi)) = &options.bounds {
@@ -63,14 +64,14 @@ pub fn solve_steady_state<P: Plant + ?Sized>(
     let mut x = x0.to_vec();
     project(&mut x);
     let mut f = vec![0.0; n];
-    plant.rhs(&x, u, xi, &mut f);
+    system.rhs(&x, u, xi, &mut f);
     let mut norm = scaled_norm(&f, &options.residual_scale);
     for _ in 0..options.max_iterations {
         if norm <= options.tolerance {
             return Ok(x);
         }
-        let jac = state_jacobian(plant, &x, u, xi);
-        let lu = DenseLu::factor(&jac, n).ok_or_else(|| ModelError::SingularJacobian {
+        let jac = state_jacobian(system, &x, u, xi);
+        let lu = DenseLu::factor(&jac, n).ok_or_else(|| SolverError::SingularJacobian {
             context: "Newton steady-state iteration".into(),
         })?;
         let mut step: Vec<f64> = f.iter().map(|v| -v).collect();
@@ -84,7 +85,7 @@ pub fn solve_steady_state<P: Plant + ?Sized>(
                 trial[i] = x[i] + lambda * step[i];
             }
             project(&mut trial);
-            plant.rhs(&trial, u, xi, &mut f_trial);
+            system.rhs(&trial, u, xi, &mut f_trial);
             let trial_norm = scaled_norm(&f_trial, &options.residual_scale);
             if trial_norm < (1.0 - 1e-4 * lambda) * norm {
                 x.copy_from_slice(&trial);
@@ -96,7 +97,7 @@ pub fn solve_steady_state<P: Plant + ?Sized>(
             lambda *= 0.5;
         }
         if !accepted {
-            return Err(ModelError::SteadyStateNotFound {
+            return Err(SolverError::SteadyStateNotFound {
                 reason: "Newton line search stalled".into(),
                 residual: norm,
             });
@@ -105,7 +106,7 @@ pub fn solve_steady_state<P: Plant + ?Sized>(
     if norm <= options.tolerance {
         Ok(x)
     } else {
-        Err(ModelError::SteadyStateNotFound {
+        Err(SolverError::SteadyStateNotFound {
             reason: format!(
                 "no convergence in {} Newton iterations",
                 options.max_iterations
@@ -118,36 +119,28 @@ pub fn solve_steady_state<P: Plant + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::three_tank::ThreeTank;
+    use crate::numerics::test_systems::Orifice;
 
     #[test]
     fn converges_and_checks_its_residual() {
-        let plant = ThreeTank::steady();
-        let xi = [1.0, 0.0, 0.95, 0.8, 0.95];
-        let mut options = NewtonOptions::new(3);
-        options.residual_scale = vec![1e-9; 3];
-        options.tolerance = 1e-6;
-        let x = solve_steady_state(&plant, &[5e-5, 5e-5], &xi, &[0.2, 0.2, 0.2], &options)
-            .expect("converges");
-        let mut f = [0.0; 3];
-        plant.rhs(&x, &[5e-5, 5e-5], &xi, &mut f);
-        assert!(f.iter().all(|v| v.abs() <= 1e-15));
+        let (u, k) = (2.0, 0.5);
+        let mut options = NewtonOptions::new(1);
+        options.bounds = Some((vec![0.0], vec![100.0]));
+        let x = solve_steady_state(&Orifice, &[u], &[k], &[1.0], &options).expect("converges");
+        let exact = (u / k).powi(2);
+        assert!((x[0] - exact).abs() < 1e-12 * exact, "{} vs {exact}", x[0]);
+        let mut f = [0.0];
+        Orifice.rhs(&x, &[u], &[k], &mut f);
+        assert!(f[0].abs() <= 1e-12);
     }
 
     #[test]
     fn an_exhausted_budget_is_a_typed_error() {
-        let plant = ThreeTank::steady();
-        let mut options = NewtonOptions::new(3);
+        let mut options = NewtonOptions::new(1);
         options.max_iterations = 1;
-        let r = solve_steady_state(
-            &plant,
-            &[5e-5, 5e-5],
-            &[1.0, 0.0, 0.95, 0.8, 0.95],
-            &[0.7, 0.01, 0.7],
-            &options,
-        );
+        let r = solve_steady_state(&Orifice, &[2.0], &[0.5], &[1.0], &options);
         assert!(
-            matches!(r, Err(ModelError::SteadyStateNotFound { .. })),
+            matches!(r, Err(SolverError::SteadyStateNotFound { .. })),
             "{r:?}"
         );
     }

@@ -13,10 +13,11 @@ use serde::{Deserialize, Serialize};
 
 use num_dual::Dual64;
 
+use super::error::SolverError;
 use super::jacobian::{JacobianWork, state_jacobian_into};
 use super::lu::{DenseLu, FixedLu};
+use super::system::OdeSystem;
 use crate::Scalar;
-use crate::model::{ModelError, Plant};
 
 const GAMMA: f64 = 0.25;
 const STAGES: usize = 5;
@@ -126,16 +127,16 @@ impl<D: Scalar> Work<D> {
     }
 
     /// Factorises `I − hγ J(at)` into `lu`; `false` when singular.
-    fn newton_matrix<P: Plant + ?Sized>(
+    fn newton_matrix<S: OdeSystem + ?Sized>(
         &mut self,
-        plant: &P,
+        system: &S,
         u: &[f64],
         xi_values: &[f64],
         hg: f64,
     ) -> bool {
         let n = self.n;
         state_jacobian_into(
-            plant,
+            system,
             &self.at,
             u,
             xi_values,
@@ -157,9 +158,9 @@ impl<D: Scalar> Work<D> {
 trait Stepper<D> {
     /// One step of size `h` from `x` into `x_new` (see [`step`]).
     #[allow(clippy::too_many_arguments)]
-    fn step<P: Plant + ?Sized>(
+    fn step<S: OdeSystem + ?Sized>(
         &mut self,
-        plant: &P,
+        system: &S,
         u: &[f64],
         xi: &[D],
         xi_values: &[f64],
@@ -177,9 +178,9 @@ trait Stepper<D> {
 }
 
 impl<D: Scalar> Stepper<D> for Work<D> {
-    fn step<P: Plant + ?Sized>(
+    fn step<S: OdeSystem + ?Sized>(
         &mut self,
-        plant: &P,
+        system: &S,
         u: &[f64],
         xi: &[D],
         xi_values: &[f64],
@@ -188,7 +189,7 @@ impl<D: Scalar> Stepper<D> for Work<D> {
         h: f64,
         options: &OdeOptions,
     ) -> Option<f64> {
-        let e = step(plant, u, xi, xi_values, x, h, options, self);
+        let e = step(system, u, xi, xi_values, x, h, options, self);
         if e.is_some() {
             x_new.copy_from_slice(&self.x_new);
         }
@@ -289,9 +290,9 @@ impl<const N: usize> FixedWork<N> {
     /// did not.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn stages<P: Plant + ?Sized>(
+    fn stages<S: OdeSystem + ?Sized>(
         &mut self,
-        plant: &P,
+        system: &S,
         u: &[f64],
         xi: &[f64],
         x: &[f64; N],
@@ -331,7 +332,7 @@ impl<const N: usize> FixedWork<N> {
                 e * e.sqrt()
             };
             for iteration in 0..12 {
-                plant.rhs(&z, u, xi, &mut f);
+                system.rhs(&z, u, xi, &mut f);
                 for i in 0..N {
                     g[i] = -(z[i] - base[i] - f[i] * hg);
                 }
@@ -377,9 +378,9 @@ impl<const N: usize> FixedWork<N> {
 
 impl<const N: usize> Stepper<f64> for FixedWork<N> {
     #[inline(never)]
-    fn step<P: Plant + ?Sized>(
+    fn step<S: OdeSystem + ?Sized>(
         &mut self,
-        plant: &P,
+        system: &S,
         u: &[f64],
         xi: &[f64],
         _xi_values: &[f64],
@@ -399,7 +400,7 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
         }
         self.jac_fresh = false;
         if !self.jac_valid || self.jac_stale || self.strict {
-            state_jacobian_into(plant, x, u, xi, &mut self.jac_work, &mut self.jac);
+            state_jacobian_into(system, x, u, xi, &mut self.jac_work, &mut self.jac);
             (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
             self.lu_hg = f64::NAN;
         }
@@ -408,7 +409,7 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
         if self.lu_hg != hg && !self.factor(hg) {
             return None;
         }
-        let slow = match self.stages(plant, u, xi, x, &scale, h, hg) {
+        let slow = match self.stages(system, u, xi, x, &scale, h, hg) {
             Some(slow) => slow,
             None if self.jac_fresh => {
                 self.jac_stale = true;
@@ -416,12 +417,12 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
             }
             None => {
                 // retry at once with a fresh Jacobian
-                state_jacobian_into(plant, x, u, xi, &mut self.jac_work, &mut self.jac);
+                state_jacobian_into(system, x, u, xi, &mut self.jac_work, &mut self.jac);
                 (self.jac_fresh, self.jac_stale) = (true, false);
                 if !self.factor(hg) {
                     return None;
                 }
-                match self.stages(plant, u, xi, x, &scale, h, hg) {
+                match self.stages(system, u, xi, x, &scale, h, hg) {
                     Some(slow) => slow,
                     None => {
                         self.jac_stale = true;
@@ -463,9 +464,9 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
 /// Runs [`drive`] in `f64` with the fixed-size stepper when the state size has one (1 to 8
 /// states), else with the generic one; `strict` as [`FixedWork`]'s.
 #[allow(clippy::too_many_arguments)]
-fn drive_f64<P: Plant + ?Sized>(
+fn drive_f64<S: OdeSystem + ?Sized>(
     strict: bool,
-    plant: &P,
+    system: &S,
     u: &[f64],
     xi: &[f64],
     x0: &[f64],
@@ -473,16 +474,14 @@ fn drive_f64<P: Plant + ?Sized>(
     times: &[f64],
     options: &OdeOptions,
     accepted: impl FnMut(&[&[f64]; STAGES], f64, &[f64], bool),
-) -> Result<DriveStats, ModelError> {
+) -> Result<DriveStats, SolverError> {
     macro_rules! fixed {
         ($($n:literal)*) => {
             match x0.len() {
-                $($n => drive(plant, u, xi, x0, t0, times, options, FixedWork::<$n>::new(strict), accepted),)*
+                $($n => drive(system, u, xi, x0, t0, times, options, FixedWork::<$n>::new(strict), accepted),)*
                 n => {
-                    let w = Work::new(n).ok_or_else(|| {
-                        ModelError::InvalidArgument("the integrator needs at least one state".into())
-                    })?;
-                    drive(plant, u, xi, x0, t0, times, options, w, accepted)
+                    let w = Work::new(n).ok_or(SolverError::NoStates)?;
+                    drive(system, u, xi, x0, t0, times, options, w, accepted)
                 }
             }
         };
@@ -494,24 +493,22 @@ fn drive_f64<P: Plant + ?Sized>(
 /// each of `times` (increasing, after `t0`).
 ///
 /// # Errors
-/// [`ModelError::StepFailed`] when the step size underflows or the step budget runs out,
-/// [`ModelError::InvalidArgument`] for bad times.
-pub fn integrate<D: Scalar, P: Plant + ?Sized>(
-    plant: &P,
+/// [`SolverError::StepFailed`] when the step size underflows or the step budget runs out,
+/// [`SolverError::InvalidTimes`] for bad times, [`SolverError::NoStates`] for an empty state.
+pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
+    system: &S,
     u: &[f64],
     xi: &[D],
     x0: &[D],
     t0: f64,
     times: &[f64],
     options: &OdeOptions,
-) -> Result<Trajectory<D>, ModelError> {
+) -> Result<Trajectory<D>, SolverError> {
     let mut states = Vec::with_capacity(times.len());
     let run = if D::CARRIES_DERIVATIVE {
-        let w = Work::new(x0.len()).ok_or_else(|| {
-            ModelError::InvalidArgument("the integrator needs at least one state".into())
-        })?;
+        let w = Work::new(x0.len()).ok_or(SolverError::NoStates)?;
         drive(
-            plant,
+            system,
             u,
             xi,
             x0,
@@ -531,7 +528,7 @@ pub fn integrate<D: Scalar, P: Plant + ?Sized>(
         let x0_values: Vec<f64> = x0.iter().map(|v| v.value()).collect();
         drive_f64(
             options.rtol < STRICT_NEWTON_BELOW_RTOL,
-            plant,
+            system,
             u,
             &xi_values,
             &x0_values,
@@ -578,10 +575,11 @@ pub struct SensitivityTrajectory {
 /// `s0` is the initial sensitivity, row-major `n × p` with `p = xi.len()`.
 ///
 /// # Errors
-/// As [`integrate`]; [`ModelError::SingularJacobian`] if a stage matrix is singular.
+/// As [`integrate`]; [`SolverError::SensitivityShape`] if `s0` is not `n × p`,
+/// [`SolverError::SingularJacobian`] if a stage matrix is singular.
 #[allow(clippy::too_many_arguments)]
-pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
-    plant: &P,
+pub fn integrate_with_sensitivities<S: OdeSystem + ?Sized>(
+    system: &S,
     u: &[f64],
     xi: &[f64],
     x0: &[f64],
@@ -589,15 +587,14 @@ pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
     t0: f64,
     times: &[f64],
     options: &OdeOptions,
-) -> Result<SensitivityTrajectory, ModelError> {
+) -> Result<SensitivityTrajectory, SolverError> {
     let n = x0.len();
     let p = xi.len();
     if s0.len() != n * p {
-        return Err(ModelError::InvalidArgument(format!(
-            "initial sensitivity has {} entries, expected {}",
-            s0.len(),
-            n * p
-        )));
+        return Err(SolverError::SensitivityShape {
+            got: s0.len(),
+            expected: n * p,
+        });
     }
     let mut sens = s0.to_vec();
     let mut states = Vec::with_capacity(times.len());
@@ -612,14 +609,12 @@ pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
     let mut xd = vec![Dual64::from_re(0.0); n];
     let mut xid = vec![Dual64::from_re(0.0); p];
     let mut fd = vec![Dual64::from_re(0.0); n];
-    let mut lu = DenseLu::factor(&identity(n), n).ok_or_else(|| {
-        ModelError::InvalidArgument("the integrator needs at least one state".into())
-    })?;
-    let mut failure: Option<ModelError> = None;
+    let mut lu = DenseLu::factor(&identity(n), n).ok_or(SolverError::NoStates)?;
+    let mut failure: Option<SolverError> = None;
     // strict: the stage derivatives are exact only at stages solved to convergence
     let run = drive_f64(
         true,
-        plant,
+        system,
         u,
         xi,
         x0,
@@ -633,7 +628,7 @@ pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
             let hg = h * GAMMA;
             for s in 0..STAGES {
                 let z = stage[s];
-                state_jacobian_into(plant, z, u, xi, &mut jac_work, &mut jac);
+                state_jacobian_into(system, z, u, xi, &mut jac_work, &mut jac);
                 for (m, j) in matrix.iter_mut().zip(&jac) {
                     *m = -hg * j;
                 }
@@ -641,7 +636,7 @@ pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
                     matrix[i * n + i] += 1.0;
                 }
                 if !lu.refactor(&matrix) {
-                    failure = Some(ModelError::SingularJacobian {
+                    failure = Some(SolverError::SingularJacobian {
                         context: "sensitivity stage matrix".into(),
                     });
                     return;
@@ -654,7 +649,7 @@ pub fn integrate_with_sensitivities<P: Plant + ?Sized>(
                     for (j, d) in xid.iter_mut().enumerate() {
                         *d = Dual64::new(xi[j], if j == k { 1.0 } else { 0.0 });
                     }
-                    plant.rhs_dual(&xd, u, &xid, &mut fd);
+                    system.rhs_dual(&xd, u, &xid, &mut fd);
                     for i in 0..n {
                         fp[i * p + k] = fd[i].eps;
                     }
@@ -716,23 +711,21 @@ struct DriveStats {
 /// called, where `stage\[s\]` is the converged value of the step's stage `s`; `landed` when it
 /// ended on an output time.
 #[allow(clippy::too_many_arguments)]
-fn drive<D: Scalar, P: Plant + ?Sized, S: Stepper<D>>(
-    plant: &P,
+fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
+    system: &S,
     u: &[f64],
     xi: &[D],
     x0: &[D],
     t0: f64,
     times: &[f64],
     options: &OdeOptions,
-    mut w: S,
+    mut w: W,
     mut accepted: impl FnMut(&[&[f64]; STAGES], f64, &[D], bool),
-) -> Result<DriveStats, ModelError> {
+) -> Result<DriveStats, SolverError> {
     let mut prev = t0;
     for &t in times {
         if t.partial_cmp(&prev) != Some(std::cmp::Ordering::Greater) || !t.is_finite() {
-            return Err(ModelError::InvalidArgument(
-                "output times must be finite and increase from the start time".into(),
-            ));
+            return Err(SolverError::InvalidTimes);
         }
         prev = t;
     }
@@ -750,12 +743,12 @@ fn drive<D: Scalar, P: Plant + ?Sized, S: Stepper<D>>(
     };
     let span = t_end - t0;
     let mut t = t0;
-    let mut h = initial_step(plant, &x, u, xi, options, span);
+    let mut h = initial_step(system, &x, u, xi, options, span);
     let mut next = 0;
     let mut last_rejected = false;
     while next < times.len() {
         if stats.steps + stats.rejected >= options.max_steps {
-            return Err(ModelError::StepFailed {
+            return Err(SolverError::StepFailed {
                 time_s: t,
                 reason: format!("step budget of {} exhausted", options.max_steps),
             });
@@ -768,12 +761,12 @@ fn drive<D: Scalar, P: Plant + ?Sized, S: Stepper<D>>(
         let lands = h >= remaining * (1.0 - 1e-12) || remaining - h < 1e-3 * h;
         let h_step = if lands { remaining } else { h };
         if h_step <= 1e-12 * t.abs().max(span) {
-            return Err(ModelError::StepFailed {
+            return Err(SolverError::StepFailed {
                 time_s: t,
                 reason: "step size underflow".into(),
             });
         }
-        match w.step(plant, u, xi, &xi_values, &x, &mut x_new, h_step, options) {
+        match w.step(system, u, xi, &xi_values, &x, &mut x_new, h_step, options) {
             Some(err) if err <= 1.0 => {
                 std::mem::swap(&mut x, &mut x_new);
                 t = if lands { target } else { t + h_step };
@@ -812,8 +805,8 @@ fn drive<D: Scalar, P: Plant + ?Sized, S: Stepper<D>>(
     Ok(stats)
 }
 
-fn initial_step<D: Scalar, P: Plant + ?Sized>(
-    plant: &P,
+fn initial_step<D: Scalar, S: OdeSystem + ?Sized>(
+    system: &S,
     x: &[D],
     u: &[f64],
     xi: &[D],
@@ -822,7 +815,7 @@ fn initial_step<D: Scalar, P: Plant + ?Sized>(
 ) -> f64 {
     let n = x.len();
     let mut f = vec![D::constant(0.0); n];
-    D::rhs(plant, x, u, xi, &mut f);
+    D::rhs(system, x, u, xi, &mut f);
     let (mut d0, mut d1) = (0.0, 0.0);
     for i in 0..n {
         let sc = options.atol(i) + options.rtol * x[i].value().abs();
@@ -841,8 +834,8 @@ fn initial_step<D: Scalar, P: Plant + ?Sized>(
 /// One SDIRK step of size `h` from `x` into `w.x_new`; returns the scaled error norm, or `None`
 /// when a stage's Newton iteration fails.
 #[allow(clippy::too_many_arguments)]
-fn step<D: Scalar, P: Plant + ?Sized>(
-    plant: &P,
+fn step<D: Scalar, S: OdeSystem + ?Sized>(
+    system: &S,
     u: &[f64],
     xi: &[D],
     xi_values: &[f64],
@@ -858,7 +851,7 @@ fn step<D: Scalar, P: Plant + ?Sized>(
         w.at[i] = w.x_values[i];
         w.scale[i] = options.atol(i) + options.rtol * w.x_values[i].abs();
     }
-    if !w.newton_matrix(plant, u, xi_values, hg) {
+    if !w.newton_matrix(system, u, xi_values, hg) {
         return None;
     }
     for s in 0..STAGES {
@@ -878,11 +871,11 @@ fn step<D: Scalar, P: Plant + ?Sized>(
                 for i in 0..n {
                     w.at[i] = w.z[i].value();
                 }
-                if !w.newton_matrix(plant, u, xi_values, hg) {
+                if !w.newton_matrix(system, u, xi_values, hg) {
                     return None;
                 }
             }
-            D::rhs(plant, &w.z, u, xi, &mut w.f);
+            D::rhs(system, &w.z, u, xi, &mut w.f);
             for i in 0..n {
                 w.g[i] = -(w.z[i] - w.base[i] - w.f[i] * hg);
             }
@@ -935,18 +928,18 @@ fn step<D: Scalar, P: Plant + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::test_models::Decay;
+    use crate::numerics::test_systems::Decay;
 
     #[test]
     fn matches_the_exact_solution_and_its_derivative() {
-        let plant = Decay::new(true, 10.0);
+        let system = Decay;
         let (k, c, u, x0) = (0.5, 1.0, 1.5, 0.2);
         let times = [0.5, 1.0, 2.5, 7.0];
         // derivative with respect to k
         let xi = [Dual64::new(k, 1.0), Dual64::new(c, 0.0)];
         let x = [Dual64::from_re(x0)];
         let traj = integrate(
-            &plant,
+            &system,
             &[u],
             &xi,
             &x,
@@ -977,10 +970,10 @@ mod tests {
     #[test]
     fn takes_few_steps_on_a_stiff_problem() {
         // rate 1e4 over 100 s: an explicit method would need ~1e6 steps
-        let plant = Decay::new(true, 10.0);
+        let system = Decay;
         let xi = [5e3, 5e3];
         let traj = integrate(
-            &plant,
+            &system,
             &[1.0],
             &xi,
             &[0.0],
@@ -995,18 +988,18 @@ mod tests {
 
     #[test]
     fn a_step_budget_overrun_is_a_typed_error() {
-        let plant = Decay::new(true, 10.0);
+        let system = Decay;
         let mut options = OdeOptions::new(1e-10, 1e-12);
         options.max_steps = 3;
-        let r = integrate(&plant, &[1.0], &[0.5, 1.0], &[0.0], 0.0, &[50.0], &options);
-        assert!(matches!(r, Err(ModelError::StepFailed { .. })), "{r:?}");
+        let r = integrate(&system, &[1.0], &[0.5, 1.0], &[0.0], 0.0, &[50.0], &options);
+        assert!(matches!(r, Err(SolverError::StepFailed { .. })), "{r:?}");
     }
 
     #[test]
     fn rejects_decreasing_times() {
-        let plant = Decay::new(true, 10.0);
+        let system = Decay;
         let r = integrate(
-            &plant,
+            &system,
             &[1.0],
             &[0.5, 1.0],
             &[0.0],
@@ -1014,7 +1007,7 @@ mod tests {
             &[0.5],
             &OdeOptions::new(1e-6, 1e-9),
         );
-        assert!(matches!(r, Err(ModelError::InvalidArgument(_))));
+        assert_eq!(r, Err(SolverError::InvalidTimes));
     }
 
     #[test]

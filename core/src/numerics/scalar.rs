@@ -6,7 +6,7 @@
 
 use num_dual::{Dual64, DualNum};
 
-use crate::model::{ModelError, Plant};
+use super::system::{OdeSystem, SteadySystem};
 
 /// A real number with, optionally, one directional derivative carried alongside it.
 pub trait Scalar: DualNum<Primitive = f64> + Copy + Send + Sync + 'static {
@@ -27,21 +27,19 @@ pub trait Scalar: DualNum<Primitive = f64> + Copy + Send + Sync + 'static {
         Self::from_parts(value, 0.0)
     }
 
-    /// `dx = f(x, u, ξ)` for this scalar type.
-    fn rhs<P: Plant + ?Sized>(plant: &P, x: &[Self], u: &[f64], xi: &[Self], dx: &mut [Self]);
+    /// `dx = f(x, u, ξ)` for this scalar type ([`OdeSystem::rhs`] or [`OdeSystem::rhs_dual`]).
+    fn rhs<S: OdeSystem + ?Sized>(system: &S, x: &[Self], u: &[f64], xi: &[Self], dx: &mut [Self]);
 
-    /// `y = h(x, u, ξ)` for this scalar type.
-    fn outputs<P: Plant + ?Sized>(plant: &P, x: &[Self], u: &[f64], xi: &[Self], y: &mut [Self]);
-
-    /// The plant's steady state at inputs `u` and parameters `ξ`.
+    /// The system's steady state at inputs `u` and parameters `ξ` for this scalar type
+    /// ([`SteadySystem::steady_state`] or [`SteadySystem::steady_state_dual`]).
     ///
     /// # Errors
-    /// [`ModelError`] when no steady state is found.
-    fn steady_state<P: Plant + ?Sized>(
-        plant: &P,
+    /// The system's error when no steady state is found.
+    fn steady_state<S: SteadySystem + ?Sized>(
+        system: &S,
         u: &[f64],
         xi: &[Self],
-    ) -> Result<Vec<Self>, ModelError>;
+    ) -> Result<Vec<Self>, S::Error>;
 }
 
 impl Scalar for f64 {
@@ -56,18 +54,15 @@ impl Scalar for f64 {
     fn from_parts(value: f64, _derivative: f64) -> Self {
         value
     }
-    fn rhs<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
-        plant.rhs(x, u, xi, dx);
+    fn rhs<S: OdeSystem + ?Sized>(system: &S, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
+        system.rhs(x, u, xi, dx);
     }
-    fn outputs<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
-        plant.outputs(x, u, xi, y);
-    }
-    fn steady_state<P: Plant + ?Sized>(
-        plant: &P,
+    fn steady_state<S: SteadySystem + ?Sized>(
+        system: &S,
         u: &[f64],
         xi: &[f64],
-    ) -> Result<Vec<f64>, ModelError> {
-        plant.steady_state(u, xi)
+    ) -> Result<Vec<f64>, S::Error> {
+        system.steady_state(u, xi)
     }
 }
 
@@ -83,30 +78,21 @@ impl Scalar for Dual64 {
     fn from_parts(value: f64, derivative: f64) -> Self {
         Dual64::new(value, derivative)
     }
-    fn rhs<P: Plant + ?Sized>(
-        plant: &P,
+    fn rhs<S: OdeSystem + ?Sized>(
+        system: &S,
         x: &[Dual64],
         u: &[f64],
         xi: &[Dual64],
         dx: &mut [Dual64],
     ) {
-        plant.rhs_dual(x, u, xi, dx);
+        system.rhs_dual(x, u, xi, dx);
     }
-    fn outputs<P: Plant + ?Sized>(
-        plant: &P,
-        x: &[Dual64],
+    fn steady_state<S: SteadySystem + ?Sized>(
+        system: &S,
         u: &[f64],
         xi: &[Dual64],
-        y: &mut [Dual64],
-    ) {
-        plant.outputs_dual(x, u, xi, y);
-    }
-    fn steady_state<P: Plant + ?Sized>(
-        plant: &P,
-        u: &[f64],
-        xi: &[Dual64],
-    ) -> Result<Vec<Dual64>, ModelError> {
-        plant.steady_state_dual(u, xi)
+    ) -> Result<Vec<Dual64>, S::Error> {
+        system.steady_state_dual(u, xi)
     }
 }
 

@@ -54,6 +54,7 @@ use crate::model::{
     Components, DiagnosisDefaults, Distribution, InputSpec, ModelError, OutputSpec, Plant,
     PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
+use crate::numerics::{OdeSystem, SteadySystem};
 
 pub use air_path::{AirPath, Engine, Operating};
 pub use cylinder::CylinderMemory;
@@ -326,12 +327,12 @@ fn check_lengths(u: &[f64], n_xi: usize) -> Result<(), ModelError> {
     Ok(())
 }
 
-impl Plant for Diesel {
-    crate::forward_equations!();
+impl OdeSystem for Diesel {
+    crate::forward_rhs!();
+}
 
-    fn spec(&self) -> &PlantSpec {
-        &self.spec
-    }
+impl SteadySystem for Diesel {
+    type Error = ModelError;
 
     fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
         let point = self.steady_point(u, xi)?;
@@ -351,7 +352,17 @@ impl Plant for Diesel {
     fn steady_state_dual(&self, u: &[f64], xi: &[Dual64]) -> Result<Vec<Dual64>, ModelError> {
         let values: Vec<f64> = xi.iter().map(|v| v.re).collect();
         let x = steady::cached(self, u, &values)?;
-        crate::numerics::implicit::lift_steady_state(self, u, xi, &x)
+        Ok(crate::numerics::implicit::lift_steady_state(
+            self, u, xi, &x,
+        )?)
+    }
+}
+
+impl Plant for Diesel {
+    crate::forward_outputs!();
+
+    fn spec(&self) -> &PlantSpec {
+        &self.spec
     }
 }
 

@@ -639,7 +639,7 @@ struct CacheEntry {
 /// asks for one directional derivative at a time, and each asks for the same steady state.
 /// Exact repeats only, so results do not depend on the call history.
 pub fn cached(plant: &Diesel, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
-    use crate::model::Plant;
+    use crate::numerics::SteadySystem;
     let hit = LAST.with(|c| {
         c.borrow().as_ref().and_then(|e| {
             (e.instance == plant.instance && e.u == u && e.xi == xi).then(|| e.result.clone())

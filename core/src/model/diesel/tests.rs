@@ -12,6 +12,7 @@ use rayon::prelude::*;
 use super::*;
 use crate::model::Plant;
 use crate::numerics::ode::{OdeOptions, integrate};
+use crate::numerics::{OdeSystem, SteadySystem};
 
 fn plant() -> Diesel {
     Diesel::new()
