@@ -5,6 +5,7 @@ use num_dual::Dual64;
 
 use crate::Scalar;
 use crate::model::{InitialState, ModelError, Plant, PlantScalar, TestSpec};
+use crate::numerics::Problem;
 use crate::numerics::ode::{OdeOptions, integrate, integrate_with_sensitivities};
 
 /// The noise-free result of one test.
@@ -70,9 +71,7 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
                 InitialState::Given { state } => {
                     let x0: Vec<D> = state.iter().map(|&v| D::constant(v)).collect();
                     let pre = integrate(
-                        plant,
-                        &nominal,
-                        xi,
+                        &Problem::new(plant, &nominal, xi),
                         &x0,
                         0.0,
                         &[test.switch_time_s],
@@ -84,9 +83,7 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
                 }
             };
             let run = integrate(
-                plant,
-                u,
-                xi,
+                &Problem::new(plant, u, xi),
                 &x_switch,
                 test.switch_time_s,
                 &test.sample_times_s,
@@ -183,9 +180,7 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
                 }
                 InitialState::Given { state } => {
                     let pre = integrate_with_sensitivities(
-                        plant,
-                        &nominal,
-                        xi,
+                        &Problem::new(plant, &nominal, xi),
                         state,
                         &vec![0.0; n * p],
                         0.0,
@@ -200,9 +195,7 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
                 }
             };
             let run = integrate_with_sensitivities(
-                plant,
-                u,
-                xi,
+                &Problem::new(plant, u, xi),
                 &x_switch,
                 &s_switch,
                 test.switch_time_s,

@@ -30,7 +30,7 @@ use crate::model::{
 };
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::OdeOptions;
-use crate::numerics::{OdeSystem, SteadySystem};
+use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 /// Tank cross-section A \[m²\] (standard benchmark value; not printed in the paper).
 pub const TANK_AREA_M2: f64 = 0.0154;
@@ -284,7 +284,11 @@ impl ThreeTank {
         let mut options = NewtonOptions::new(3);
         options.residual_scale = vec![1e-9; 3];
         options.tolerance = 1e-6;
-        Ok(solve_steady_state(self, u, xi, &[0.1, 0.1, 0.1], &options)?)
+        Ok(solve_steady_state(
+            &Problem::new(self, u, xi),
+            &[0.1, 0.1, 0.1],
+            &options,
+        )?)
     }
 }
 
@@ -417,8 +421,12 @@ mod tests {
         let mut options = NewtonOptions::new(3);
         options.residual_scale = vec![1e-9; 3];
         options.tolerance = 1e-6;
-        let x = solve_steady_state(&plant, &[5e-5, 5e-5], &xi, &[0.2, 0.2, 0.2], &options)
-            .expect("converges");
+        let x = solve_steady_state(
+            &Problem::new(&plant, &[5e-5, 5e-5], &xi),
+            &[0.2, 0.2, 0.2],
+            &options,
+        )
+        .expect("converges");
         let mut f = [0.0; 3];
         plant.rhs(&x, &[5e-5, 5e-5], &xi, &mut f);
         assert!(f.iter().all(|v| v.abs() <= 1e-15));
@@ -430,9 +438,7 @@ mod tests {
         let mut options = NewtonOptions::new(3);
         options.max_iterations = 1;
         let r = solve_steady_state(
-            &plant,
-            &[5e-5, 5e-5],
-            &[1.0, 0.0, 0.95, 0.8, 0.95],
+            &Problem::new(&plant, &[5e-5, 5e-5], &[1.0, 0.0, 0.95, 0.8, 0.95]),
             &[0.7, 0.01, 0.7],
             &options,
         );
@@ -455,8 +461,9 @@ mod tests {
                 .map(|(j, &v)| Dual64::new(v, if j == k { 1.0 } else { 0.0 }))
                 .collect();
             let closed = plant.steady_state_closed_form(&u, &xi_d);
-            let ift = crate::numerics::implicit::lift_steady_state(&plant, &u, &xi_d, &x)
-                .expect("regular Jacobian");
+            let ift =
+                crate::numerics::implicit::lift_steady_state(&Problem::new(&plant, &u, &xi_d), &x)
+                    .expect("regular Jacobian");
             for (a, b) in closed.iter().zip(&ift) {
                 assert!(
                     (a.eps - b.eps).abs() <= 1e-9 * a.eps.abs().max(1e-9),

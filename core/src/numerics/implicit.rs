@@ -5,29 +5,46 @@ use num_dual::Dual64;
 use super::error::SolverError;
 use super::jacobian::{parameter_directional, state_jacobian};
 use super::lu::DenseLu;
-use super::system::OdeSystem;
+use super::system::{OdeSystem, Problem};
 
 /// Lifts a converged steady state `x*` of `f(x, u, ξ) = 0` to dual numbers:
-/// `dx* = −(∂f/∂x)⁻¹ (∂f/∂ξ) dξ`, the direction `dξ` being the derivative parts of `xi`.
+/// `dx* = −(∂f/∂x)⁻¹ (∂f/∂ξ) dξ`, the direction `dξ` being the derivative parts of the problem's ξ.
 ///
 /// # Errors
 /// [`SolverError::SingularJacobian`] when `∂f/∂x` is singular at `x*`.
 pub fn lift_steady_state<S: OdeSystem + ?Sized>(
-    system: &S,
-    u: &[f64],
-    xi: &[Dual64],
+    problem: &Problem<'_, S, Dual64>,
     x: &[f64],
 ) -> Result<Vec<Dual64>, SolverError> {
     let n = x.len();
-    let xi_values: Vec<f64> = xi.iter().map(|v| v.re).collect();
-    let jac = state_jacobian(system, x, u, &xi_values);
+    let xi_values: Vec<f64> = problem.xi.iter().map(|v| v.re).collect();
+    let jac = state_jacobian(&problem.with_xi(&xi_values), x);
     let lu = DenseLu::factor(&jac, n).ok_or_else(|| SolverError::SingularJacobian {
         context: "steady-state sensitivity (implicit function theorem)".into(),
     })?;
-    let mut rhs: Vec<f64> = parameter_directional(system, x, u, xi)
+    let mut rhs: Vec<f64> = parameter_directional(problem, x)
         .into_iter()
         .map(|v| -v)
         .collect();
     lu.solve(&mut rhs);
     Ok(x.iter().zip(rhs).map(|(&v, d)| Dual64::new(v, d)).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numerics::SteadySystem;
+    use crate::numerics::test_systems::Decay;
+
+    #[test]
+    fn the_default_dual_steady_state_is_the_exact_derivative() {
+        // x* = u / (k + c), so ∂x*/∂k = −u / (k + c)²
+        let (u, k, c) = (1.5, 0.5, 1.0);
+        let x = Decay
+            .steady_state_dual(&[u], &[Dual64::new(k, 1.0), Dual64::new(c, 0.0)])
+            .expect("regular Jacobian");
+        assert_eq!(x[0].re, u / (k + c));
+        let exact = -u / ((k + c) * (k + c));
+        assert!((x[0].eps - exact).abs() < 1e-15, "{} vs {exact}", x[0].eps);
+    }
 }

@@ -2,7 +2,7 @@
 
 use num_dual::Dual64;
 
-use super::system::OdeSystem;
+use super::system::{OdeSystem, Problem};
 
 /// Reusable buffers for [`state_jacobian_into`].
 #[derive(Debug, Clone, Default)]
@@ -15,10 +15,8 @@ pub struct JacobianWork {
 /// `∂f/∂x` at `(x, u, ξ)` into `jac` (row-major `n × n`), exact to rounding, allocating nothing
 /// once `work` has grown to size.
 pub fn state_jacobian_into<S: OdeSystem + ?Sized>(
-    system: &S,
+    problem: &Problem<'_, S, f64>,
     x: &[f64],
-    u: &[f64],
-    xi: &[f64],
     work: &mut JacobianWork,
     jac: &mut [f64],
 ) {
@@ -26,11 +24,14 @@ pub fn state_jacobian_into<S: OdeSystem + ?Sized>(
     work.x.clear();
     work.x.extend(x.iter().map(|&v| Dual64::from_re(v)));
     work.xi.clear();
-    work.xi.extend(xi.iter().map(|&v| Dual64::from_re(v)));
+    work.xi
+        .extend(problem.xi.iter().map(|&v| Dual64::from_re(v)));
     work.f.resize(n, Dual64::from_re(0.0));
     for j in 0..n {
         work.x[j].eps = 1.0;
-        system.rhs_dual(&work.x, u, &work.xi, &mut work.f);
+        problem
+            .system
+            .rhs_dual(&work.x, problem.u, &work.xi, &mut work.f);
         for i in 0..n {
             jac[i * n + j] = work.f[i].eps;
         }
@@ -39,26 +40,19 @@ pub fn state_jacobian_into<S: OdeSystem + ?Sized>(
 }
 
 /// `∂f/∂x` at `(x, u, ξ)`, row-major `n × n`.
-pub fn state_jacobian<S: OdeSystem + ?Sized>(
-    system: &S,
-    x: &[f64],
-    u: &[f64],
-    xi: &[f64],
-) -> Vec<f64> {
+pub fn state_jacobian<S: OdeSystem + ?Sized>(problem: &Problem<'_, S, f64>, x: &[f64]) -> Vec<f64> {
     let mut jac = vec![0.0; x.len() * x.len()];
-    state_jacobian_into(system, x, u, xi, &mut JacobianWork::default(), &mut jac);
+    state_jacobian_into(problem, x, &mut JacobianWork::default(), &mut jac);
     jac
 }
 
 /// `(∂f/∂ξ) dξ` at `(x, u, ξ)` for the direction held in the derivative parts of `xi`.
 pub fn parameter_directional<S: OdeSystem + ?Sized>(
-    system: &S,
+    problem: &Problem<'_, S, Dual64>,
     x: &[f64],
-    u: &[f64],
-    xi: &[Dual64],
 ) -> Vec<f64> {
     let xd: Vec<Dual64> = x.iter().map(|&v| Dual64::from_re(v)).collect();
     let mut f = vec![Dual64::from_re(0.0); x.len()];
-    system.rhs_dual(&xd, u, xi, &mut f);
+    problem.rhs(&xd, &mut f);
     f.iter().map(|v| v.eps).collect()
 }

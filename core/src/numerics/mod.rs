@@ -20,4 +20,4 @@ pub mod test_systems;
 
 pub use error::SolverError;
 pub use scalar::Scalar;
-pub use system::{OdeSystem, SteadySystem};
+pub use system::{OdeSystem, Problem, SteadySystem};

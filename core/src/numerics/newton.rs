@@ -3,7 +3,7 @@
 use super::error::SolverError;
 use super::jacobian::state_jacobian;
 use super::lu::DenseLu;
-use super::system::OdeSystem;
+use super::system::{OdeSystem, Problem};
 
 /// Settings of [`solve_steady_state`].
 #[derive(Debug, Clone, PartialEq)]
@@ -40,16 +40,14 @@ fn scaled_norm(f: &[f64], scale: &[f64]) -> f64 {
         )
 }
 
-/// Solves `f(x, u, ξ) = 0` from `x0` by Newton's method with a backtracking line search on the
+/// Solves `f(x, u, ξ) = 0` for `x` from `x0` by Newton's method with a backtracking line search on the
 /// scaled residual; the result is always checked against the tolerance.
 ///
 /// # Errors
 /// [`SolverError::SteadyStateNotFound`] when the iteration stalls, diverges or exhausts its budget,
 /// [`SolverError::SingularJacobian`] when a Newton matrix is singular.
 pub fn solve_steady_state<S: OdeSystem + ?Sized>(
-    system: &S,
-    u: &[f64],
-    xi: &[f64],
+    problem: &Problem<'_, S, f64>,
     x0: &[f64],
     options: &NewtonOptions,
 ) -> Result<Vec<f64>, SolverError> {
@@ -64,13 +62,13 @@ pub fn solve_steady_state<S: OdeSystem + ?Sized>(
     let mut x = x0.to_vec();
     project(&mut x);
     let mut f = vec![0.0; n];
-    system.rhs(&x, u, xi, &mut f);
+    problem.rhs(&x, &mut f);
     let mut norm = scaled_norm(&f, &options.residual_scale);
     for _ in 0..options.max_iterations {
         if norm <= options.tolerance {
             return Ok(x);
         }
-        let jac = state_jacobian(system, &x, u, xi);
+        let jac = state_jacobian(problem, &x);
         let lu = DenseLu::factor(&jac, n).ok_or_else(|| SolverError::SingularJacobian {
             context: "Newton steady-state iteration".into(),
         })?;
@@ -85,7 +83,7 @@ pub fn solve_steady_state<S: OdeSystem + ?Sized>(
                 trial[i] = x[i] + lambda * step[i];
             }
             project(&mut trial);
-            system.rhs(&trial, u, xi, &mut f_trial);
+            problem.rhs(&trial, &mut f_trial);
             let trial_norm = scaled_norm(&f_trial, &options.residual_scale);
             if trial_norm < (1.0 - 1e-4 * lambda) * norm {
                 x.copy_from_slice(&trial);
@@ -126,7 +124,8 @@ mod tests {
         let (u, k) = (2.0, 0.5);
         let mut options = NewtonOptions::new(1);
         options.bounds = Some((vec![0.0], vec![100.0]));
-        let x = solve_steady_state(&Orifice, &[u], &[k], &[1.0], &options).expect("converges");
+        let x = solve_steady_state(&Problem::new(&Orifice, &[u], &[k]), &[1.0], &options)
+            .expect("converges");
         let exact = (u / k).powi(2);
         assert!((x[0] - exact).abs() < 1e-12 * exact, "{} vs {exact}", x[0]);
         let mut f = [0.0];
@@ -138,7 +137,7 @@ mod tests {
     fn an_exhausted_budget_is_a_typed_error() {
         let mut options = NewtonOptions::new(1);
         options.max_iterations = 1;
-        let r = solve_steady_state(&Orifice, &[2.0], &[0.5], &[1.0], &options);
+        let r = solve_steady_state(&Problem::new(&Orifice, &[2.0], &[0.5]), &[1.0], &options);
         assert!(
             matches!(r, Err(SolverError::SteadyStateNotFound { .. })),
             "{r:?}"

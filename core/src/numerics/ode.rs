@@ -16,7 +16,7 @@ use num_dual::Dual64;
 use super::error::SolverError;
 use super::jacobian::{JacobianWork, state_jacobian_into};
 use super::lu::{DenseLu, FixedLu};
-use super::system::OdeSystem;
+use super::system::{OdeSystem, Problem};
 use crate::Scalar;
 
 const GAMMA: f64 = 0.25;
@@ -129,20 +129,11 @@ impl<D: Scalar> Work<D> {
     /// Factorises `I − hγ J(at)` into `lu`; `false` when singular.
     fn newton_matrix<S: OdeSystem + ?Sized>(
         &mut self,
-        system: &S,
-        u: &[f64],
-        xi_values: &[f64],
+        values: &Problem<'_, S, f64>,
         hg: f64,
     ) -> bool {
         let n = self.n;
-        state_jacobian_into(
-            system,
-            &self.at,
-            u,
-            xi_values,
-            &mut self.jac_work,
-            &mut self.jac,
-        );
+        state_jacobian_into(values, &self.at, &mut self.jac_work, &mut self.jac);
         for (m, j) in self.matrix.iter_mut().zip(&self.jac) {
             *m = -hg * j;
         }
@@ -156,14 +147,12 @@ impl<D: Scalar> Work<D> {
 /// One integrator step's machinery, as [`drive`] uses it: the generic [`Work`] (any state size,
 /// any scalar) or the fixed-size `f64` [`FixedWork`].
 trait Stepper<D> {
-    /// One step of size `h` from `x` into `x_new` (see [`step`]).
-    #[allow(clippy::too_many_arguments)]
+    /// One step of size `h` from `x` into `x_new` (see [`step`]); `values` is the problem at the
+    /// values of its ξ.
     fn step<S: OdeSystem + ?Sized>(
         &mut self,
-        system: &S,
-        u: &[f64],
-        xi: &[D],
-        xi_values: &[f64],
+        problem: &Problem<'_, S, D>,
+        values: &Problem<'_, S, f64>,
         x: &[D],
         x_new: &mut [D],
         h: f64,
@@ -180,16 +169,14 @@ trait Stepper<D> {
 impl<D: Scalar> Stepper<D> for Work<D> {
     fn step<S: OdeSystem + ?Sized>(
         &mut self,
-        system: &S,
-        u: &[f64],
-        xi: &[D],
-        xi_values: &[f64],
+        problem: &Problem<'_, S, D>,
+        values: &Problem<'_, S, f64>,
         x: &[D],
         x_new: &mut [D],
         h: f64,
         options: &OdeOptions,
     ) -> Option<f64> {
-        let e = step(system, u, xi, xi_values, x, h, options, self);
+        let e = step(problem, values, x, h, options, self);
         if e.is_some() {
             x_new.copy_from_slice(&self.x_new);
         }
@@ -288,13 +275,10 @@ impl<const N: usize> FixedWork<N> {
     /// The stages of one step with the current Newton matrix: `Some(slow)` when every stage
     /// converged (`slow` when one needed more than [`SLOW_NEWTON`] iterations), `None` when one
     /// did not.
-    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn stages<S: OdeSystem + ?Sized>(
         &mut self,
-        system: &S,
-        u: &[f64],
-        xi: &[f64],
+        problem: &Problem<'_, S, f64>,
         x: &[f64; N],
         scale: &[f64; N],
         h: f64,
@@ -332,7 +316,7 @@ impl<const N: usize> FixedWork<N> {
                 e * e.sqrt()
             };
             for iteration in 0..12 {
-                system.rhs(&z, u, xi, &mut f);
+                problem.rhs(&z, &mut f);
                 for i in 0..N {
                     g[i] = -(z[i] - base[i] - f[i] * hg);
                 }
@@ -380,10 +364,8 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
     #[inline(never)]
     fn step<S: OdeSystem + ?Sized>(
         &mut self,
-        system: &S,
-        u: &[f64],
-        xi: &[f64],
-        _xi_values: &[f64],
+        problem: &Problem<'_, S, f64>,
+        _values: &Problem<'_, S, f64>,
         x: &[f64],
         x_new: &mut [f64],
         h: f64,
@@ -400,7 +382,7 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
         }
         self.jac_fresh = false;
         if !self.jac_valid || self.jac_stale || self.strict {
-            state_jacobian_into(system, x, u, xi, &mut self.jac_work, &mut self.jac);
+            state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
             (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
             self.lu_hg = f64::NAN;
         }
@@ -409,7 +391,7 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
         if self.lu_hg != hg && !self.factor(hg) {
             return None;
         }
-        let slow = match self.stages(system, u, xi, x, &scale, h, hg) {
+        let slow = match self.stages(problem, x, &scale, h, hg) {
             Some(slow) => slow,
             None if self.jac_fresh => {
                 self.jac_stale = true;
@@ -417,12 +399,12 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
             }
             None => {
                 // retry at once with a fresh Jacobian
-                state_jacobian_into(system, x, u, xi, &mut self.jac_work, &mut self.jac);
+                state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
                 (self.jac_fresh, self.jac_stale) = (true, false);
                 if !self.factor(hg) {
                     return None;
                 }
-                match self.stages(system, u, xi, x, &scale, h, hg) {
+                match self.stages(problem, x, &scale, h, hg) {
                     Some(slow) => slow,
                     None => {
                         self.jac_stale = true;
@@ -463,12 +445,9 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
 
 /// Runs [`drive`] in `f64` with the fixed-size stepper when the state size has one (1 to 8
 /// states), else with the generic one; `strict` as [`FixedWork`]'s.
-#[allow(clippy::too_many_arguments)]
 fn drive_f64<S: OdeSystem + ?Sized>(
     strict: bool,
-    system: &S,
-    u: &[f64],
-    xi: &[f64],
+    problem: &Problem<'_, S, f64>,
     x0: &[f64],
     t0: f64,
     times: &[f64],
@@ -478,10 +457,10 @@ fn drive_f64<S: OdeSystem + ?Sized>(
     macro_rules! fixed {
         ($($n:literal)*) => {
             match x0.len() {
-                $($n => drive(system, u, xi, x0, t0, times, options, FixedWork::<$n>::new(strict), accepted),)*
+                $($n => drive(problem, x0, t0, times, options, FixedWork::<$n>::new(strict), accepted),)*
                 n => {
                     let w = Work::new(n).ok_or(SolverError::NoStates)?;
-                    drive(system, u, xi, x0, t0, times, options, w, accepted)
+                    drive(problem, x0, t0, times, options, w, accepted)
                 }
             }
         };
@@ -489,16 +468,14 @@ fn drive_f64<S: OdeSystem + ?Sized>(
     fixed!(1 2 3 4 5 6 7 8)
 }
 
-/// Integrates `dx/dt = f(x, u, ξ)` from `(t0, x0)` with constant inputs `u`, returning the state at
-/// each of `times` (increasing, after `t0`).
+/// Integrates `dx/dt = f(x, u, ξ)` from `(t0, x0)` with the problem's constant inputs `u` and
+/// parameters ξ, returning the state at each of `times` (increasing, after `t0`).
 ///
 /// # Errors
 /// [`SolverError::StepFailed`] when the step size underflows or the step budget runs out,
 /// [`SolverError::InvalidTimes`] for bad times, [`SolverError::NoStates`] for an empty state.
 pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
-    system: &S,
-    u: &[f64],
-    xi: &[D],
+    problem: &Problem<'_, S, D>,
     x0: &[D],
     t0: f64,
     times: &[f64],
@@ -507,30 +484,18 @@ pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
     let mut states = Vec::with_capacity(times.len());
     let run = if D::CARRIES_DERIVATIVE {
         let w = Work::new(x0.len()).ok_or(SolverError::NoStates)?;
-        drive(
-            system,
-            u,
-            xi,
-            x0,
-            t0,
-            times,
-            options,
-            w,
-            |_, _, x, landed| {
-                if landed {
-                    states.push(x.to_vec());
-                }
-            },
-        )?
+        drive(problem, x0, t0, times, options, w, |_, _, x, landed| {
+            if landed {
+                states.push(x.to_vec());
+            }
+        })?
     } else {
         // values only: the fixed-size path (identical arithmetic, converted back losslessly)
-        let xi_values: Vec<f64> = xi.iter().map(|v| v.value()).collect();
+        let xi_values: Vec<f64> = problem.xi.iter().map(|v| v.value()).collect();
         let x0_values: Vec<f64> = x0.iter().map(|v| v.value()).collect();
         drive_f64(
             options.rtol < STRICT_NEWTON_BELOW_RTOL,
-            system,
-            u,
-            &xi_values,
+            &problem.with_xi(&xi_values),
             &x0_values,
             t0,
             times,
@@ -572,16 +537,13 @@ pub struct SensitivityTrajectory {
 /// dual-number run would give) at the cost of one Jacobian and `p` directional derivatives per
 /// stage, whatever the number of Newton iterations.
 ///
-/// `s0` is the initial sensitivity, row-major `n × p` with `p = xi.len()`.
+/// `s0` is the initial sensitivity, row-major `n × p` with `p` the length of the problem's ξ.
 ///
 /// # Errors
 /// As [`integrate`]; [`SolverError::SensitivityShape`] if `s0` is not `n × p`,
 /// [`SolverError::SingularJacobian`] if a stage matrix is singular.
-#[allow(clippy::too_many_arguments)]
 pub fn integrate_with_sensitivities<S: OdeSystem + ?Sized>(
-    system: &S,
-    u: &[f64],
-    xi: &[f64],
+    problem: &Problem<'_, S, f64>,
     x0: &[f64],
     s0: &[f64],
     t0: f64,
@@ -589,7 +551,7 @@ pub fn integrate_with_sensitivities<S: OdeSystem + ?Sized>(
     options: &OdeOptions,
 ) -> Result<SensitivityTrajectory, SolverError> {
     let n = x0.len();
-    let p = xi.len();
+    let p = problem.xi.len();
     if s0.len() != n * p {
         return Err(SolverError::SensitivityShape {
             got: s0.len(),
@@ -614,9 +576,7 @@ pub fn integrate_with_sensitivities<S: OdeSystem + ?Sized>(
     // strict: the stage derivatives are exact only at stages solved to convergence
     let run = drive_f64(
         true,
-        system,
-        u,
-        xi,
+        problem,
         x0,
         t0,
         times,
@@ -628,7 +588,7 @@ pub fn integrate_with_sensitivities<S: OdeSystem + ?Sized>(
             let hg = h * GAMMA;
             for s in 0..STAGES {
                 let z = stage[s];
-                state_jacobian_into(system, z, u, xi, &mut jac_work, &mut jac);
+                state_jacobian_into(problem, z, &mut jac_work, &mut jac);
                 for (m, j) in matrix.iter_mut().zip(&jac) {
                     *m = -hg * j;
                 }
@@ -647,9 +607,9 @@ pub fn integrate_with_sensitivities<S: OdeSystem + ?Sized>(
                 }
                 for k in 0..p {
                     for (j, d) in xid.iter_mut().enumerate() {
-                        *d = Dual64::new(xi[j], if j == k { 1.0 } else { 0.0 });
+                        *d = Dual64::new(problem.xi[j], if j == k { 1.0 } else { 0.0 });
                     }
-                    system.rhs_dual(&xd, u, &xid, &mut fd);
+                    problem.system.rhs_dual(&xd, problem.u, &xid, &mut fd);
                     for i in 0..n {
                         fp[i * p + k] = fd[i].eps;
                     }
@@ -710,11 +670,8 @@ struct DriveStats {
 /// The adaptive step loop. After every accepted step, `accepted(stage, h, x_new, landed)` is
 /// called, where `stage\[s\]` is the converged value of the step's stage `s`; `landed` when it
 /// ended on an output time.
-#[allow(clippy::too_many_arguments)]
 fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
-    system: &S,
-    u: &[f64],
-    xi: &[D],
+    problem: &Problem<'_, S, D>,
     x0: &[D],
     t0: f64,
     times: &[f64],
@@ -729,7 +686,8 @@ fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
         }
         prev = t;
     }
-    let xi_values: Vec<f64> = xi.iter().map(|v| v.value()).collect();
+    let xi_values: Vec<f64> = problem.xi.iter().map(|v| v.value()).collect();
+    let values = problem.with_xi(&xi_values);
     let mut x = x0.to_vec();
     let mut x_new = x0.to_vec();
     let mut stats = DriveStats {
@@ -743,7 +701,7 @@ fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
     };
     let span = t_end - t0;
     let mut t = t0;
-    let mut h = initial_step(system, &x, u, xi, options, span);
+    let mut h = initial_step(problem, &x, options, span);
     let mut next = 0;
     let mut last_rejected = false;
     while next < times.len() {
@@ -766,7 +724,7 @@ fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
                 reason: "step size underflow".into(),
             });
         }
-        match w.step(system, u, xi, &xi_values, &x, &mut x_new, h_step, options) {
+        match w.step(problem, &values, &x, &mut x_new, h_step, options) {
             Some(err) if err <= 1.0 => {
                 std::mem::swap(&mut x, &mut x_new);
                 t = if lands { target } else { t + h_step };
@@ -806,16 +764,14 @@ fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
 }
 
 fn initial_step<D: Scalar, S: OdeSystem + ?Sized>(
-    system: &S,
+    problem: &Problem<'_, S, D>,
     x: &[D],
-    u: &[f64],
-    xi: &[D],
     options: &OdeOptions,
     span: f64,
 ) -> f64 {
     let n = x.len();
     let mut f = vec![D::constant(0.0); n];
-    D::rhs(system, x, u, xi, &mut f);
+    problem.rhs(x, &mut f);
     let (mut d0, mut d1) = (0.0, 0.0);
     for i in 0..n {
         let sc = options.atol(i) + options.rtol * x[i].value().abs();
@@ -831,14 +787,12 @@ fn initial_step<D: Scalar, S: OdeSystem + ?Sized>(
     h.clamp(1e-10 * span, span)
 }
 
-/// One SDIRK step of size `h` from `x` into `w.x_new`; returns the scaled error norm, or `None`
-/// when a stage's Newton iteration fails.
-#[allow(clippy::too_many_arguments)]
+/// One SDIRK step of size `h` from `x` into `w.x_new` (`values`: the problem at the values of its
+/// ξ, for the Newton matrices); returns the scaled error norm, or `None` when a stage's Newton
+/// iteration fails.
 fn step<D: Scalar, S: OdeSystem + ?Sized>(
-    system: &S,
-    u: &[f64],
-    xi: &[D],
-    xi_values: &[f64],
+    problem: &Problem<'_, S, D>,
+    values: &Problem<'_, S, f64>,
     x: &[D],
     h: f64,
     options: &OdeOptions,
@@ -851,7 +805,7 @@ fn step<D: Scalar, S: OdeSystem + ?Sized>(
         w.at[i] = w.x_values[i];
         w.scale[i] = options.atol(i) + options.rtol * w.x_values[i].abs();
     }
-    if !w.newton_matrix(system, u, xi_values, hg) {
+    if !w.newton_matrix(values, hg) {
         return None;
     }
     for s in 0..STAGES {
@@ -871,11 +825,11 @@ fn step<D: Scalar, S: OdeSystem + ?Sized>(
                 for i in 0..n {
                     w.at[i] = w.z[i].value();
                 }
-                if !w.newton_matrix(system, u, xi_values, hg) {
+                if !w.newton_matrix(values, hg) {
                     return None;
                 }
             }
-            D::rhs(system, &w.z, u, xi, &mut w.f);
+            problem.rhs(&w.z, &mut w.f);
             for i in 0..n {
                 w.g[i] = -(w.z[i] - w.base[i] - w.f[i] * hg);
             }
@@ -932,16 +886,13 @@ mod tests {
 
     #[test]
     fn matches_the_exact_solution_and_its_derivative() {
-        let system = Decay;
         let (k, c, u, x0) = (0.5, 1.0, 1.5, 0.2);
         let times = [0.5, 1.0, 2.5, 7.0];
         // derivative with respect to k
         let xi = [Dual64::new(k, 1.0), Dual64::new(c, 0.0)];
         let x = [Dual64::from_re(x0)];
         let traj = integrate(
-            &system,
-            &[u],
-            &xi,
+            &Problem::new(&Decay, &[u], &xi),
             &x,
             0.0,
             &times,
@@ -970,12 +921,9 @@ mod tests {
     #[test]
     fn takes_few_steps_on_a_stiff_problem() {
         // rate 1e4 over 100 s: an explicit method would need ~1e6 steps
-        let system = Decay;
         let xi = [5e3, 5e3];
         let traj = integrate(
-            &system,
-            &[1.0],
-            &xi,
+            &Problem::new(&Decay, &[1.0], &xi),
             &[0.0],
             0.0,
             &[100.0],
@@ -988,20 +936,22 @@ mod tests {
 
     #[test]
     fn a_step_budget_overrun_is_a_typed_error() {
-        let system = Decay;
         let mut options = OdeOptions::new(1e-10, 1e-12);
         options.max_steps = 3;
-        let r = integrate(&system, &[1.0], &[0.5, 1.0], &[0.0], 0.0, &[50.0], &options);
+        let r = integrate(
+            &Problem::new(&Decay, &[1.0], &[0.5, 1.0]),
+            &[0.0],
+            0.0,
+            &[50.0],
+            &options,
+        );
         assert!(matches!(r, Err(SolverError::StepFailed { .. })), "{r:?}");
     }
 
     #[test]
     fn rejects_decreasing_times() {
-        let system = Decay;
         let r = integrate(
-            &system,
-            &[1.0],
-            &[0.5, 1.0],
+            &Problem::new(&Decay, &[1.0], &[0.5, 1.0]),
             &[0.0],
             1.0,
             &[0.5],

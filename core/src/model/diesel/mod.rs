@@ -54,7 +54,8 @@ use crate::model::{
     Components, DiagnosisDefaults, Distribution, InputSpec, ModelError, OutputSpec, Plant,
     PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
-use crate::numerics::{OdeSystem, SteadySystem};
+use crate::numerics::implicit::lift_steady_state;
+use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 pub use air_path::{AirPath, Engine, Operating};
 pub use cylinder::CylinderMemory;
@@ -352,9 +353,7 @@ impl SteadySystem for Diesel {
     fn steady_state_dual(&self, u: &[f64], xi: &[Dual64]) -> Result<Vec<Dual64>, ModelError> {
         let values: Vec<f64> = xi.iter().map(|v| v.re).collect();
         let x = steady::cached(self, u, &values)?;
-        Ok(crate::numerics::implicit::lift_steady_state(
-            self, u, xi, &x,
-        )?)
+        Ok(lift_steady_state(&Problem::new(self, u, xi), &x)?)
     }
 }
 

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::*;
 use crate::model::Plant;
 use crate::numerics::ode::{OdeOptions, integrate};
-use crate::numerics::{OdeSystem, SteadySystem};
+use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 fn plant() -> Diesel {
     Diesel::new()
@@ -245,7 +245,8 @@ fn simulate_full(d: &Diesel, u: &[f64], xi: &[f64], x0: &[f64]) -> Vec<f64> {
     let mut options = OdeOptions::new(1e-7, 1e-9);
     options.atol = vec![1e-2, 1e-2, 1e-9, 1e-9, 1e-4];
     for t_next in [5.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0] {
-        let run = integrate(d, u, xi, &x, t, &[t_next], &options).expect("integrates");
+        let run =
+            integrate(&Problem::new(d, u, xi), &x, t, &[t_next], &options).expect("integrates");
         x = run.states[0].clone();
         t = t_next;
         let mut dx = [0.0; 5];
