@@ -1,0 +1,467 @@
+//! One SDIRK step: the stage equations solved by Newton iterations, then the embedded error
+//! estimate. [`Work`] steps any state size in any scalar type; [`FixedWork`] is the faster `f64`
+//! step for a state size known at compile time.
+
+use super::OdeOptions;
+use super::tableau::{A, B_HAT, GAMMA, STAGES};
+use crate::Scalar;
+use crate::numerics::jacobian::{JacobianWork, state_jacobian_into};
+use crate::numerics::lu::{DenseLu, FixedLu};
+use crate::numerics::system::{OdeSystem, Problem};
+
+/// One integrator step's machinery, as [`drive`](super::driver::drive) uses it: the generic
+/// [`Work`] (any state size, any scalar) or the fixed-size `f64` [`FixedWork`].
+pub(super) trait Stepper<D> {
+    /// One step of size `h` from `x` into `x_new` (see [`step`]); `values` is the problem at the
+    /// values of its ξ.
+    fn step<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, D>,
+        values: &Problem<'_, S, f64>,
+        x: &[D],
+        x_new: &mut [D],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64>;
+
+    /// The converged value of stage `s` of the last step.
+    fn stage(&self, s: usize) -> &[f64];
+
+    /// Called when the last step is accepted.
+    fn accept(&mut self) {}
+}
+
+/// The generic stepper's buffers (any state size, any scalar), for [`step`].
+pub(super) struct Work<D> {
+    n: usize,
+    k: Vec<Vec<D>>,
+    base: Vec<D>,
+    z: Vec<D>,
+    g: Vec<D>,
+    f: Vec<D>,
+    x_new: Vec<D>,
+    /// Converged stage values Z_s of the last step.
+    stages: Vec<Vec<f64>>,
+    x_values: Vec<f64>,
+    at: Vec<f64>,
+    scale: Vec<f64>,
+    err: Vec<f64>,
+    jac: Vec<f64>,
+    matrix: Vec<f64>,
+    lu: DenseLu,
+    jac_work: JacobianWork,
+}
+
+impl<D: Scalar> Work<D> {
+    pub(super) fn new(n: usize) -> Option<Self> {
+        let zero = D::constant(0.0);
+        let mut identity = vec![0.0; n * n];
+        for i in 0..n {
+            identity[i * n + i] = 1.0;
+        }
+        Some(Self {
+            n,
+            k: vec![vec![zero; n]; STAGES],
+            base: vec![zero; n],
+            z: vec![zero; n],
+            g: vec![zero; n],
+            f: vec![zero; n],
+            x_new: vec![zero; n],
+            stages: vec![vec![0.0; n]; STAGES],
+            x_values: vec![0.0; n],
+            at: vec![0.0; n],
+            scale: vec![0.0; n],
+            err: vec![0.0; n],
+            jac: vec![0.0; n * n],
+            matrix: identity.clone(),
+            lu: DenseLu::factor(&identity, n)?,
+            jac_work: JacobianWork::default(),
+        })
+    }
+
+    /// Factorises `I − hγ J(at)` into `lu`; `false` when singular.
+    fn newton_matrix<S: OdeSystem + ?Sized>(
+        &mut self,
+        values: &Problem<'_, S, f64>,
+        hg: f64,
+    ) -> bool {
+        let n = self.n;
+        state_jacobian_into(values, &self.at, &mut self.jac_work, &mut self.jac);
+        for (m, j) in self.matrix.iter_mut().zip(&self.jac) {
+            *m = -hg * j;
+        }
+        for i in 0..n {
+            self.matrix[i * n + i] += 1.0;
+        }
+        self.lu.refactor(&self.matrix)
+    }
+}
+
+impl<D: Scalar> Stepper<D> for Work<D> {
+    fn step<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, D>,
+        values: &Problem<'_, S, f64>,
+        x: &[D],
+        x_new: &mut [D],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64> {
+        let e = step(problem, values, x, h, options, self);
+        if e.is_some() {
+            x_new.copy_from_slice(&self.x_new);
+        }
+        e
+    }
+
+    fn stage(&self, s: usize) -> &[f64] {
+        &self.stages[s]
+    }
+}
+
+/// One SDIRK step of size `h` from `x` into `w.x_new` (`values`: the problem at the values of its
+/// ξ, for the Newton matrices); returns the scaled error norm, or `None` when a stage's Newton
+/// iteration fails.
+fn step<D: Scalar, S: OdeSystem + ?Sized>(
+    problem: &Problem<'_, S, D>,
+    values: &Problem<'_, S, f64>,
+    x: &[D],
+    h: f64,
+    options: &OdeOptions,
+    w: &mut Work<D>,
+) -> Option<f64> {
+    let n = x.len();
+    let hg = h * GAMMA;
+    for i in 0..n {
+        w.x_values[i] = x[i].value();
+        w.at[i] = w.x_values[i];
+        w.scale[i] = options.atol(i) + options.rtol * w.x_values[i].abs();
+    }
+    if !w.newton_matrix(values, hg) {
+        return None;
+    }
+    for s in 0..STAGES {
+        for i in 0..n {
+            let mut b = x[i];
+            for j in 0..s {
+                b += w.k[j][i] * (h * A[s][j]);
+            }
+            w.base[i] = b;
+            w.z[i] = if s == 0 { b } else { b + w.k[s - 1][i] * hg };
+        }
+        let mut converged = false;
+        let mut previous = f64::INFINITY;
+        for iteration in 0..12 {
+            // dual runs need the exact Jacobian at every iterate (see the module docs)
+            if D::CARRIES_DERIVATIVE && (iteration > 0 || s > 0) {
+                for i in 0..n {
+                    w.at[i] = w.z[i].value();
+                }
+                if !w.newton_matrix(values, hg) {
+                    return None;
+                }
+            }
+            problem.rhs(&w.z, &mut w.f);
+            for i in 0..n {
+                w.g[i] = -(w.z[i] - w.base[i] - w.f[i] * hg);
+            }
+            w.lu.solve(&mut w.g);
+            let mut norm = 0.0;
+            for i in 0..n {
+                w.z[i] += w.g[i];
+                norm += (w.g[i].value() / w.scale[i]).powi(2);
+            }
+            let norm = (norm / n as f64).sqrt();
+            if !norm.is_finite() || norm > 2.0 * previous {
+                return None;
+            }
+            // values: the usual κ·tol (κ = 0.03); duals: tight, so derivative parts converge too
+            let newton_tol = if D::CARRIES_DERIVATIVE { 1e-3 } else { 0.03 };
+            if norm < newton_tol {
+                converged = true;
+                break;
+            }
+            previous = norm;
+        }
+        if !converged {
+            return None;
+        }
+        for i in 0..n {
+            w.k[s][i] = (w.z[i] - w.base[i]) / hg;
+            w.stages[s][i] = w.z[i].value();
+        }
+    }
+    w.x_new.copy_from_slice(&w.z);
+    // error estimate h Σ (b − b̂) K, filtered through (I − hγJ)⁻¹ for stiff components
+    for i in 0..n {
+        w.err[i] = (0..STAGES)
+            .map(|j| h * (A[STAGES - 1][j] - B_HAT[j]) * w.k[j][i].value())
+            .sum();
+    }
+    w.lu.solve(&mut w.err);
+    let mut e = 0.0;
+    for i in 0..n {
+        let sc = options.atol(i) + options.rtol * w.x_values[i].abs().max(w.x_new[i].value().abs());
+        e += (w.err[i] / sc).powi(2);
+    }
+    let e = (e / n as f64).sqrt();
+    if !e.is_finite() || w.x_new.iter().any(|v| !v.value().is_finite()) {
+        return None;
+    }
+    Some(e)
+}
+
+/// The `f64` step for a state size `N` known at compile time, on stack arrays.
+///
+/// It iterates a simplified Newton method as [`step`] does, with two savings a values-only run
+/// can afford (its steps are controlled by the error estimate whatever the Newton matrix):
+///
+/// - the Jacobian is kept from step to step and re-evaluated only when the Newton iteration
+///   converged slowly (more than [`SLOW_NEWTON`] iterations in a stage) or failed, in which case
+///   the step is retried at once with a fresh Jacobian; `I − hγJ` is refactorised whenever `h`
+///   changes (a 3 × 3 LU costs little next to a Jacobian);
+/// - the first stage starts from `x + hγ f(x)`, with `f(x)` the last stage derivative of the
+///   previous step (the method is stiffly accurate, so that stage is the new state), instead of
+///   from `x`.
+///
+/// The stages still converge to the Newton tolerance, so the result differs from [`step`]'s only
+/// within the integration tolerances.
+pub(super) struct FixedWork<const N: usize> {
+    k: [[f64; N]; STAGES],
+    stages: [[f64; N]; STAGES],
+    jac: Vec<f64>,
+    lu: FixedLu<N>,
+    jac_work: JacobianWork,
+    /// Whether `jac` holds a Jacobian that may be reused.
+    jac_valid: bool,
+    /// Whether `jac` was evaluated at the current step's start.
+    jac_fresh: bool,
+    /// Re-evaluate the Jacobian at the next step.
+    jac_stale: bool,
+    /// The `hγ` that `lu` factorises `I − hγJ` for (NaN: none).
+    lu_hg: f64,
+    /// `f(x)` at the current state, when known (after an accepted step).
+    fx: Option<[f64; N]>,
+    /// The last convergence measure η = θ/(1 − θ) of the Newton iteration.
+    eta: f64,
+    /// Exactly [`step`]'s iteration: a fresh Jacobian every step, the stages started as [`step`]
+    /// does and iterated until the increment is below κ.
+    strict: bool,
+}
+
+/// Below this relative tolerance the values-only integration iterates strictly (see the
+/// fixed-size stepper): tight tolerances serve finite-difference sensitivities, which need the
+/// solution to depend smoothly on the parameters, so the Newton iteration must not stop at a
+/// point that a perturbation could move.
+pub const STRICT_NEWTON_BELOW_RTOL: f64 = 1e-6;
+
+/// More simplified-Newton iterations than this in a stage mark the Jacobian as stale.
+const SLOW_NEWTON: usize = 2;
+
+/// The Newton tolerance κ, on the scaled norm of the iteration error (the usual 0.03).
+const NEWTON_KAPPA: f64 = 0.03;
+
+impl<const N: usize> FixedWork<N> {
+    pub(super) fn new(strict: bool) -> Self {
+        Self {
+            strict,
+            k: [[0.0; N]; STAGES],
+            stages: [[0.0; N]; STAGES],
+            jac: vec![0.0; N * N],
+            lu: FixedLu::default(),
+            jac_work: JacobianWork::default(),
+            jac_valid: false,
+            jac_fresh: false,
+            jac_stale: true,
+            lu_hg: f64::NAN,
+            fx: None,
+            eta: 1.0,
+        }
+    }
+
+    /// Factorises `I − hγ J` into `lu`; `false` when singular.
+    fn factor(&mut self, hg: f64) -> bool {
+        let mut matrix = [[0.0; N]; N];
+        for (i, row) in matrix.iter_mut().enumerate() {
+            for (j, m) in row.iter_mut().enumerate() {
+                *m = -hg * self.jac[i * N + j];
+            }
+        }
+        for i in 0..N {
+            matrix[i][i] += 1.0;
+        }
+        let ok = self.lu.refactor(&matrix);
+        self.lu_hg = if ok { hg } else { f64::NAN };
+        ok
+    }
+
+    /// The stages of one step with the current Newton matrix: `Some(slow)` when every stage
+    /// converged (`slow` when one needed more than [`SLOW_NEWTON`] iterations), `None` when one
+    /// did not.
+    #[inline(always)]
+    fn stages<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        x: &[f64; N],
+        scale: &[f64; N],
+        h: f64,
+        hg: f64,
+    ) -> Option<bool> {
+        let mut z = [0.0; N];
+        let mut base = [0.0; N];
+        let mut f = [0.0; N];
+        let mut g = [0.0; N];
+        let mut slow = false;
+        for s in 0..STAGES {
+            for i in 0..N {
+                let mut b = x[i];
+                for j in 0..s {
+                    b += self.k[j][i] * (h * A[s][j]);
+                }
+                base[i] = b;
+                z[i] = if s > 0 {
+                    b + self.k[s - 1][i] * hg
+                } else if let (Some(fx), false) = (&self.fx, self.strict) {
+                    b + fx[i] * hg
+                } else {
+                    b
+                };
+            }
+            let mut converged = false;
+            let mut previous = f64::INFINITY;
+            // η = θ/(1 − θ) bounds the error left after an increment by η × the increment (θ the
+            // contraction factor); the first iteration uses the previous stage's (Hairer)
+            let mut eta = if self.strict {
+                f64::INFINITY
+            } else {
+                // η_old^0.75 (Hairer uses the power 0.8)
+                let e = self.eta.max(f64::EPSILON).sqrt();
+                e * e.sqrt()
+            };
+            for iteration in 0..12 {
+                problem.rhs(&z, &mut f);
+                for i in 0..N {
+                    g[i] = -(z[i] - base[i] - f[i] * hg);
+                }
+                self.lu.solve(&mut g);
+                let mut norm = 0.0;
+                for i in 0..N {
+                    z[i] += g[i];
+                    norm += (g[i] / scale[i]).powi(2);
+                }
+                let norm = (norm / N as f64).sqrt();
+                if !norm.is_finite() || norm > 2.0 * previous {
+                    return None;
+                }
+                if iteration > 0 && !self.strict {
+                    let theta = norm / previous;
+                    eta = if theta < 0.99 {
+                        theta / (1.0 - theta)
+                    } else {
+                        f64::INFINITY
+                    };
+                }
+                if norm < NEWTON_KAPPA || eta * norm < NEWTON_KAPPA {
+                    converged = true;
+                    slow |= iteration >= SLOW_NEWTON;
+                    break;
+                }
+                previous = norm;
+            }
+            if !self.strict {
+                self.eta = eta;
+            }
+            if !converged {
+                return None;
+            }
+            for i in 0..N {
+                self.k[s][i] = (z[i] - base[i]) / hg;
+            }
+            self.stages[s] = z;
+        }
+        Some(slow)
+    }
+}
+
+impl<const N: usize> Stepper<f64> for FixedWork<N> {
+    #[inline(never)]
+    fn step<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        _values: &Problem<'_, S, f64>,
+        x: &[f64],
+        x_new: &mut [f64],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64> {
+        let (Ok(x), Ok(x_new)) = (<&[f64; N]>::try_from(x), <&mut [f64; N]>::try_from(x_new))
+        else {
+            return None;
+        };
+        let hg = h * GAMMA;
+        let mut scale = [0.0; N];
+        for i in 0..N {
+            scale[i] = options.atol(i) + options.rtol * x[i].abs();
+        }
+        self.jac_fresh = false;
+        if !self.jac_valid || self.jac_stale || self.strict {
+            state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
+            (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
+            self.lu_hg = f64::NAN;
+        }
+        // the exact `!=` on purpose: any change of h needs a new factorisation
+        #[allow(clippy::float_cmp)]
+        if self.lu_hg != hg && !self.factor(hg) {
+            return None;
+        }
+        let slow = match self.stages(problem, x, &scale, h, hg) {
+            Some(slow) => slow,
+            None if self.jac_fresh => {
+                self.jac_stale = true;
+                return None;
+            }
+            None => {
+                // retry at once with a fresh Jacobian
+                state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
+                (self.jac_fresh, self.jac_stale) = (true, false);
+                if !self.factor(hg) {
+                    return None;
+                }
+                match self.stages(problem, x, &scale, h, hg) {
+                    Some(slow) => slow,
+                    None => {
+                        self.jac_stale = true;
+                        return None;
+                    }
+                }
+            }
+        };
+        self.jac_stale |= slow;
+        *x_new = self.stages[STAGES - 1];
+        let mut err = [0.0; N];
+        for i in 0..N {
+            err[i] = (0..STAGES)
+                .map(|j| h * (A[STAGES - 1][j] - B_HAT[j]) * self.k[j][i])
+                .sum();
+        }
+        self.lu.solve(&mut err);
+        let mut e = 0.0;
+        for i in 0..N {
+            let sc = options.atol(i) + options.rtol * x[i].abs().max(x_new[i].abs());
+            e += (err[i] / sc).powi(2);
+        }
+        let e = (e / N as f64).sqrt();
+        if !e.is_finite() || x_new.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(e)
+    }
+
+    fn stage(&self, s: usize) -> &[f64] {
+        &self.stages[s]
+    }
+
+    fn accept(&mut self) {
+        self.fx = Some(self.k[STAGES - 1]);
+    }
+}
