@@ -12,7 +12,9 @@
 //! - [`reproduce`]: the paper's tables, side by side with ours.
 //!
 //! [`numerics`] holds the small solvers the models use (dense LU, Newton, an SDIRK integrator), all
-//! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them.
+//! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them. It
+//! states what it needs of a system ([`numerics::OdeSystem`], [`numerics::SteadySystem`]) and
+//! knows no model: [`model::Plant`] builds on those traits.
 //!
 //! It knows no HTTP, no async runtime and no file system: the `afdi` service and command line
 //! stand on it.
