@@ -13,6 +13,7 @@ use afdi_core::diagnosis::params::TrainingParams;
 use afdi_core::diagnosis::training::train;
 use afdi_core::model::Plant;
 use afdi_core::model::three_tank::ThreeTank;
+use afdi_core::numerics::SteadySystem;
 use afdi_core::progress::Silent;
 use afdi_core::reproduce::reproduce;
 use criterion::{Criterion, criterion_group, criterion_main};

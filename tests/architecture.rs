@@ -316,14 +316,15 @@ fn the_core_crate_knows_no_server_runtime_or_file_system() {
 fn the_core_modules_import_one_way() {
     let core = sources("core/src");
     assert_acyclic(&core, &["crate::"], "afdi-core");
-    // the README's arrows: reproduce → design, diagnosis → model → numerics, with design and
-    // diagnosis independent; `crate::Scalar` is the numerics' scalar type and the macros belong
+    // the README's arrows: reproduce → design, diagnosis → model → numerics and report → design,
+    // with design and diagnosis independent; `crate::Scalar` is the numerics' scalar type and the macros belong
     // to the module that defines them
     let allowed: &[(&str, &[&str])] = &[
         (
             "reproduce",
             &["design", "diagnosis", "model", "numerics", "progress"],
         ),
+        ("report", &["design", "model", "numerics"]),
         ("design", &["model", "numerics", "progress"]),
         ("diagnosis", &["model", "numerics", "progress"]),
         ("model", &["numerics"]),
@@ -332,7 +333,7 @@ fn the_core_modules_import_one_way() {
     ];
     let alias = |m: &str| match m {
         "Scalar" | "scalar" | "forward_rhs" => "numerics".to_string(),
-        "forward_equations" => "model".to_string(),
+        "forward_outputs" => "model".to_string(),
         other => other.to_string(),
     };
     let top = graph(&core, &["crate::"], &[], 1);

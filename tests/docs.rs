@@ -28,6 +28,7 @@ use afdi_core::model::three_tank::{self, ThreeTank};
 use afdi_core::model::{
     Components, Distribution, InitialState, Plant, PlantSpec, Role, TestSpec, cases,
 };
+use afdi_core::numerics::SteadySystem;
 use afdi_core::progress::Silent;
 use afdi_core::reproduce::paper_accuracy;
 use serde_json::Value;

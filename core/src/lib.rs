@@ -15,8 +15,11 @@
 //! - [`reproduce`]: the paper's tables, side by side with ours.
 //!
 //! [`numerics`] holds the small solvers the models use (dense LU, Newton, an SDIRK integrator), all
-//! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them;
-//! [`progress`] is how long computations report progress and learn of cancellation.
+//! generic over the [`Scalar`] type so that dual numbers give exact derivatives through them. It
+//! states what it needs of a system ([`numerics::OdeSystem`], [`numerics::SteadySystem`]) and
+//! knows no model: [`model::Plant`] builds on those traits. [`report`] checks what a plant's
+//! test can tell apart; [`progress`] is how long computations report progress and learn of
+//! cancellation.
 //!
 //! The method as implemented, with the paper's equation numbers, is described in `docs/method.md`
 //! at the repository root; the modules cite its sections.
@@ -33,6 +36,5 @@ pub mod numerics;
 pub mod progress;
 pub mod report;
 pub mod reproduce;
-pub mod scalar;
 
-pub use scalar::Scalar;
+pub use numerics::Scalar;

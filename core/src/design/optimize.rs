@@ -22,11 +22,8 @@ use super::information::{
     Information, InformationError, InformationSummary, PriorMode, RANK_TOLERANCE, numerical_rank,
     prior_information, summarise,
 };
-use super::params::{
-    DEFAULT_GRID_POINTS, DEFAULT_LOCAL_STARTS, DEFAULT_MAX_LOCAL_EVALUATIONS,
-    DEFAULT_RANDOM_STARTS, DEFAULT_SEED, MAX_GRID_POINTS, MAX_LOCAL_EVALUATIONS, MAX_LOCAL_STARTS,
-    MAX_RANDOM_STARTS,
-};
+pub use super::params::DesignOptions;
+use super::params::ParamError;
 use super::sensitivity::{SensitivityMethod, sensitivities};
 use crate::model::{ModelError, NamedValue, Plant};
 use crate::progress::{Progress, Scaled};
@@ -65,84 +62,12 @@ pub enum DesignError {
     Cancelled,
 }
 
-/// What to optimise and how, every setting resolved: build it with [`DesignOptions::new`] or
-/// from a request through [`DesignParams::check`](super::params::DesignParams::check).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DesignOptions {
-    /// The criterion to optimise.
-    pub criterion: Criterion,
-    /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
-    pub constraint: ConstraintMode,
-    /// Whether the prior information Σ0⁻¹ is added (auto: when the data FIM is singular at the
-    /// nominal design).
-    pub prior: PriorMode,
-    /// PAC's correlation pairs.
-    pub pac_pairs: PacPairs,
-    /// Sensitivity method.
-    pub sensitivity: SensitivityMethod,
-    /// Seed of the random starts.
-    pub seed: u64,
-    /// Number of uniform random starting points (besides the grid).
-    pub random_starts: usize,
-    /// Budget of the coarse grid (points per input = ⌊budget^(1/d)⌋, at least 2).
-    pub grid_points: usize,
-    /// Number of local COBYLA searches from the best distinct feasible points.
-    pub local_starts: usize,
-    /// Evaluation budget of each local search.
-    pub max_local_evaluations: usize,
-}
-
-impl DesignOptions {
-    /// Defaults for a criterion.
-    pub fn new(criterion: Criterion) -> Self {
-        Self {
-            criterion,
-            constraint: ConstraintMode::default(),
-            prior: PriorMode::default(),
-            pac_pairs: PacPairs::default(),
-            sensitivity: SensitivityMethod::default(),
-            seed: DEFAULT_SEED,
-            random_starts: DEFAULT_RANDOM_STARTS,
-            grid_points: DEFAULT_GRID_POINTS,
-            local_starts: DEFAULT_LOCAL_STARTS,
-            max_local_evaluations: DEFAULT_MAX_LOCAL_EVALUATIONS,
+impl From<ParamError> for DesignError {
+    fn from(e: ParamError) -> Self {
+        Self::InvalidOption {
+            field: e.field,
+            message: e.message,
         }
-    }
-
-    /// Checks the budgets.
-    ///
-    /// # Errors
-    /// [`DesignError::InvalidOption`] naming the field.
-    pub fn validate(&self) -> Result<(), DesignError> {
-        let check = |field: &'static str, v: usize, lo: usize, hi: usize| {
-            if v < lo || v > hi {
-                Err(DesignError::InvalidOption {
-                    field,
-                    message: format!("{v} is outside [{lo}, {hi}]"),
-                })
-            } else {
-                Ok(())
-            }
-        };
-        check("grid_points", self.grid_points, 1, MAX_GRID_POINTS)?;
-        check("random_starts", self.random_starts, 0, MAX_RANDOM_STARTS)?;
-        check("local_starts", self.local_starts, 0, MAX_LOCAL_STARTS)?;
-        check(
-            "max_local_evaluations",
-            self.max_local_evaluations,
-            1,
-            MAX_LOCAL_EVALUATIONS,
-        )?;
-        if let SensitivityMethod::FiniteDifference { relative_step } = self.sensitivity
-            && !(relative_step > 0.0 && relative_step < 0.5)
-        {
-            return Err(DesignError::InvalidOption {
-                field: "sensitivity.relative_step",
-                message: format!("{relative_step} is outside (0, 0.5)"),
-            });
-        }
-        Ok(())
     }
 }
 

@@ -9,7 +9,6 @@ use serde::{Deserialize, Serialize};
 use super::constraints::ConstraintMode;
 use super::criteria::{Criterion, PacPairs};
 use super::information::PriorMode;
-use super::optimize::{DesignError, DesignOptions};
 use super::sensitivity::SensitivityMethod;
 
 /// Seed of the random starts when none is given.
@@ -31,6 +30,97 @@ pub const MAX_RANDOM_STARTS: usize = 1_000;
 pub const MAX_LOCAL_STARTS: usize = 20;
 /// Most evaluations of one local search a design may ask for.
 pub const MAX_LOCAL_EVALUATIONS: usize = 5_000;
+
+/// A design setting out of range.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct ParamError {
+    /// The member at fault, e.g. `grid_points`.
+    pub field: &'static str,
+    /// What is wrong, with the admissible range.
+    pub message: String,
+}
+
+/// What to optimise and how, every setting resolved: build it with [`DesignOptions::new`] or
+/// from a request through [`DesignParams::check`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesignOptions {
+    /// The criterion to optimise.
+    pub criterion: Criterion,
+    /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
+    pub constraint: ConstraintMode,
+    /// Whether the prior information Σ0⁻¹ is added (auto: when the data FIM is singular at the
+    /// nominal design).
+    pub prior: PriorMode,
+    /// PAC's correlation pairs.
+    pub pac_pairs: PacPairs,
+    /// Sensitivity method.
+    pub sensitivity: SensitivityMethod,
+    /// Seed of the random starts.
+    pub seed: u64,
+    /// Number of uniform random starting points (besides the grid).
+    pub random_starts: usize,
+    /// Budget of the coarse grid (points per input = ⌊budget^(1/d)⌋, at least 2).
+    pub grid_points: usize,
+    /// Number of local COBYLA searches from the best distinct feasible points.
+    pub local_starts: usize,
+    /// Evaluation budget of each local search.
+    pub max_local_evaluations: usize,
+}
+
+impl DesignOptions {
+    /// Defaults for a criterion.
+    pub fn new(criterion: Criterion) -> Self {
+        Self {
+            criterion,
+            constraint: ConstraintMode::default(),
+            prior: PriorMode::default(),
+            pac_pairs: PacPairs::default(),
+            sensitivity: SensitivityMethod::default(),
+            seed: DEFAULT_SEED,
+            random_starts: DEFAULT_RANDOM_STARTS,
+            grid_points: DEFAULT_GRID_POINTS,
+            local_starts: DEFAULT_LOCAL_STARTS,
+            max_local_evaluations: DEFAULT_MAX_LOCAL_EVALUATIONS,
+        }
+    }
+
+    /// Checks the budgets.
+    ///
+    /// # Errors
+    /// [`ParamError`] naming the field.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let check = |field: &'static str, v: usize, lo: usize, hi: usize| {
+            if v < lo || v > hi {
+                Err(ParamError {
+                    field,
+                    message: format!("{v} is outside [{lo}, {hi}]"),
+                })
+            } else {
+                Ok(())
+            }
+        };
+        check("grid_points", self.grid_points, 1, MAX_GRID_POINTS)?;
+        check("random_starts", self.random_starts, 0, MAX_RANDOM_STARTS)?;
+        check("local_starts", self.local_starts, 0, MAX_LOCAL_STARTS)?;
+        check(
+            "max_local_evaluations",
+            self.max_local_evaluations,
+            1,
+            MAX_LOCAL_EVALUATIONS,
+        )?;
+        if let SensitivityMethod::FiniteDifference { relative_step } = self.sensitivity
+            && !(relative_step > 0.0 && relative_step < 0.5)
+        {
+            return Err(ParamError {
+                field: "sensitivity.relative_step",
+                message: format!("{relative_step} is outside (0, 0.5)"),
+            });
+        }
+        Ok(())
+    }
+}
 
 /// Design settings as asked for; `None` takes the default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,8 +168,8 @@ impl DesignParams {
     /// Applies the defaults and checks the budgets.
     ///
     /// # Errors
-    /// [`DesignError::InvalidOption`] naming the member.
-    pub fn check(&self) -> Result<DesignOptions, DesignError> {
+    /// [`ParamError`] naming the member.
+    pub fn check(&self) -> Result<DesignOptions, ParamError> {
         let options = DesignOptions {
             criterion: self.criterion,
             constraint: self.constraint.unwrap_or_default(),
@@ -117,7 +207,7 @@ mod tests {
     #[test]
     fn budgets_outside_their_limits_name_the_member() {
         let field = |p: DesignParams| match p.check() {
-            Err(DesignError::InvalidOption { field, .. }) => field,
+            Err(ParamError { field, .. }) => field,
             other => panic!("expected a refusal, got {other:?}"),
         };
         let base = DesignParams::new(Criterion::D);

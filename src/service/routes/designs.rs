@@ -140,7 +140,10 @@ pub async fn create_design(
     ApiJson(request): ApiJson<DesignRequest>,
 ) -> ApiResult<Response> {
     let plant = state.case(&request.case, "case")?;
-    let options = request.params().check().map_err(option_error)?;
+    let options = request
+        .params()
+        .check()
+        .map_err(|e| option_error(e.into()))?;
     let settings = DesignSettings::from(&options);
     let work: Work =
         Box::new(

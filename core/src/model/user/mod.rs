@@ -33,6 +33,7 @@ use crate::model::{ModelError, Plant, PlantSpec};
 use crate::numerics::jacobian::state_jacobian;
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::{OdeOptions, integrate};
+use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 /// Scaled residual below which a point is a steady state (see [`UserPlant::residual_scale`]).
 const STEADY_TOLERANCE: f64 = 1e-10;
@@ -113,7 +114,7 @@ impl UserPlant {
     /// the model's units.
     fn residual_scale(&self, x: &[f64], u: &[f64], xi: &[f64]) -> Vec<f64> {
         let n = x.len();
-        let jac = state_jacobian(self, x, u, xi);
+        let jac = state_jacobian(&Problem::new(self, u, xi), x);
         let size: Vec<f64> = (0..n)
             .map(|j| {
                 let s = &self.spec().states[j];
@@ -143,7 +144,7 @@ impl UserPlant {
     /// part.
     fn is_stable(&self, x: &[f64], u: &[f64], xi: &[f64]) -> bool {
         let n = x.len();
-        let jac = DMatrix::from_row_slice(n, n, &state_jacobian(self, x, u, xi));
+        let jac = DMatrix::from_row_slice(n, n, &state_jacobian(&Problem::new(self, u, xi), x));
         if jac.iter().any(|v| !v.is_finite()) {
             return false;
         }
@@ -155,12 +156,13 @@ impl UserPlant {
         options.residual_scale = self.residual_scale(from, u, xi);
         options.tolerance = STEADY_TOLERANCE;
         options.max_iterations = 100;
-        let mut x = solve_steady_state(self, u, xi, from, &options)?;
+        let problem = Problem::new(self, u, xi);
+        let mut x = solve_steady_state(&problem, from, &options)?;
         // polish to rounding level (quadratic convergence: one or two more steps), keeping the
         // converged point if rounding stalls the line search
         options.tolerance = POLISH_TOLERANCE;
         options.max_iterations = 3;
-        if let Ok(polished) = solve_steady_state(self, u, xi, &x, &options) {
+        if let Ok(polished) = solve_steady_state(&problem, &x, &options) {
             x = polished;
         }
         if !self.is_stable(&x, u, xi) {
@@ -206,7 +208,7 @@ impl UserPlant {
         };
         for k in -3..=12 {
             let horizon = 10f64.powi(k);
-            let run = integrate(self, u, xi, &x, t, &[horizon], &options)?;
+            let run = integrate(&Problem::new(self, u, xi), &x, t, &[horizon], &options)?;
             x = run
                 .states
                 .into_iter()
@@ -222,17 +224,19 @@ impl UserPlant {
     }
 }
 
-impl Plant for UserPlant {
-    fn spec(&self) -> &PlantSpec {
-        &self.compiled.spec
-    }
-
+impl OdeSystem for UserPlant {
     fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
         Self::eval(&self.compiled.rhs, x, u, xi, dx);
     }
 
     fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]) {
         Self::eval(&self.compiled.rhs, x, u, xi, dx);
+    }
+}
+
+impl Plant for UserPlant {
+    fn spec(&self) -> &PlantSpec {
+        &self.compiled.spec
     }
 
     fn outputs(&self, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
@@ -242,6 +246,10 @@ impl Plant for UserPlant {
     fn outputs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], y: &mut [Dual64]) {
         Self::eval(&self.compiled.outputs, x, u, xi, y);
     }
+}
+
+impl SteadySystem for UserPlant {
+    type Error = ModelError;
 
     fn steady_state(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
         if xi.iter().any(|v| !v.is_finite()) {

@@ -1,4 +1,5 @@
-//! The scalar type plant equations are written in.
+//! The scalar type plant equations are written in, and the right-hand side evaluated in it
+//! ([`OdeSystem`], which [`Scalar::rhs`] dispatches to).
 //!
 //! Every model is written once, generic over [`Scalar`]: `f64` gives values, and [`Dual64`] (a value
 //! plus one directional derivative) gives exact first derivatives through the same code, including
@@ -6,7 +7,18 @@
 
 use num_dual::{Dual64, DualNum};
 
-use crate::model::{ModelError, Plant};
+/// A system `dx/dt = f(x, u, ξ)` (Eq. 1) with constant inputs `u` and parameters ξ, in `f64` and
+/// in [`Dual64`]: all that the integrator, the Jacobians and Newton evaluate.
+///
+/// Write `f` once, generic over [`Scalar`], as a method `rhs_generic`, and forward both scalar
+/// types to it with [`forward_rhs!`](crate::forward_rhs).
+pub trait OdeSystem {
+    /// `dx = f(x, u, ξ)`, values.
+    fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]);
+
+    /// `dx = f(x, u, ξ)` with one directional derivative.
+    fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]);
+}
 
 /// A real number with, optionally, one directional derivative carried alongside it.
 pub trait Scalar: DualNum<Primitive = f64> + Copy + Send + Sync + 'static {
@@ -27,21 +39,8 @@ pub trait Scalar: DualNum<Primitive = f64> + Copy + Send + Sync + 'static {
         Self::from_parts(value, 0.0)
     }
 
-    /// `dx = f(x, u, ξ)` for this scalar type.
-    fn rhs<P: Plant + ?Sized>(plant: &P, x: &[Self], u: &[f64], xi: &[Self], dx: &mut [Self]);
-
-    /// `y = h(x, u, ξ)` for this scalar type.
-    fn outputs<P: Plant + ?Sized>(plant: &P, x: &[Self], u: &[f64], xi: &[Self], y: &mut [Self]);
-
-    /// The plant's steady state at inputs `u` and parameters `ξ`.
-    ///
-    /// # Errors
-    /// [`ModelError`] when no steady state is found.
-    fn steady_state<P: Plant + ?Sized>(
-        plant: &P,
-        u: &[f64],
-        xi: &[Self],
-    ) -> Result<Vec<Self>, ModelError>;
+    /// `dx = f(x, u, ξ)` for this scalar type ([`OdeSystem::rhs`] or [`OdeSystem::rhs_dual`]).
+    fn rhs<S: OdeSystem + ?Sized>(system: &S, x: &[Self], u: &[f64], xi: &[Self], dx: &mut [Self]);
 }
 
 impl Scalar for f64 {
@@ -56,18 +55,8 @@ impl Scalar for f64 {
     fn from_parts(value: f64, _derivative: f64) -> Self {
         value
     }
-    fn rhs<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
-        plant.rhs(x, u, xi, dx);
-    }
-    fn outputs<P: Plant + ?Sized>(plant: &P, x: &[f64], u: &[f64], xi: &[f64], y: &mut [f64]) {
-        plant.outputs(x, u, xi, y);
-    }
-    fn steady_state<P: Plant + ?Sized>(
-        plant: &P,
-        u: &[f64],
-        xi: &[f64],
-    ) -> Result<Vec<f64>, ModelError> {
-        plant.steady_state(u, xi)
+    fn rhs<S: OdeSystem + ?Sized>(system: &S, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
+        system.rhs(x, u, xi, dx);
     }
 }
 
@@ -83,30 +72,14 @@ impl Scalar for Dual64 {
     fn from_parts(value: f64, derivative: f64) -> Self {
         Dual64::new(value, derivative)
     }
-    fn rhs<P: Plant + ?Sized>(
-        plant: &P,
+    fn rhs<S: OdeSystem + ?Sized>(
+        system: &S,
         x: &[Dual64],
         u: &[f64],
         xi: &[Dual64],
         dx: &mut [Dual64],
     ) {
-        plant.rhs_dual(x, u, xi, dx);
-    }
-    fn outputs<P: Plant + ?Sized>(
-        plant: &P,
-        x: &[Dual64],
-        u: &[f64],
-        xi: &[Dual64],
-        y: &mut [Dual64],
-    ) {
-        plant.outputs_dual(x, u, xi, y);
-    }
-    fn steady_state<P: Plant + ?Sized>(
-        plant: &P,
-        u: &[f64],
-        xi: &[Dual64],
-    ) -> Result<Vec<Dual64>, ModelError> {
-        plant.steady_state_dual(u, xi)
+        system.rhs_dual(x, u, xi, dx);
     }
 }
 
