@@ -2,6 +2,7 @@
 //! `healthcheck` for the service.
 
 use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -16,8 +17,11 @@ use afdi_core::design::params::DesignParams;
 use afdi_core::diagnosis::params::TrainingParams;
 use afdi_core::diagnosis::training::train;
 use afdi_core::model::diesel::{DieselOptions, DriftUnit};
+use afdi_core::model::user::UserPlant;
+use afdi_core::model::user::definition::ModelDefinition;
 use afdi_core::model::{Components, InitialState, Plant, cases};
 use afdi_core::progress::Progress;
+use afdi_core::report::{ModelReport, model_report};
 use afdi_core::reproduce::{format_table, reproduce};
 
 /// Active fault diagnosis: optimal test designs and PCA/k-NN classifiers (Palmer & Bollas 2019).
@@ -87,11 +91,24 @@ enum Command {
         #[arg(long)]
         out: Option<std::path::PathBuf>,
     },
+    /// Check a model definition file and print its report: the nominal test, the
+    /// sensitivities, the information's rank and what the test cannot tell apart.
+    CheckModel {
+        /// The model definition (JSON; see examples/).
+        file: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Reproduce the paper's tables for a case: the nominal, D, Ds, E and PAC designs, each
     /// trained and assessed.
     Reproduce {
         /// Case: three-tank or diesel (three-tank-dynamic, or three-tank with --dynamic).
-        case: String,
+        #[arg(required_unless_present = "model_file")]
+        case: Option<String>,
+        /// A model definition file (JSON) instead of a built-in case.
+        #[arg(long = "model", value_name = "FILE", conflicts_with = "case")]
+        model_file: Option<PathBuf>,
         /// The dynamic test (three-tank).
         #[arg(long)]
         dynamic: bool,
@@ -109,8 +126,11 @@ enum Command {
 #[derive(Debug, Args)]
 struct CaseArgs {
     /// Case id (three-tank, three-tank-dynamic, diesel).
-    #[arg(long)]
-    case: String,
+    #[arg(long, required_unless_present = "model_file")]
+    case: Option<String>,
+    /// A model definition file (JSON; see examples/) instead of a built-in case.
+    #[arg(long = "model", value_name = "FILE", conflicts_with = "case")]
+    model_file: Option<PathBuf>,
     /// Use the dynamic test of the case (three-tank → three-tank-dynamic).
     #[arg(long)]
     dynamic: bool,
@@ -206,7 +226,53 @@ fn parse_components(text: &str) -> Result<Components, String> {
     }
 }
 
+impl CaseArgs {
+    fn plant(&self) -> Result<Arc<dyn Plant>, String> {
+        self.model.load(
+            self.case.as_deref(),
+            self.model_file.as_deref(),
+            self.dynamic,
+        )
+    }
+}
+
+/// Reads and compiles a model definition file.
+fn user_plant(path: &Path) -> Result<UserPlant, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let definition: ModelDefinition =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    UserPlant::new(definition).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 impl ModelArgs {
+    /// The built-in case `case` with these choices, or the model in `file`.
+    fn load(
+        &self,
+        case: Option<&str>,
+        file: Option<&Path>,
+        dynamic: bool,
+    ) -> Result<Arc<dyn Plant>, String> {
+        match (case, file) {
+            (_, Some(path)) => {
+                if self.nominal.is_some()
+                    || self.initial.is_some()
+                    || self.drift_unit.is_some()
+                    || self.no_fuel_saturation
+                    || self.leak_cd.is_some()
+                    || dynamic
+                {
+                    return Err(
+                        "--nominal, --initial, --dynamic and the diesel options apply to built-in cases; a model file states its own"
+                            .into(),
+                    );
+                }
+                Ok(Arc::new(user_plant(path)?))
+            }
+            (Some(case), None) => self.plant(case, dynamic),
+            (None, None) => Err("give --case or --model".into()),
+        }
+    }
+
     fn plant(&self, case: &str, dynamic: bool) -> Result<Arc<dyn Plant>, String> {
         let id = if dynamic && !case.ends_with("-dynamic") {
             format!("{case}-dynamic")
@@ -278,6 +344,88 @@ impl Progress for StderrProgress {
     }
 }
 
+/// The report as text, for a plant engineer.
+fn format_report(plant: &UserPlant, r: &ModelReport) -> String {
+    use std::fmt::Write as _;
+    let spec = plant.spec();
+    let mut out = String::new();
+    let (rhs, outputs) = plant.instructions();
+    let _ = writeln!(out, "{}: {}", spec.id, spec.title);
+    let _ = writeln!(
+        out,
+        "  compiled: {} inputs, {} elements of ξ ({} faults), {} states, {} outputs; {rhs} + {outputs} instructions",
+        spec.inputs.len(),
+        spec.xi.len(),
+        spec.n_faults(),
+        spec.states.len(),
+        spec.outputs.len()
+    );
+    let at: Vec<&str> = r.nominal_runs.iter().map(|n| n.at.as_str()).collect();
+    let _ = writeln!(
+        out,
+        "  nominal test ({}): runs at {}; the state bounds hold",
+        spec.test.mode(),
+        at.join(", ")
+    );
+    let _ = writeln!(
+        out,
+        "  sensitivities: exact (AD) against central differences (relative step {:e}): largest gap {:.2e} ({})",
+        r.sensitivities.relative_step,
+        r.sensitivities.largest_relative_gap,
+        r.sensitivities.worst_element
+    );
+    for info in &r.information {
+        let eig: Vec<String> = info
+            .eigenvalues
+            .iter()
+            .map(|v| format!("{v:.3e}"))
+            .collect();
+        let _ = writeln!(
+            out,
+            "  information {}: rank {} of {} (threshold {:e} of the largest eigenvalue); eigenvalues {}",
+            if info.prior {
+                "with the prior"
+            } else {
+                "of the data"
+            },
+            info.rank,
+            info.size,
+            r.rank_tolerance,
+            eig.join(", ")
+        );
+        for p in &info.correlated_pairs {
+            let _ = writeln!(
+                out,
+                "    strongly correlated: {} and {} ({:+.4})",
+                p.a, p.b, p.correlation
+            );
+        }
+    }
+    if !r.confounded.is_empty() {
+        let _ = writeln!(out, "  what this test cannot tell apart:");
+        for d in &r.confounded {
+            let _ = writeln!(out, "    - {}", d.description);
+        }
+    }
+    if !r.null_space.is_empty() {
+        let _ = writeln!(
+            out,
+            "  null space of the data information ({} directions):",
+            r.null_space.len()
+        );
+        for d in &r.null_space {
+            let _ = writeln!(out, "    - {}", d.description);
+        }
+    }
+    if !r.warnings.is_empty() {
+        let _ = writeln!(out, "  warnings:");
+        for w in &r.warnings {
+            let _ = writeln!(out, "    - {}: {}", w.kind, w.message);
+        }
+    }
+    out
+}
+
 fn write_json<T: serde::Serialize>(value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())?;
     let mut out = std::io::stdout().lock();
@@ -331,7 +479,7 @@ fn run(cli: Cli) -> Result<(), String> {
             seed,
             json,
         } => {
-            let plant = case.model.plant(&case.case, case.dynamic)?;
+            let plant = case.plant()?;
             let criterion = Criterion::parse(&criterion).ok_or_else(|| {
                 format!(
                     "unknown criterion {criterion:?}; use one of {}",
@@ -392,7 +540,7 @@ fn run(cli: Cli) -> Result<(), String> {
             training,
             out,
         } => {
-            let plant = case.model.plant(&case.case, case.dynamic)?;
+            let plant = case.plant()?;
             let options = training
                 .params()?
                 .check(plant.spec())
@@ -416,14 +564,25 @@ fn run(cli: Cli) -> Result<(), String> {
                 None => write_json(&classifier),
             }
         }
+        Command::CheckModel { file, json } => {
+            let plant = user_plant(&file)?;
+            let report = model_report(&plant).map_err(|e| format!("{}: {e}", file.display()))?;
+            if json {
+                write_json(&report)
+            } else {
+                print!("{}", format_report(&plant, &report));
+                Ok(())
+            }
+        }
         Command::Reproduce {
             case,
+            model_file,
             dynamic,
             model,
             training,
             json,
         } => {
-            let plant = model.plant(&case, dynamic)?;
+            let plant = model.load(case.as_deref(), model_file.as_deref(), dynamic)?;
             let training = training
                 .params()?
                 .check(plant.spec())

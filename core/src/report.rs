@@ -188,19 +188,21 @@ fn describe(weights: &[Weight], confounded: bool) -> String {
     };
     let combination = weights
         .iter()
-        .map(|w| format!("{:+.3}·δ{}/{}̃", w.weight, w.name, w.name))
+        .map(|w| format!("{} {:+.3}", w.name, w.weight))
         .collect::<Vec<_>>()
-        .join(" ");
+        .join(", ");
     if names.len() == 1 {
         format!(
             "{list} has no effect on any measured value of this test: it cannot be estimated from it"
         )
     } else if confounded {
         format!(
-            "{list} are confounded: this test cannot tell them apart, since changing them together as {combination} leaves every measured value unchanged"
+            "{list} are confounded: this test cannot tell them apart, since changing them together in proportion (relative changes {combination}) leaves every measured value unchanged"
         )
     } else {
-        format!("changing {list} together as {combination} leaves every measured value unchanged")
+        format!(
+            "changing {list} together in proportion (relative changes {combination}) leaves every measured value unchanged"
+        )
     }
 }
 

@@ -200,7 +200,8 @@ pub fn reproduce<P: Plant + ?Sized>(
         });
     }
     progress.report(1.0);
-    let three_tank = spec.id.starts_with("three-tank");
+    // the ceiling follows from the built-in three-tank's structure (ξ order, scenarios)
+    let three_tank = matches!(spec.id.as_str(), "three-tank" | "three-tank-dynamic");
     Ok(Reproduction {
         case: spec.id.clone(),
         mode: match spec.test {

@@ -1,0 +1,116 @@
+//! Plants defined as data, through the library: the three-tank model files design, train and
+//! report as the built-in cases do.
+
+use afdi_core::design::criteria::Criterion;
+use afdi_core::design::optimize::{DesignOptions, optimize};
+use afdi_core::diagnosis::params::TrainingParams;
+use afdi_core::diagnosis::training::train;
+use afdi_core::model::Plant;
+use afdi_core::model::three_tank::ThreeTank;
+use afdi_core::model::user::UserPlant;
+use afdi_core::model::user::definition::ModelDefinition;
+use afdi_core::progress::Silent;
+use afdi_core::report::model_report;
+
+fn example(name: &str) -> UserPlant {
+    let path = format!("{}/examples/{name}", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).expect("example readable");
+    let definition: ModelDefinition = serde_json::from_str(&text).expect("example parses");
+    UserPlant::new(definition).expect("example compiles")
+}
+
+fn design(plant: &dyn Plant, criterion: Criterion) -> (Vec<f64>, f64) {
+    let r = optimize(plant, &DesignOptions::new(criterion), &Silent).expect("design");
+    let score = r.value.score().expect("a finite criterion");
+    (r.design.iter().map(|v| v.value).collect(), score)
+}
+
+/// Designs agree to `tol` of the input range (1e-4 m³/s), and their criteria to 1e-9.
+fn assert_same_design(a: (Vec<f64>, f64), b: (Vec<f64>, f64), tol: f64, what: &str) {
+    for (x, y) in a.0.iter().zip(&b.0) {
+        assert!((x - y).abs() <= tol * 1e-4, "{what}: {a:?} vs {b:?}");
+    }
+    assert!(
+        (a.1 - b.1).abs() <= 1e-9 * b.1.abs(),
+        "{what}: {} vs {}",
+        a.1,
+        b.1
+    );
+}
+
+#[test]
+fn the_steady_file_designs_and_trains_as_the_built_in_case() {
+    let (user, builtin) = (example("three-tank.json"), ThreeTank::steady());
+    // D and Ds to the optimiser's step tolerance (1e-6 of the range); E's optimum lies in a
+    // flat corner (u1 within 1e-4 of the range from its bound), where its local search stops
+    // on the criterion's relative tolerance first: there the designs agree to 1e-5
+    for (criterion, tol) in [
+        (Criterion::D, 1e-6),
+        (Criterion::Ds, 1e-6),
+        (Criterion::E, 1e-5),
+    ] {
+        assert_same_design(
+            design(&user, criterion),
+            design(&builtin, criterion),
+            tol,
+            criterion.id(),
+        );
+    }
+    let params = TrainingParams {
+        runs_per_scenario: Some(300),
+        ..TrainingParams::default()
+    };
+    let u = [8.18e-5, 0.0];
+    let a = train(
+        &user,
+        &u,
+        &params.check(user.spec()).expect("valid"),
+        &Silent,
+    )
+    .expect("trains");
+    let b = train(
+        &builtin,
+        &u,
+        &params.check(builtin.spec()).expect("valid"),
+        &Silent,
+    )
+    .expect("trains");
+    // the steady states differ in their last bits (Newton against the closed form), and so do
+    // the training points; the classifier's decisions do not
+    assert_eq!(a.assessment.counts, b.assessment.counts);
+    assert_eq!(a.assessment.accuracy, b.assessment.accuracy);
+    assert_eq!(a.k, b.k);
+    let gap = a
+        .training_points
+        .iter()
+        .zip(&b.training_points)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(gap < 1e-12, "training points differ by {gap}");
+}
+
+#[test]
+fn the_dynamic_file_designs_as_the_built_in_case() {
+    let (user, builtin) = (example("three-tank-dynamic.json"), ThreeTank::dynamic());
+    assert_same_design(
+        design(&user, Criterion::Ds),
+        design(&builtin, Criterion::Ds),
+        1e-6,
+        "ds",
+    );
+}
+
+#[test]
+fn the_report_finds_rank_3_of_5_and_the_leak_confounded_with_c2() {
+    let r = model_report(&example("three-tank.json")).expect("report");
+    assert_eq!((r.information[0].rank, r.information[0].size), (3, 5));
+    let pair = r
+        .confounded
+        .iter()
+        .find(|d| d.weights.len() == 2)
+        .expect("a confounded pair");
+    assert!(
+        pair.description.starts_with("rf and c2 are confounded"),
+        "{}",
+        pair.description
+    );
+}
