@@ -13,3 +13,4 @@ mod openapi;
 mod paths;
 mod persistence;
 mod shutdown;
+mod store_v1;
