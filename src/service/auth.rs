@@ -20,12 +20,13 @@
 //! is never logged: it has no `Display`, its `Debug` is redacted, the request span carries only
 //! the method, path and request id, and rejections are logged without the header.
 
+use std::sync::Arc;
+
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{HeaderMap, Method, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
-use super::app::AppState;
 use super::config::{Security, Token};
 use super::error::{ApiError, ProblemKind};
 
@@ -189,16 +190,16 @@ fn unauthorized(detail: &str, error: Option<&str>) -> ApiError {
 
 /// Middleware: lets a request through when its route does not need the token or it carries the
 /// right one; answers 401/403 otherwise (before any extractor reads the body).
-pub async fn authenticate(State(state): State<AppState>, req: Request, next: Next) -> Response {
+pub async fn authenticate(State(policy): State<Arc<Policy>>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
         .map(MatchedPath::as_str);
     let needed = access(req.method(), route);
-    if !state.auth.requires(needed) {
+    if !policy.requires(needed) {
         return next.run(req).await;
     }
-    match state.auth.check(req.headers()) {
+    match policy.check(req.headers()) {
         Ok(()) => next.run(req).await,
         Err(e) => {
             // the method and route only: never the header

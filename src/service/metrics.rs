@@ -1,23 +1,23 @@
 //! A small Prometheus registry: request counts and latency histograms per (method, route
-//! template, status), and gauges of jobs by state and of classifiers by case.
+//! template, status), and the text exposition with gauges of jobs by state and of classifiers
+//! by case (which `GET /metrics` reads from the state, see `routes/metrics.rs`).
 //!
 //! Hand-rolled instead of the `metrics` crate's global recorder, so that every server (tests
 //! start many in one process) has its own registry. The hot path is a read lock, a hash lookup
 //! by `&str` and a few relaxed atomic additions. Route labels are route *templates*
 //! (`/designs/{id}`) or `unmatched`, so their number is bounded.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
 use axum::extract::{MatchedPath, Request, State};
-use axum::http::{HeaderValue, Method, StatusCode, header};
+use axum::http::{Method, StatusCode};
 use axum::middleware::Next;
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 
-use super::app::AppState;
 use super::jobs::{JobKind, JobStatus};
 
 /// Upper bounds of the latency buckets [s].
@@ -174,84 +174,66 @@ fn escape(s: &str) -> String {
 }
 
 /// Middleware: counts and times every request under its route template.
-pub async fn track(State(state): State<AppState>, req: Request, next: Next) -> Response {
+pub async fn track(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
         .map_or("unmatched", MatchedPath::as_str);
-    let stats = state.metrics.stats(req.method(), route);
+    let stats = metrics.stats(req.method(), route);
     let start = Instant::now();
     let response = next.run(req).await;
     stats.observe(response.status(), start.elapsed());
     response
 }
 
-/// The Prometheus text exposition of a server's metrics.
-pub fn render(state: &AppState) -> String {
-    let mut out = String::with_capacity(4096);
-    state.metrics.render_requests(&mut out);
-    out.push_str("# HELP afdi_jobs Jobs held by the server, by kind and status.\n");
-    out.push_str("# TYPE afdi_jobs gauge\n");
-    let counts = state.jobs.counts();
-    for kind in [JobKind::Design, JobKind::Training] {
-        for status in JobStatus::ALL {
-            let n = counts.get(&(kind, status)).copied().unwrap_or(0);
-            let _ = writeln!(
-                out,
-                "afdi_jobs{{kind=\"{}\",status=\"{}\"}} {n}",
-                kind.as_str(),
-                status.as_str()
-            );
-        }
-    }
-    out.push_str("# HELP afdi_classifiers Trained classifiers, by case.\n");
-    out.push_str("# TYPE afdi_classifiers gauge\n");
-    let mut per_case: HashMap<String, usize> = state
-        .cases
-        .iter()
-        .map(|p| (p.spec().id.clone(), 0))
-        .collect();
-    for c in state.classifiers.list() {
-        *per_case.entry(c.case.clone()).or_insert(0) += 1;
-    }
-    let mut per_case: Vec<_> = per_case.into_iter().collect();
-    per_case.sort();
-    for (case, n) in per_case {
-        let _ = writeln!(out, "afdi_classifiers{{case=\"{}\"}} {n}", escape(&case));
-    }
-    out.push_str("# HELP afdi_uptime_seconds Seconds since the server started.\n");
-    out.push_str("# TYPE afdi_uptime_seconds gauge\n");
-    let _ = writeln!(
-        out,
-        "afdi_uptime_seconds {}",
-        state.metrics.started.elapsed().as_secs_f64()
-    );
-    out.push_str("# HELP afdi_build_info The running version.\n");
-    out.push_str("# TYPE afdi_build_info gauge\n");
-    let _ = writeln!(
-        out,
-        "afdi_build_info{{version=\"{}\"}} 1",
-        env!("CARGO_PKG_VERSION")
-    );
-    out
+/// The state the gauges show.
+#[derive(Debug, Clone, Default)]
+pub struct Gauges {
+    /// Jobs per (kind, status); missing pairs count 0.
+    pub jobs: HashMap<(JobKind, JobStatus), usize>,
+    /// Classifiers per case (every case, with 0 when it has none).
+    pub classifiers: BTreeMap<String, usize>,
 }
 
-/// Prometheus metrics.
-#[utoipa::path(
-    get,
-    path = "/metrics",
-    tag = "meta",
-    responses(
-        (status = 200, description = "Prometheus text exposition (version 0.0.4): `afdi_http_requests_total`, `afdi_http_request_duration_seconds`, `afdi_jobs`, `afdi_classifiers`, `afdi_uptime_seconds`, `afdi_build_info`", body = String, content_type = "text/plain"),
-    )
-)]
-pub async fn metrics(State(state): State<AppState>) -> Response {
-    let mut response = render(&state).into_response();
-    response.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
-    );
-    response
+impl Metrics {
+    /// The Prometheus text exposition of the request metrics and `gauges`.
+    pub fn render(&self, gauges: &Gauges) -> String {
+        let mut out = String::with_capacity(4096);
+        self.render_requests(&mut out);
+        out.push_str("# HELP afdi_jobs Jobs held by the server, by kind and status.\n");
+        out.push_str("# TYPE afdi_jobs gauge\n");
+        for kind in [JobKind::Design, JobKind::Training] {
+            for status in JobStatus::ALL {
+                let n = gauges.jobs.get(&(kind, status)).copied().unwrap_or(0);
+                let _ = writeln!(
+                    out,
+                    "afdi_jobs{{kind=\"{}\",status=\"{}\"}} {n}",
+                    kind.as_str(),
+                    status.as_str()
+                );
+            }
+        }
+        out.push_str("# HELP afdi_classifiers Trained classifiers, by case.\n");
+        out.push_str("# TYPE afdi_classifiers gauge\n");
+        for (case, n) in &gauges.classifiers {
+            let _ = writeln!(out, "afdi_classifiers{{case=\"{}\"}} {n}", escape(case));
+        }
+        out.push_str("# HELP afdi_uptime_seconds Seconds since the server started.\n");
+        out.push_str("# TYPE afdi_uptime_seconds gauge\n");
+        let _ = writeln!(
+            out,
+            "afdi_uptime_seconds {}",
+            self.started.elapsed().as_secs_f64()
+        );
+        out.push_str("# HELP afdi_build_info The running version.\n");
+        out.push_str("# TYPE afdi_build_info gauge\n");
+        let _ = writeln!(
+            out,
+            "afdi_build_info{{version=\"{}\"}} 1",
+            env!("CARGO_PKG_VERSION")
+        );
+        out
+    }
 }
 
 #[cfg(test)]

@@ -2,13 +2,15 @@
 //! library; the library never calls it.
 //!
 //! - [`config`]: flags and environment, limits;
-//! - [`app`]: state, router, middleware; [`routes`]: one file per resource;
+//! - [`state`]: what the handlers share, and its loading;
+//! - [`routes`]: one file per resource; [`openapi`]: the generated document, on top of the
+//!   routes; [`app`]: the router and the middleware;
 //! - [`auth`]: the bearer token and which routes need it;
 //! - [`jobs`]: the design/training queue; [`classifiers`]: trained classifiers per case;
 //! - [`store`]: atomic, versioned, checksummed files in the data directory;
 //! - [`error`] and [`extract`]: every error as `application/problem+json`;
-//! - [`dto`]: the JSON shapes of library values; [`openapi`]: the generated document;
-//! - [`metrics`]: Prometheus text.
+//! - [`dto`]: the JSON shapes of library values;
+//! - [`metrics`]: the Prometheus registry and its middleware.
 //!
 //! [`start`] binds and serves in the background (tests bind port 0); [`run`] serves until
 //! Ctrl-C or SIGTERM, then shuts down gracefully.
@@ -25,6 +27,7 @@ pub mod jobs;
 pub mod metrics;
 pub mod openapi;
 pub mod routes;
+pub mod state;
 pub mod store;
 
 use std::io::{Read, Write};
@@ -37,8 +40,8 @@ use tokio::net::TcpListener;
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 
-pub use app::AppState;
 pub use config::{Limits, ServeArgs};
+pub use state::AppState;
 
 /// The address a server binds: `requested`, or the loopback address of the same family and
 /// port when no token is configured, the address is not loopback and
@@ -132,9 +135,12 @@ pub async fn start(mut args: ServeArgs) -> anyhow::Result<RunningServer> {
         .resolve_token_file()
         .map_err(anyhow::Error::msg)?;
     let grace = args.limits.shutdown_grace();
-    let state = tokio::task::spawn_blocking(move || AppState::load(args))
-        .await
-        .context("loading the data directory")??;
+    let state = tokio::task::spawn_blocking(move || {
+        let document = openapi::spec_json(&openapi::DocConfig::of(&args));
+        AppState::load(args, document.into())
+    })
+    .await
+    .context("loading the data directory")??;
     let security = &state.config.security;
     let requested = state.config.addr;
     let (bind, narrowed) = bind_address(

@@ -9,10 +9,10 @@ use serde::Serialize;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
 use crate::service::error::ApiResult;
 use crate::service::extract::ApiPath;
+use crate::service::state::AppState;
 use afdi_core::design::criteria::{Criterion, Sense};
 use afdi_core::diagnosis::training::{MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO};
 use afdi_core::model::{Distribution, Plant, Role, TestSpec};

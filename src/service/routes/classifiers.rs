@@ -7,12 +7,12 @@ use serde::Serialize;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::classifiers::StoredClassifier;
 use crate::service::clock::rfc3339 as timestamp;
 use crate::service::dto::{AssessmentView, CaseId, DesignValues, design_values};
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::ApiPath;
+use crate::service::state::AppState;
 
 /// A classifier, briefly.
 #[derive(Debug, Serialize, ToSchema)]
@@ -185,7 +185,7 @@ pub async fn get_classifier(
         standardised: k.pca.standardised,
         seed: k.options.seed,
         failed_runs: k.failures.total(),
-        assessment: state.assessment(&c),
+        assessment: AssessmentView::new(&k.assessment, &c.class_ids()),
         validation: k
             .validation
             .iter()

@@ -7,7 +7,6 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::dto::{
     CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior,
 };
@@ -15,6 +14,7 @@ use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, Work, WorkError};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
+use crate::service::state::AppState;
 use afdi_core::design::criteria::Criterion;
 use afdi_core::design::optimize::{DesignError, DesignOptions, optimize};
 

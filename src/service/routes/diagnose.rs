@@ -11,11 +11,11 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::classifiers::Lookup;
 use crate::service::dto::CaseId;
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::ApiJson;
+use crate::service::state::AppState;
 use afdi_core::diagnosis::classifier::DiagnoseError;
 
 /// Default decision threshold δ.

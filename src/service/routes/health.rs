@@ -5,7 +5,7 @@ use axum::extract::State;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::service::app::AppState;
+use crate::service::state::AppState;
 
 /// The server's health.
 #[derive(Debug, Serialize, ToSchema)]

@@ -9,11 +9,11 @@ use serde::Serialize;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::clock::rfc3339 as timestamp;
 use crate::service::dto::CaseId;
 use crate::service::error::{ApiError, ApiResult};
 use crate::service::jobs::{CancelOutcome, JobError, JobKind, JobRecord, JobStatus};
+use crate::service::state::AppState;
 
 /// What every job shows, whatever its kind (the design and training views add their settings
 /// and result).

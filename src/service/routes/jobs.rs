@@ -15,10 +15,10 @@ use futures_util::stream::{self, Stream, StreamExt};
 use tokio::sync::watch;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::ApiPath;
 use crate::service::jobs::JobEvent;
+use crate::service::state::AppState;
 
 fn events(
     rx: watch::Receiver<JobEvent>,

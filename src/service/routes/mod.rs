@@ -1,5 +1,6 @@
-//! The routes, one file per resource. [`api_router`] registers every documented operation (one
-//! `routes!` per path, as utoipa-axum requires).
+//! The routes, one file per resource. [`api`] registers every documented operation of the
+//! resources (one `routes!` per path, as utoipa-axum requires); the document's own route and
+//! its static part are the OpenAPI module's, which sits on top of these.
 
 pub mod cases;
 pub mod classifiers;
@@ -8,20 +9,18 @@ pub mod diagnose;
 pub mod health;
 pub mod job_views;
 pub mod jobs;
+pub mod metrics;
 pub mod static_page;
 pub mod trainings;
 
-use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::app::AppState;
-use super::metrics;
-use super::openapi::{self, ApiDoc};
+use super::state::AppState;
 
-/// The documented routes and their OpenAPI paths.
-pub fn api_router() -> OpenApiRouter<AppState> {
-    OpenApiRouter::with_openapi(ApiDoc::openapi())
+/// `router` with the documented routes of every resource and their OpenAPI paths.
+pub fn api(router: OpenApiRouter<AppState>) -> OpenApiRouter<AppState> {
+    router
         .routes(routes!(health::health))
         .routes(routes!(cases::list_cases))
         .routes(routes!(cases::get_case))
@@ -41,5 +40,4 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(jobs::job_events))
         .routes(routes!(static_page::index))
         .routes(routes!(metrics::metrics))
-        .routes(routes!(openapi::openapi_json))
 }

@@ -16,7 +16,6 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::classifiers::StoredClassifier;
 use crate::service::clock;
 use crate::service::dto::{
@@ -27,6 +26,7 @@ use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError};
 use crate::service::routes::cases::max_runs;
 use crate::service::routes::job_views::{self, JobHeader, JobView};
+use crate::service::state::AppState;
 use afdi_core::diagnosis::training::{
     TrainingError, TrainingOptions, default_k_candidates, resolve_options, train,
 };

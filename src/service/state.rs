@@ -1,0 +1,129 @@
+//! The state the handlers share ([`AppState`]) and its loading from the configuration and the
+//! data directory.
+
+use std::collections::HashMap;
+use std::ops::Deref;
+use std::sync::Arc;
+
+use anyhow::Context;
+use tokio_util::sync::CancellationToken;
+
+use super::auth::Policy;
+use super::classifiers::Classifiers;
+use super::config::ServeArgs;
+use super::error::ApiError;
+use super::jobs::{JobKind, JobLimits, JobOutput, JobRecord, Jobs};
+use super::metrics::Metrics;
+use super::routes;
+use super::store::Store;
+use afdi_core::model::{Plant, cases};
+
+/// Everything the handlers share.
+pub struct AppInner {
+    /// The configuration.
+    pub config: ServeArgs,
+    /// The cases, in `cases::all()` order.
+    pub cases: Vec<Arc<dyn Plant>>,
+    /// The cases by id.
+    pub case_index: HashMap<String, Arc<dyn Plant>>,
+    /// The data directory.
+    pub store: Arc<Store>,
+    /// Design and training jobs.
+    pub jobs: Arc<Jobs>,
+    /// Trained classifiers.
+    pub classifiers: Arc<Classifiers>,
+    /// Request metrics.
+    pub metrics: Arc<Metrics>,
+    /// Cancelled when the server shuts down (ends event streams).
+    pub shutdown: CancellationToken,
+    /// Who may do what.
+    pub auth: Arc<Policy>,
+    /// The OpenAPI document this server serves (its limits and authentication), serialised
+    /// once by whoever starts it.
+    pub openapi_json: axum::body::Bytes,
+}
+
+/// The shared state (cheap to clone).
+#[derive(Clone)]
+pub struct AppState(pub Arc<AppInner>);
+
+impl Deref for AppState {
+    type Target = AppInner;
+    fn deref(&self) -> &AppInner {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Opens the data directory and loads the classifiers and job records in it; the server
+    /// will serve `openapi_json` as its document.
+    ///
+    /// # Errors
+    /// When the data directory cannot be created or listed. Bad files in it are logged and
+    /// skipped, never fatal.
+    pub fn load(config: ServeArgs, openapi_json: axum::body::Bytes) -> anyhow::Result<Self> {
+        let store = Arc::new(Store::open(&config.data_dir).with_context(|| {
+            format!("opening the data directory {}", config.data_dir.display())
+        })?);
+        let cases = cases::all();
+        let case_index: HashMap<String, Arc<dyn Plant>> = cases
+            .iter()
+            .map(|p| (p.spec().id.clone(), p.clone()))
+            .collect();
+        let classifiers = Arc::new(Classifiers::load(store.clone(), &case_index));
+        let limits = &config.limits;
+        let job_limits = JobLimits {
+            max_running: limits.max_running_jobs as usize,
+            max_queued: limits.max_queued_jobs as usize,
+            max_history: limits.max_job_history as usize,
+            retry_after_secs: limits.retry_after_secs,
+            threads: limits.job_threads(),
+            job_timeout: limits.job_timeout(),
+        };
+        let recover = |record: &JobRecord| -> Option<JobOutput> {
+            if record.kind() != JobKind::Training {
+                return None;
+            }
+            let c = classifiers.by_job(record.id)?;
+            Some(JobOutput::Training(routes::trainings::result_view(&c)))
+        };
+        let known = |case: &str| case_index.contains_key(case);
+        let (jobs, recovered) = Jobs::load(store.clone(), job_limits, recover, known);
+        for record in recovered {
+            if let Some(JobOutput::Training(t)) = &record.output {
+                classifiers.activate(t.classifier_id);
+            }
+        }
+        let auth = Arc::new(Policy::new(&config.security));
+        Ok(Self(Arc::new(AppInner {
+            config,
+            cases,
+            case_index,
+            store,
+            jobs: Arc::new(jobs),
+            classifiers,
+            metrics: Arc::new(Metrics::default()),
+            shutdown: CancellationToken::new(),
+            auth,
+            openapi_json,
+        })))
+    }
+
+    /// A case by id.
+    ///
+    /// # Errors
+    /// 404 naming `field` when there is no such case.
+    pub fn case(&self, id: &str, field: &str) -> Result<Arc<dyn Plant>, ApiError> {
+        self.case_index.get(id).cloned().ok_or_else(|| {
+            ApiError::not_found(format!(
+                "unknown case {id:?}; the cases are {}",
+                self.cases
+                    .iter()
+                    .map(|p| p.spec().id.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+            .with_field(field)
+        })
+    }
+}
