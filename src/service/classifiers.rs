@@ -16,7 +16,7 @@ use std::sync::{Arc, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
-use super::store::{Collection, Store, StoreError};
+use super::store::{Collection, Store, StoreError, Stored};
 use afdi_core::diagnosis::classifier::Classifier;
 use afdi_core::model::Plant;
 
@@ -85,10 +85,28 @@ impl StoredClassifier {
     }
 }
 
+impl Stored for StoredClassifier {
+    const COLLECTION: Collection = Collection::Classifiers;
+    const VERSION: u32 = 1;
+    type Read = Self;
+    fn decode(_version: u32, payload: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(payload)
+    }
+}
+
 #[derive(Debug, Default, Serialize, Deserialize)]
 struct ActiveFile {
     /// Case id → classifier id.
     active: BTreeMap<String, Uuid>,
+}
+
+impl Stored for ActiveFile {
+    const COLLECTION: Collection = Collection::Active;
+    const VERSION: u32 = 1;
+    type Read = Self;
+    fn decode(_version: u32, payload: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(payload)
+    }
 }
 
 #[derive(Default)]
@@ -138,10 +156,7 @@ impl Classifiers {
     /// Loads every valid classifier of the store; bad files are logged and skipped.
     pub fn load(store: Arc<Store>, cases: &HashMap<String, Arc<dyn Plant>>) -> Self {
         let mut index = Index::default();
-        for (stem, stored) in store
-            .load_all::<StoredClassifier>(Collection::Classifiers)
-            .items
-        {
+        for (stem, stored) in store.load_all::<StoredClassifier>().items {
             match stored.check(&stem, cases.get(&stored.case)) {
                 Ok(()) => {
                     index.by_id.insert(stored.id, Arc::new(stored));
@@ -151,7 +166,7 @@ impl Classifiers {
                 }
             }
         }
-        let file = match store.read_singleton::<ActiveFile>(Collection::Active, "active") {
+        let file = match store.read_singleton::<ActiveFile>("active") {
             Ok(f) => f.unwrap_or_default(),
             Err(e) => {
                 tracing::warn!(error = %e, "ignoring the active-classifier file; the newest classifier of each case is active");
@@ -236,9 +251,8 @@ impl Classifiers {
     }
 
     fn write_active(&self) -> Result<(), StoreError> {
-        self.store.write_latest(Collection::Active, "active", || {
-            Some(self.read().active_file())
-        })
+        self.store
+            .write_latest("active", || Some(self.read().active_file()))
     }
 
     /// Writes a new classifier and makes it its case's active one (blocking).
@@ -251,8 +265,7 @@ impl Classifiers {
         &self,
         stored: StoredClassifier,
     ) -> Result<Arc<StoredClassifier>, StoreError> {
-        self.store
-            .write(Collection::Classifiers, &stored.id.to_string(), &stored)?;
+        self.store.write(&stored.id.to_string(), &stored)?;
         let stored = Arc::new(stored);
         {
             let mut index = self.write();

@@ -35,7 +35,7 @@ use uuid::Uuid;
 use super::clock;
 use super::dto::{DesignResultView, DesignSettings, TrainingResultView, TrainingSettings};
 use super::error::{ApiError, ProblemKind, panic_message};
-use super::store::{Collection, Store};
+use super::store::{Collection, Store, Stored};
 use afdi_core::progress::{Progress, Tracker};
 
 /// What a job computes.
@@ -225,6 +225,15 @@ impl JobRecord {
     }
 }
 
+impl Stored for JobRecord {
+    const COLLECTION: Collection = Collection::Jobs;
+    const VERSION: u32 = 1;
+    type Read = Self;
+    fn decode(_version: u32, payload: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(payload)
+    }
+}
+
 /// One server-sent event of `GET /jobs/{id}/events`.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct JobEvent {
@@ -393,7 +402,7 @@ impl Jobs {
         recover: impl Fn(&JobRecord) -> Option<JobOutput>,
         known_case: impl Fn(&str) -> bool,
     ) -> (Self, Vec<JobRecord>) {
-        let loaded = store.load_all::<JobRecord>(Collection::Jobs);
+        let loaded = store.load_all::<JobRecord>();
         let mut inner = Inner::default();
         let mut recovered = Vec::new();
         for (stem, mut record) in loaded.items {
@@ -422,7 +431,7 @@ impl Jobs {
                         record.error = Some(interrupted());
                     }
                 }
-                if let Err(e) = store.write(Collection::Jobs, &stem, &record) {
+                if let Err(e) = store.write(&stem, &record) {
                     tracing::warn!(error = %e, "cannot rewrite an interrupted job record");
                 }
             }
@@ -493,9 +502,7 @@ impl Jobs {
     }
 
     fn persist_blocking(&self, id: Uuid) {
-        let result = self
-            .store
-            .write_latest(Collection::Jobs, &id.to_string(), || self.get(id));
+        let result = self.store.write_latest(&id.to_string(), || self.get(id));
         if let Err(e) = result {
             tracing::error!(job = %id, error = %e, "cannot write a job record");
         }
@@ -504,8 +511,7 @@ impl Jobs {
     async fn persist(self: &Arc<Self>, id: Uuid) -> Result<(), ApiError> {
         let this = self.clone();
         tokio::task::spawn_blocking(move || {
-            this.store
-                .write_latest(Collection::Jobs, &id.to_string(), || this.get(id))
+            this.store.write_latest(&id.to_string(), || this.get(id))
         })
         .await
         .map_err(ApiError::internal)?

@@ -2,14 +2,18 @@
 //!
 //! Layout:
 //! ```text
-//! <data-dir>/classifiers/<uuid>.json   one trained classifier each
-//! <data-dir>/jobs/<uuid>.json          one design or training job record each
-//! <data-dir>/active.json               the active classifier of each case
+//! <data-dir>/classifiers/<uuid>.json   one trained classifier each (version 1)
+//! <data-dir>/jobs/<uuid>.json          one design or training job record each (version 1)
+//! <data-dir>/active.json               the active classifier of each case (version 1)
 //! ```
 //! Every file is one JSON envelope
 //! `{"format":"afdi-store","version":1,"kind":"classifier","written_at":"…","length":N,
 //! "checksum":"crc32:…","payload":{…}}` whose `checksum` and `length` cover the exact bytes of
 //! `payload` as written (kept verbatim with `serde_json::value::RawValue`).
+//!
+//! Every kind is stored the same way: its owner implements [`Stored`] for its payload type,
+//! which names the kind's [`Collection`], the payload version this build writes (the envelope's
+//! `version`) and how each version it still reads is decoded.
 //!
 //! A write goes to a temporary file in the same directory (`.tmp-*`), is fsynced, renamed over
 //! the target, and the directory is fsynced: a reader sees the old file or the new one, never a
@@ -32,7 +36,6 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
@@ -40,8 +43,6 @@ use super::clock;
 
 /// The `format` member of every file.
 pub const STORE_FORMAT: &str = "afdi-store";
-/// The envelope version this build writes and reads.
-pub const STORE_VERSION: u32 = 1;
 /// Prefix of temporary files.
 const TMP_PREFIX: &str = ".tmp-";
 /// The file in the data directory whose lock marks it as in use by one server (it holds that
@@ -78,6 +79,26 @@ impl Collection {
             Self::Active => None,
         }
     }
+}
+
+/// A kind of file: its payload type, where its files are, and the payload versions this build
+/// writes and reads.
+pub trait Stored: Serialize {
+    /// Where the files are (and the envelope's `kind`).
+    const COLLECTION: Collection;
+    /// The payload version this build writes (the envelope's `version`).
+    const VERSION: u32;
+    /// The oldest payload version this build still reads.
+    const OLDEST_VERSION: u32 = Self::VERSION;
+    /// What reading a file gives: `Self`, or a form that older versions still need completed.
+    type Read;
+
+    /// Decodes the payload of a file of `version` (between [`Self::OLDEST_VERSION`] and
+    /// [`Self::VERSION`]).
+    ///
+    /// # Errors
+    /// When the payload does not parse.
+    fn decode(version: u32, payload: &str) -> Result<Self::Read, serde_json::Error>;
 }
 
 /// Why a file could not be written or read.
@@ -295,13 +316,13 @@ impl Store {
         self.write_lock.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn encode<T: Serialize>(collection: Collection, payload: &T) -> Result<Vec<u8>, String> {
+    fn encode<T: Stored>(payload: &T) -> Result<Vec<u8>, String> {
         let text = serde_json::to_string(payload).map_err(|e| e.to_string())?;
         let raw = RawValue::from_string(text).map_err(|e| e.to_string())?;
         let envelope = EnvelopeOut {
             format: STORE_FORMAT,
-            version: STORE_VERSION,
-            kind: collection.kind(),
+            version: T::VERSION,
+            kind: T::COLLECTION.kind(),
             written_at: clock::rfc3339(clock::now_ms()),
             length: raw.get().len(),
             checksum: checksum(raw.get().as_bytes()),
@@ -344,23 +365,18 @@ impl Store {
         sync_dir(dir).map_err(io)
     }
 
-    /// Writes `payload` as `name` atomically.
+    /// Writes `payload` as `name` of its collection, atomically.
     ///
     /// # Errors
     /// [`StoreError`] when it cannot be encoded or written.
-    pub fn write<T: Serialize>(
-        &self,
-        collection: Collection,
-        name: &str,
-        payload: &T,
-    ) -> Result<(), StoreError> {
-        let path = self.path_of(collection, name);
-        let bytes = Self::encode(collection, payload).map_err(|reason| StoreError::Invalid {
+    pub fn write<T: Stored>(&self, name: &str, payload: &T) -> Result<(), StoreError> {
+        let path = self.path_of(T::COLLECTION, name);
+        let bytes = Self::encode(payload).map_err(|reason| StoreError::Invalid {
             path: path.clone(),
             reason,
         })?;
         let _guard = self.lock();
-        self.write_bytes(collection, &path, &bytes)
+        self.write_bytes(T::COLLECTION, &path, &bytes)
     }
 
     /// Writes the latest state of a record: `snapshot` is called under the write lock, so of two
@@ -369,22 +385,21 @@ impl Store {
     ///
     /// # Errors
     /// [`StoreError`] when it cannot be encoded or written.
-    pub fn write_latest<T: Serialize>(
+    pub fn write_latest<T: Stored>(
         &self,
-        collection: Collection,
         name: &str,
         snapshot: impl FnOnce() -> Option<T>,
     ) -> Result<(), StoreError> {
-        let path = self.path_of(collection, name);
+        let path = self.path_of(T::COLLECTION, name);
         let _guard = self.lock();
         let Some(payload) = snapshot() else {
             return Ok(());
         };
-        let bytes = Self::encode(collection, &payload).map_err(|reason| StoreError::Invalid {
+        let bytes = Self::encode(&payload).map_err(|reason| StoreError::Invalid {
             path: path.clone(),
             reason,
         })?;
-        self.write_bytes(collection, &path, &bytes)
+        self.write_bytes(T::COLLECTION, &path, &bytes)
     }
 
     /// Removes a file (no error if it is already gone).
@@ -402,16 +417,13 @@ impl Store {
         sync_dir(&self.dir_of(collection)).map_err(|source| StoreError::Io { path, source })
     }
 
-    /// Reads and verifies one file.
+    /// Reads, verifies and decodes one file of `T`'s collection.
     ///
     /// # Errors
-    /// [`StoreError`] when it cannot be read, is not a store file of this kind, fails its
-    /// checksum, or its payload does not parse.
-    pub fn read<T: DeserializeOwned>(
-        &self,
-        collection: Collection,
-        path: &Path,
-    ) -> Result<T, StoreError> {
+    /// [`StoreError`] when it cannot be read, is not a store file of this kind, is of a version
+    /// this build does not read, fails its checksum, or its payload does not parse.
+    pub fn read<T: Stored>(&self, path: &Path) -> Result<T::Read, StoreError> {
+        let collection = T::COLLECTION;
         let invalid = |reason: String| StoreError::Invalid {
             path: path.to_path_buf(),
             reason,
@@ -428,9 +440,14 @@ impl Store {
                 envelope.format
             )));
         }
-        if envelope.version != STORE_VERSION {
+        if !(T::OLDEST_VERSION..=T::VERSION).contains(&envelope.version) {
+            let reads = if T::OLDEST_VERSION == T::VERSION {
+                T::VERSION.to_string()
+            } else {
+                format!("{} to {}", T::OLDEST_VERSION, T::VERSION)
+            };
             return Err(invalid(format!(
-                "store version {} (this build reads {STORE_VERSION})",
+                "store version {} (this build reads {reads})",
                 envelope.version
             )));
         }
@@ -456,12 +473,14 @@ impl Store {
                 envelope.checksum
             )));
         }
-        serde_json::from_slice(payload).map_err(|e| invalid(format!("payload: {e}")))
+        T::decode(envelope.version, envelope.payload.get())
+            .map_err(|e| invalid(format!("payload: {e}")))
     }
 
-    /// Reads every `*.json` file of a collection directory; bad files are logged and skipped.
-    pub fn load_all<T: DeserializeOwned>(&self, collection: Collection) -> Loaded<T> {
-        let dir = self.dir_of(collection);
+    /// Reads every `*.json` file of `T`'s collection directory; bad files are logged and
+    /// skipped.
+    pub fn load_all<T: Stored>(&self) -> Loaded<T::Read> {
+        let dir = self.dir_of(T::COLLECTION);
         let mut loaded = Loaded {
             items: Vec::new(),
             skipped: Vec::new(),
@@ -490,7 +509,7 @@ impl Store {
             let Some(stem) = path.file_stem().map(|s| s.to_string_lossy().into_owned()) else {
                 continue;
             };
-            match self.read::<T>(collection, &path) {
+            match self.read::<T>(&path) {
                 Ok(value) => loaded.items.push((stem, value)),
                 Err(e) => {
                     tracing::warn!(error = %e, "skipping an unreadable file in the data directory");
@@ -505,16 +524,12 @@ impl Store {
     ///
     /// # Errors
     /// As [`Store::read`].
-    pub fn read_singleton<T: DeserializeOwned>(
-        &self,
-        collection: Collection,
-        name: &str,
-    ) -> Result<Option<T>, StoreError> {
-        let path = self.path_of(collection, name);
+    pub fn read_singleton<T: Stored>(&self, name: &str) -> Result<Option<T::Read>, StoreError> {
+        let path = self.path_of(T::COLLECTION, name);
         if !path.exists() {
             return Ok(None);
         }
-        self.read(collection, &path).map(Some)
+        self.read::<T>(&path).map(Some)
     }
 }
 
@@ -538,6 +553,53 @@ mod tests {
         values: Vec<f64>,
     }
 
+    impl Stored for Thing {
+        const COLLECTION: Collection = Collection::Jobs;
+        const VERSION: u32 = 1;
+        type Read = Self;
+        fn decode(_version: u32, payload: &str) -> Result<Self, serde_json::Error> {
+            serde_json::from_str(payload)
+        }
+    }
+
+    /// A thing of another kind: `classifier`.
+    #[derive(Debug, Serialize)]
+    struct OtherThing;
+
+    impl Stored for OtherThing {
+        const COLLECTION: Collection = Collection::Classifiers;
+        const VERSION: u32 = 1;
+        type Read = Thing;
+        fn decode(_version: u32, payload: &str) -> Result<Thing, serde_json::Error> {
+            serde_json::from_str(payload)
+        }
+    }
+
+    /// Version 2 of a thing; version 1 had `values` under the name `v`.
+    #[derive(Debug, Serialize)]
+    struct Thing2(Thing);
+
+    impl Stored for Thing2 {
+        const COLLECTION: Collection = Collection::Jobs;
+        const VERSION: u32 = 2;
+        const OLDEST_VERSION: u32 = 1;
+        type Read = Thing;
+        fn decode(version: u32, payload: &str) -> Result<Thing, serde_json::Error> {
+            #[derive(Deserialize)]
+            struct V1 {
+                id: String,
+                v: Vec<f64>,
+            }
+            match version {
+                1 => serde_json::from_str::<V1>(payload).map(|t| Thing {
+                    id: t.id,
+                    values: t.v,
+                }),
+                _ => serde_json::from_str(payload),
+            }
+        }
+    }
+
     fn thing() -> Thing {
         Thing {
             id: "a".into(),
@@ -558,33 +620,74 @@ mod tests {
         }
         drop(first);
         let again = Store::open(dir.path()).expect("open after the first closed");
-        assert!(again.load_all::<Thing>(Collection::Jobs).skipped.is_empty());
+        assert!(again.load_all::<Thing>().skipped.is_empty());
     }
 
     #[test]
     fn round_trip_is_exact() {
         let dir = tempfile::tempdir().expect("tempdir");
         let store = Store::open(dir.path()).expect("open");
-        store.write(Collection::Jobs, "a", &thing()).expect("write");
-        let loaded = store.load_all::<Thing>(Collection::Jobs);
+        store.write("a", &thing()).expect("write");
+        let loaded = store.load_all::<Thing>();
         assert_eq!(loaded.items, vec![("a".to_string(), thing())]);
         assert!(loaded.skipped.is_empty());
+    }
+
+    #[test]
+    fn older_versions_decode_and_newer_ones_are_skipped() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        #[derive(Serialize)]
+        struct V1 {
+            id: &'static str,
+            v: Vec<f64>,
+        }
+        impl Stored for V1 {
+            const COLLECTION: Collection = Collection::Jobs;
+            const VERSION: u32 = 1;
+            type Read = ();
+            fn decode(_version: u32, _payload: &str) -> Result<(), serde_json::Error> {
+                Ok(())
+            }
+        }
+        store
+            .write(
+                "old",
+                &V1 {
+                    id: "a",
+                    v: thing().values,
+                },
+            )
+            .expect("write");
+        store.write("new", &Thing2(thing())).expect("write");
+        // version 2 reads both
+        let loaded = store.load_all::<Thing2>();
+        assert_eq!(
+            loaded.items,
+            vec![("new".to_string(), thing()), ("old".to_string(), thing())]
+        );
+        // a build that reads version 1 only skips the newer file, saying which it reads
+        std::fs::remove_file(store.path_of(Collection::Jobs, "old")).expect("rm");
+        let loaded = store.load_all::<Thing>();
+        assert!(loaded.items.is_empty());
+        assert!(matches!(
+            &loaded.skipped[..],
+            [StoreError::Invalid { reason, .. }] if reason == "store version 2 (this build reads 1)"
+        ));
     }
 
     #[test]
     fn corrupt_truncated_and_tampered_files_are_skipped() {
         let dir = tempfile::tempdir().expect("tempdir");
         let store = Store::open(dir.path()).expect("open");
-        store
-            .write(Collection::Jobs, "good", &thing())
-            .expect("write");
+        store.write("good", &thing()).expect("write");
         let good = fs::read_to_string(store.path_of(Collection::Jobs, "good")).expect("read");
         let jobs = dir.path().join("jobs");
         fs::write(jobs.join("garbage.json"), "{not json").expect("write");
         fs::write(jobs.join("truncated.json"), &good[..good.len() / 2]).expect("write");
         fs::write(jobs.join("tampered.json"), good.replace("-2.5", "-2.6")).expect("write");
         fs::write(jobs.join("empty.json"), "").expect("write");
-        let loaded = store.load_all::<Thing>(Collection::Jobs);
+        let loaded = store.load_all::<Thing>();
         assert_eq!(loaded.items.len(), 1);
         assert_eq!(loaded.skipped.len(), 4);
         // a classifier file is not accepted as a job
@@ -593,12 +696,7 @@ mod tests {
             dir.path().join("classifiers/x.json"),
         )
         .expect("copy");
-        assert!(
-            store
-                .load_all::<Thing>(Collection::Classifiers)
-                .items
-                .is_empty()
-        );
+        assert!(store.load_all::<OtherThing>().items.is_empty());
     }
 
     #[test]
@@ -615,9 +713,7 @@ mod tests {
     fn write_latest_skips_vanished_records() {
         let dir = tempfile::tempdir().expect("tempdir");
         let store = Store::open(dir.path()).expect("open");
-        store
-            .write_latest::<Thing>(Collection::Jobs, "gone", || None)
-            .expect("no-op");
+        store.write_latest::<Thing>("gone", || None).expect("no-op");
         assert!(!store.path_of(Collection::Jobs, "gone").exists());
     }
 }
