@@ -19,7 +19,8 @@ use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
 use afdi_core::design::information::{InformationSummary, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
 use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
-use afdi_core::model::{Components, NamedValue, cases};
+use afdi_core::diagnosis::training::TrainingOptions;
+use afdi_core::model::{Components, ModelError, NamedValue, PlantSpec, cases};
 
 /// A design: input name → value (SI units, see the case's inputs).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
@@ -436,6 +437,28 @@ pub struct TrainingSettings {
     pub standardise: bool,
     /// Candidate k values.
     pub k_candidates: Vec<usize>,
+}
+
+impl TrainingSettings {
+    /// The library options of the training (the settings are the options with the case's
+    /// defaults filled in, so this is exactly what was validated).
+    pub fn options(&self) -> TrainingOptions {
+        TrainingOptions {
+            runs_per_scenario: self.runs_per_scenario,
+            seed: self.seed,
+            components: Some(self.components.into()),
+            standardise: Some(self.standardise),
+            k_candidates: self.k_candidates.clone(),
+        }
+    }
+
+    /// The design vector of the case `spec` (in its input order).
+    ///
+    /// # Errors
+    /// When the design does not name every input of the case once.
+    pub fn design_vector(&self, spec: &PlantSpec) -> Result<Vec<f64>, ModelError> {
+        spec.design_from_pairs(self.design.iter().map(|(k, v)| (k.as_str(), *v)))
+    }
 }
 
 /// One point of a ROC curve, at threshold δ (Eq. 21).

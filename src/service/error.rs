@@ -11,6 +11,8 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::panics::panic_message;
+
 /// The media type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
 
@@ -302,17 +304,6 @@ impl tower_http::catch_panic::ResponseForPanic for PanicResponder {
     ) -> axum::http::Response<Self::ResponseBody> {
         let message = panic_message(err.as_ref());
         ApiError::internal(format!("handler panicked: {message}")).into_response()
-    }
-}
-
-/// The message of a panic payload.
-pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "non-string panic payload".into()
     }
 }
 

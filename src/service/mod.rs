@@ -1,16 +1,19 @@
 //! The HTTP service (`afdi serve`): the only module that knows HTTP, files or tokio. It calls the
 //! library; the library never calls it.
 //!
-//! - [`config`]: flags and environment, limits;
+//! Layers, each naming only those above it in this list (as the crates.io backend is layered;
+//! a test, `layers.rs`, checks it):
+//! - foundations: [`clock`], [`config`] (flags and environment, limits), [`panics`], [`dto`]
+//!   (the JSON shapes of library values, and the job settings), [`error`] (the one HTTP error,
+//!   `application/problem+json`) and [`extract`] (request extractors answering it);
+//! - the domain, which knows no HTTP: [`store`] (atomic, versioned, checksummed files in the
+//!   data directory, one style for every kind), [`classifiers`] (trained classifiers per
+//!   case), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
+//!   (the Prometheus registry and its middleware); [`auth`] (bearer authentication);
 //! - [`state`]: what the handlers share, and its loading;
-//! - [`routes`]: one file per resource; [`openapi`]: the generated document, on top of the
-//!   routes; [`app`]: the router and the middleware;
-//! - [`auth`]: the bearer token and which routes need it;
-//! - [`jobs`]: the design/training queue; [`classifiers`]: trained classifiers per case;
-//! - [`store`]: atomic, versioned, checksummed files in the data directory;
-//! - [`error`] and [`extract`]: every error as `application/problem+json`;
-//! - [`dto`]: the JSON shapes of library values;
-//! - [`metrics`]: the Prometheus registry and its middleware.
+//! - [`routes`]: one file per resource, turning stored library values into views;
+//! - [`openapi`]: the generated document, on top of the routes;
+//! - [`app`]: the router and the middleware; and this module: binding, serving, shutdown.
 //!
 //! [`start`] binds and serves in the background (tests bind port 0); [`run`] serves until
 //! Ctrl-C or SIGTERM, then shuts down gracefully.
@@ -24,8 +27,11 @@ pub mod dto;
 pub mod error;
 pub mod extract;
 pub mod jobs;
+#[cfg(test)]
+mod layers;
 pub mod metrics;
 pub mod openapi;
+pub mod panics;
 pub mod routes;
 pub mod state;
 pub mod store;

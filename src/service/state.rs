@@ -12,9 +12,8 @@ use super::auth::Policy;
 use super::classifiers::Classifiers;
 use super::config::ServeArgs;
 use super::error::ApiError;
-use super::jobs::{JobKind, JobLimits, JobOutput, JobRecord, Jobs};
+use super::jobs::{JobContext, JobLimits, Jobs};
 use super::metrics::Metrics;
-use super::routes;
 use super::store::Store;
 use afdi_core::model::{Plant, cases};
 
@@ -80,20 +79,11 @@ impl AppState {
             threads: limits.job_threads(),
             job_timeout: limits.job_timeout(),
         };
-        let recover = |record: &JobRecord| -> Option<JobOutput> {
-            if record.kind() != JobKind::Training {
-                return None;
-            }
-            let c = classifiers.by_job(record.id)?;
-            Some(JobOutput::Training(routes::trainings::result_view(&c)))
-        };
-        let known = |case: &str| case_index.contains_key(case);
-        let (jobs, recovered) = Jobs::load(store.clone(), job_limits, recover, known);
-        for record in recovered {
-            if let Some(JobOutput::Training(t)) = &record.output {
-                classifiers.activate(t.classifier_id);
-            }
-        }
+        let context = Arc::new(JobContext {
+            cases: case_index.clone(),
+            classifiers: classifiers.clone(),
+        });
+        let jobs = Jobs::load(store.clone(), job_limits, context);
         let auth = Arc::new(Policy::new(&config.security));
         Ok(Self(Arc::new(AppInner {
             config,

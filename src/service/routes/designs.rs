@@ -12,11 +12,11 @@ use crate::service::dto::{
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, Work, WorkError};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
 use crate::service::state::AppState;
 use afdi_core::design::criteria::Criterion;
-use afdi_core::design::optimize::{DesignError, DesignOptions, optimize};
+use afdi_core::design::optimize::{DesignError, DesignOptions};
 
 /// A design request. Unset options take their defaults; unknown members are rejected.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -140,21 +140,13 @@ pub async fn create_design(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<DesignRequest>,
 ) -> ApiResult<Response> {
-    let plant = state.case(&request.case, "case")?;
+    state.case(&request.case, "case")?;
     let settings = request.settings();
     let options = settings.options();
     options.validate().map_err(option_error)?;
-    let work: Work =
-        Box::new(
-            move |_id, progress| match optimize(plant.as_ref(), &options, progress) {
-                Ok(r) => Ok(JobOutput::Design(DesignResultView::from(&r))),
-                Err(DesignError::Cancelled) => Err(WorkError::Cancelled),
-                Err(e) => Err(WorkError::Failed(e.to_string())),
-            },
-        );
     let record = state
         .jobs
-        .submit(request.case, JobSpec::Design(settings), work)
+        .submit(request.case, JobSpec::Design(settings))
         .await?;
     job_views::accepted::<DesignJob>(&record)
 }

@@ -11,9 +11,24 @@ use uuid::Uuid;
 
 use crate::service::clock::rfc3339 as timestamp;
 use crate::service::dto::CaseId;
-use crate::service::error::{ApiError, ApiResult};
-use crate::service::jobs::{CancelOutcome, JobError, JobKind, JobRecord, JobStatus};
+use crate::service::error::{ApiError, ApiResult, ProblemKind};
+use crate::service::jobs::{CancelOutcome, JobError, JobKind, JobRecord, JobStatus, QueueError};
 use crate::service::state::AppState;
+
+/// The queue's refusals as problems: 429 with `Retry-After` when it is full, 503 while the
+/// server shuts down, 500 (the cause logged) when a record cannot be written.
+impl From<QueueError> for ApiError {
+    fn from(e: QueueError) -> Self {
+        match e {
+            QueueError::Full {
+                retry_after_secs, ..
+            } => ApiError::queue_full(e.to_string(), retry_after_secs),
+            QueueError::ShuttingDown => ApiError::new(ProblemKind::Unavailable, e.to_string()),
+            QueueError::Storage(cause) => ApiError::internal(cause),
+            QueueError::Task(cause) => ApiError::internal(cause),
+        }
+    }
+}
 
 /// What every job shows, whatever its kind (the design and training views add their settings
 /// and result).

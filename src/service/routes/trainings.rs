@@ -7,8 +7,6 @@
 //! least 25, at most the case's `training_limits.max_runs_per_scenario`), the components and
 //! the k candidates (via the library's `resolve_options`).
 
-use std::sync::Arc;
-
 use axum::Json;
 use axum::extract::State;
 use axum::response::Response;
@@ -16,19 +14,17 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::classifiers::StoredClassifier;
-use crate::service::clock;
 use crate::service::dto::{
-    AssessmentView, CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
+    CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus};
 use crate::service::routes::cases::max_runs;
 use crate::service::routes::job_views::{self, JobHeader, JobView};
 use crate::service::state::AppState;
 use afdi_core::diagnosis::training::{
-    TrainingError, TrainingOptions, default_k_candidates, resolve_options, train,
+    TrainingError, TrainingOptions, default_k_candidates, resolve_options,
 };
 use afdi_core::model::{Components, Plant};
 
@@ -115,16 +111,6 @@ pub struct TrainingList {
     pub items: Vec<TrainingJob>,
 }
 
-/// The result view of a stored classifier.
-pub fn result_view(c: &StoredClassifier) -> TrainingResultView {
-    TrainingResultView {
-        classifier_id: c.id,
-        classifier_url: format!("/classifiers/{}", c.id),
-        components: c.classifier.pca.n_components,
-        assessment: AssessmentView::new(&c.classifier.assessment, &c.class_ids()),
-    }
-}
-
 /// The design vector of `values`, or a 422 naming the first bad input as `design.<name>`.
 fn design_vector(plant: &dyn Plant, values: &DesignValues) -> ApiResult<Vec<f64>> {
     let spec = plant.spec();
@@ -184,14 +170,10 @@ fn option_error(e: TrainingError) -> ApiError {
     }
 }
 
-struct Prepared {
-    plant: Arc<dyn Plant>,
-    design: Vec<f64>,
-    options: TrainingOptions,
-    settings: TrainingSettings,
-}
-
-fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
+/// The settings of a valid request, every default filled in: all the job needs to run
+/// ([`TrainingSettings::options`] and [`TrainingSettings::design_vector`] give back the
+/// options and the design checked here).
+fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSettings> {
     let plant = state.case(&request.case, "case")?;
     let (values, design_id) = match (&request.design, request.design_id) {
         (Some(_), Some(_)) => {
@@ -271,12 +253,7 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
         standardise: options.standardise.unwrap_or(spec.diagnosis.standardise),
         k_candidates: options.k_candidates.clone(),
     };
-    Ok(Prepared {
-        plant,
-        design,
-        options,
-        settings,
-    })
+    Ok(settings)
 }
 
 /// Starts a training job.
@@ -298,35 +275,10 @@ pub async fn create_training(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<TrainingRequest>,
 ) -> ApiResult<Response> {
-    let Prepared {
-        plant,
-        design,
-        options,
-        settings,
-    } = prepare(&state, &request)?;
-    let classifiers = state.classifiers.clone();
-    let case = request.case.clone();
-    let work: Work = Box::new(move |job_id, progress| {
-        let classifier =
-            train(plant.as_ref(), &design, &options, progress).map_err(|e| match e {
-                TrainingError::Cancelled => WorkError::Cancelled,
-                e => WorkError::Failed(e.to_string()),
-            })?;
-        let stored = StoredClassifier {
-            id: Uuid::new_v4(),
-            case,
-            created_ms: clock::now_ms(),
-            job_id: Some(job_id),
-            classifier,
-        };
-        let stored = classifiers
-            .add_and_activate(stored)
-            .map_err(|e| WorkError::Storage(e.to_string()))?;
-        Ok(JobOutput::Training(result_view(&stored)))
-    });
+    let settings = prepare(&state, &request)?;
     let record = state
         .jobs
-        .submit(request.case, JobSpec::Training(settings), work)
+        .submit(request.case, JobSpec::Training(settings))
         .await?;
     job_views::accepted::<TrainingJob>(&record)
 }

@@ -1,308 +1,53 @@
-//! Design and training jobs: a bounded queue, progress, cooperative cancellation, persistence.
-//!
-//! - At most `max_running_jobs` run at once (a semaphore) and at most `max_queued_jobs` wait;
-//!   beyond that a submission is refused (429). The record is on disk before the 202 is sent.
-//! - A job runs on tokio's blocking pool (`spawn_blocking`), never on the async workers, so
-//!   `/diagnose` keeps answering; the library parallelises inside it with rayon, in a pool of
-//!   its own (`--job-threads`, by default one less than the cores, at the lowest CPU priority)
-//!   so that the HTTP workers always keep a core and win any contention for the others.
-//! - Progress and cancellation go through [`Control`], which wraps the library's
-//!   [`Tracker`]: the library polls `cancelled()` between Monte Carlo runs and optimiser
-//!   evaluations, so a cancellation takes effect within one unit of work. A queued job is
-//!   cancelled at once.
-//! - The work is wrapped in `catch_unwind`: a panicking job fails alone, with the panic message
-//!   as its error.
-//! - Every state change is written to `jobs/<id>.json` (see [`super::store`]). At start, jobs
-//!   that were queued or running when the server died become `failed` with reason
-//!   `interrupted` — unless their result is found (a training whose classifier was written just
-//!   before the crash is recovered as succeeded).
-//! - Subscribers follow a job through a `watch` channel (the SSE route); the last value is the
-//!   terminal state, kept for late subscribers until the record is pruned (oldest finished
-//!   first, beyond `max_job_history`).
+//! The job registry and its queue: submission within limits, the life of each job (queued →
+//! running → terminal), cancellation, the time limit, pruning, shutdown, and every state change
+//! written to `jobs/<id>.json` before it is acknowledged.
 
 use std::collections::HashMap;
-use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use serde::{Deserialize, Serialize};
 use tokio::sync::{Semaphore, watch};
-use tokio_util::sync::CancellationToken;
-use utoipa::ToSchema;
 use uuid::Uuid;
 
-use super::clock;
-use super::dto::{DesignResultView, DesignSettings, TrainingResultView, TrainingSettings};
-use super::error::{ApiError, ProblemKind, panic_message};
-use super::store::{Collection, Store, Stored};
-use afdi_core::progress::{Progress, Tracker};
+use super::LOG_TARGET;
+use super::control::Control;
+use super::record::{
+    FailureReason, JobError, JobEvent, JobKind, JobOutput, JobRecord, JobSpec, JobStatus,
+};
+use super::runner::{self, Runner};
+use super::work::{JobContext, WorkError};
+use crate::service::clock;
+use crate::service::store::{Collection, Store, StoreError};
 
-/// What a job computes.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, ToSchema,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum JobKind {
-    /// An optimal test design (`/designs`).
-    Design,
-    /// A classifier training (`/trainings`).
-    Training,
-}
-
-impl JobKind {
-    /// The collection URL of this kind.
-    pub fn collection(self) -> &'static str {
-        match self {
-            Self::Design => "/designs",
-            Self::Training => "/trainings",
-        }
-    }
-
-    /// `design` or `training`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Design => "design",
-            Self::Training => "training",
-        }
-    }
-}
-
-/// Where a job is in its life.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, ToSchema,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum JobStatus {
-    /// Waiting for a free slot.
-    Queued,
-    /// Computing.
-    Running,
-    /// Finished with a result.
-    Succeeded,
-    /// Finished with an error.
-    Failed,
-    /// Stopped on request.
-    Cancelled,
-}
-
-impl JobStatus {
-    /// Every status.
-    pub const ALL: [JobStatus; 5] = [
-        Self::Queued,
-        Self::Running,
-        Self::Succeeded,
-        Self::Failed,
-        Self::Cancelled,
-    ];
-
-    /// Whether the job has finished.
-    pub fn is_terminal(self) -> bool {
-        matches!(self, Self::Succeeded | Self::Failed | Self::Cancelled)
-    }
-
-    /// The serde name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Queued => "queued",
-            Self::Running => "running",
-            Self::Succeeded => "succeeded",
-            Self::Failed => "failed",
-            Self::Cancelled => "cancelled",
-        }
-    }
-}
-
-/// Why a job failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum FailureReason {
-    /// The computation returned an error (e.g. no feasible design, too many failed runs).
-    Failed,
-    /// The computation panicked (a bug; the message is in `message`).
-    Panicked,
-    /// The server stopped while the job was queued or running.
-    Interrupted,
-    /// The result could not be written to the data directory.
-    Storage,
-    /// The job ran longer than the server's `--job-timeout-secs` and was stopped.
-    TimedOut,
-}
-
-/// The error of a failed job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct JobError {
-    /// Why it failed.
-    pub reason: FailureReason,
-    /// What happened.
-    pub message: String,
-}
-
-/// What a job was asked to do (stored with its record).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum JobSpec {
-    /// A design.
-    Design(DesignSettings),
-    /// A training.
-    Training(TrainingSettings),
-}
-
-/// What a succeeded job produced.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum JobOutput {
-    /// A design.
-    Design(DesignResultView),
-    /// A training.
-    Training(TrainingResultView),
-}
-
-/// A job, as kept in memory and on disk.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct JobRecord {
-    /// Id.
-    pub id: Uuid,
-    /// Case id.
-    pub case: String,
-    /// Status.
-    pub status: JobStatus,
-    /// Fraction done, 0..1.
-    pub progress: f64,
-    /// Submission time [ms since the epoch].
-    pub created_ms: u64,
-    /// Start time.
-    pub started_ms: Option<u64>,
-    /// End time.
-    pub finished_ms: Option<u64>,
-    /// The settings.
-    pub spec: JobSpec,
-    /// The result, when succeeded.
-    pub output: Option<JobOutput>,
-    /// The error, when failed.
-    pub error: Option<JobError>,
-}
-
-impl JobRecord {
-    /// The kind.
-    pub fn kind(&self) -> JobKind {
-        match self.spec {
-            JobSpec::Design(_) => JobKind::Design,
-            JobSpec::Training(_) => JobKind::Training,
-        }
-    }
-
-    fn event(&self) -> JobEvent {
-        JobEvent {
-            id: self.id,
-            kind: self.kind(),
-            status: self.status,
-            progress: self.progress,
-            error: self.error.clone(),
-        }
-    }
-
-    fn check(&self, stem: &str) -> Result<(), String> {
-        if self.id.to_string() != stem {
-            return Err(format!(
-                "record id {} does not match its file name",
-                self.id
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.progress) {
-            return Err(format!("progress {} outside [0, 1]", self.progress));
-        }
-        let consistent = matches!(
-            (&self.spec, &self.output),
-            (_, None)
-                | (JobSpec::Design(_), Some(JobOutput::Design(_)))
-                | (JobSpec::Training(_), Some(JobOutput::Training(_)))
-        );
-        if !consistent {
-            return Err("output kind differs from the job kind".into());
-        }
-        Ok(())
-    }
-}
-
-impl Stored for JobRecord {
-    const COLLECTION: Collection = Collection::Jobs;
-    const VERSION: u32 = 1;
-    type Read = Self;
-    fn decode(_version: u32, payload: &str) -> Result<Self, serde_json::Error> {
-        serde_json::from_str(payload)
-    }
-}
-
-/// One server-sent event of `GET /jobs/{id}/events`.
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct JobEvent {
-    /// Job id.
-    pub id: Uuid,
-    /// Kind.
-    pub kind: JobKind,
-    /// Status (the last event of a stream has a terminal status).
-    pub status: JobStatus,
-    /// Fraction done, 0..1.
-    #[schema(minimum = 0, maximum = 1)]
-    pub progress: f64,
-    /// The error, when failed.
-    pub error: Option<JobError>,
-}
-
-/// How a job's work ended, short of success.
-#[derive(Debug, Clone, PartialEq)]
-pub enum WorkError {
-    /// It saw the cancellation.
-    Cancelled,
-    /// It failed.
-    Failed(String),
-    /// Its result could not be stored.
-    Storage(String),
-}
-
-/// A job's computation: runs on a blocking thread and reports to the given progress.
-/// It is given the job's id (e.g. to link a classifier to its training).
-pub type Work =
-    Box<dyn FnOnce(Uuid, &dyn Progress) -> Result<JobOutput, WorkError> + Send + 'static>;
-
-/// Progress and cancellation of one job, shared with the computation.
-#[derive(Debug)]
-pub struct Control {
-    tracker: Tracker,
-    token: CancellationToken,
-    events: watch::Sender<JobEvent>,
-    last_percent: AtomicU32,
-    /// Set when the job was stopped for running over the job time limit.
-    timed_out: AtomicBool,
-}
-
-impl Progress for Control {
-    fn report(&self, fraction: f64) {
-        self.tracker.report(fraction);
-        let percent = (self.tracker.fraction() * 100.0).floor() as u32;
-        if self.last_percent.fetch_max(percent, Ordering::Relaxed) < percent {
-            let fraction = self.tracker.fraction();
-            self.events
-                .send_modify(|e| e.progress = e.progress.max(fraction));
-        }
-    }
-
-    fn cancelled(&self) -> bool {
-        self.tracker.cancelled()
-    }
-}
-
-impl Control {
-    fn cancel(&self) {
-        self.tracker.cancel();
-        self.token.cancel();
-    }
-
-    fn time_out(&self) {
-        self.timed_out.store(true, Ordering::SeqCst);
-        self.cancel();
-    }
+/// Why a job was not queued, or a change to it not recorded.
+#[derive(Debug, thiserror::Error)]
+pub enum QueueError {
+    /// As many jobs are queued or running as the limits allow.
+    #[error(
+        "{active} jobs are queued or running, the limit is {capacity} ({running} running, {waiting} waiting); retry later"
+    )]
+    Full {
+        /// Jobs queued or running.
+        active: usize,
+        /// The most that may be.
+        capacity: usize,
+        /// The most that may run.
+        running: usize,
+        /// The most that may wait.
+        waiting: usize,
+        /// When to try again [s].
+        retry_after_secs: u32,
+    },
+    /// The server is shutting down.
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// The record could not be written.
+    #[error(transparent)]
+    Storage(#[from] StoreError),
+    /// The thread writing the record failed.
+    #[error(transparent)]
+    Task(#[from] tokio::task::JoinError),
 }
 
 struct Entry {
@@ -317,7 +62,7 @@ impl Entry {
         if let Some(c) = &self.control
             && r.status == JobStatus::Running
         {
-            r.progress = c.tracker.fraction().max(r.progress);
+            r.progress = c.fraction().max(r.progress);
         }
         r
     }
@@ -362,6 +107,7 @@ pub struct Jobs {
     semaphore: Arc<Semaphore>,
     pool: Option<Arc<rayon::ThreadPool>>,
     store: Arc<Store>,
+    runner: Arc<dyn Runner>,
     limits: JobLimits,
     /// Set once shutdown begins: no new jobs; running ones end as interrupted.
     stopping: AtomicBool,
@@ -375,15 +121,6 @@ impl std::fmt::Debug for Jobs {
     }
 }
 
-/// Job threads run at the lowest CPU priority (nice 19): when the cores are busy the HTTP
-/// workers, and so `/diagnose`, run first; the jobs still get every cycle they leave.
-fn lower_cpu_priority() {
-    #[cfg(target_os = "linux")]
-    if let Err(e) = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 19) {
-        tracing::debug!(error = %e, "cannot lower the priority of a job thread");
-    }
-}
-
 fn interrupted() -> JobError {
     JobError {
         reason: FailureReason::Interrupted,
@@ -392,47 +129,54 @@ fn interrupted() -> JobError {
 }
 
 impl Jobs {
-    /// Loads the job records of the store. Records of jobs that were queued or running become
-    /// failed (`interrupted`), unless `recover` finds their output (then succeeded); the
-    /// changed records are written back. Records of cases this build does not know are skipped
-    /// (and left on disk). Returns the registry and the recovered records.
-    pub fn load(
+    /// Loads the job records of the store; jobs then run with `context`. Records of jobs that
+    /// were queued or running become failed (`interrupted`), unless their output was stored
+    /// ([`JobSpec::recover`]: then succeeded, and a recovered training's classifier becomes its
+    /// case's active one); the changed records are written back. Records of cases this build
+    /// does not know are skipped (and left on disk).
+    pub fn load(store: Arc<Store>, limits: JobLimits, context: Arc<JobContext>) -> Self {
+        let runner: Arc<dyn Runner> = context.clone();
+        Self::load_with(store, limits, &context, runner)
+    }
+
+    /// [`Jobs::load`], with jobs computed by `runner`.
+    fn load_with(
         store: Arc<Store>,
         limits: JobLimits,
-        recover: impl Fn(&JobRecord) -> Option<JobOutput>,
-        known_case: impl Fn(&str) -> bool,
-    ) -> (Self, Vec<JobRecord>) {
+        context: &JobContext,
+        runner: Arc<dyn Runner>,
+    ) -> Self {
         let loaded = store.load_all::<JobRecord>();
         let mut inner = Inner::default();
         let mut recovered = Vec::new();
         for (stem, mut record) in loaded.items {
             if let Err(reason) = record.check(&stem) {
-                tracing::warn!(file = %stem, %reason, "skipping an inconsistent job record");
+                tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
                 continue;
             }
-            if !known_case(&record.case) {
-                tracing::warn!(file = %stem, case = %record.case, "skipping a job record of an unknown case");
+            if context.plant(&record.case).is_none() {
+                tracing::warn!(target: LOG_TARGET, file = %stem, case = %record.case, "skipping a job record of an unknown case");
                 continue;
             }
             if !record.status.is_terminal() {
                 let now = clock::now_ms();
                 record.finished_ms = Some(now);
-                match recover(&record) {
+                match record.spec.recover(record.id, context) {
                     Some(output) => {
-                        tracing::warn!(job = %record.id, "recovered a job whose result was written before the server stopped");
+                        tracing::warn!(target: LOG_TARGET, job = %record.id, "recovered a job whose result was written before the server stopped");
                         record.status = JobStatus::Succeeded;
                         record.progress = 1.0;
+                        recovered.push(output.clone());
                         record.output = Some(output);
-                        recovered.push(record.clone());
                     }
                     None => {
-                        tracing::warn!(job = %record.id, status = record.status.as_str(), "job interrupted by a server stop");
+                        tracing::warn!(target: LOG_TARGET, job = %record.id, status = record.status.as_str(), "job interrupted by a server stop");
                         record.status = JobStatus::Failed;
                         record.error = Some(interrupted());
                     }
                 }
                 if let Err(e) = store.write(&stem, &record) {
-                    tracing::warn!(error = %e, "cannot rewrite an interrupted job record");
+                    tracing::warn!(target: LOG_TARGET, error = %e, "cannot rewrite an interrupted job record");
                 }
             }
             let (events, _) = watch::channel(record.event());
@@ -445,24 +189,22 @@ impl Jobs {
                 },
             );
         }
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(limits.threads.max(1))
-            .thread_name(|i| format!("afdi-job-{i}"))
-            .start_handler(|_| lower_cpu_priority())
-            .build()
-            .map_err(|e| tracing::warn!(error = %e, "cannot build the job thread pool; jobs use rayon's global pool"))
-            .ok()
-            .map(Arc::new);
         let jobs = Self {
             inner: Mutex::new(inner),
             semaphore: Arc::new(Semaphore::new(limits.max_running)),
-            pool,
+            pool: runner::job_pool(limits.threads).map(Arc::new),
             store,
+            runner,
             limits,
             stopping: AtomicBool::new(false),
         };
         jobs.prune();
-        (jobs, recovered)
+        for output in recovered {
+            if let JobOutput::Training(t) = output {
+                context.classifiers.activate(t.classifier_id);
+            }
+        }
+        jobs
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -504,31 +246,37 @@ impl Jobs {
     fn persist_blocking(&self, id: Uuid) {
         let result = self.store.write_latest(&id.to_string(), || self.get(id));
         if let Err(e) = result {
-            tracing::error!(job = %id, error = %e, "cannot write a job record");
+            tracing::error!(target: LOG_TARGET, job = %id, error = %e, "cannot write a job record");
         }
     }
 
-    async fn persist(self: &Arc<Self>, id: Uuid) -> Result<(), ApiError> {
+    async fn persist(self: &Arc<Self>, id: Uuid) -> Result<(), QueueError> {
         let this = self.clone();
         tokio::task::spawn_blocking(move || {
             this.store.write_latest(&id.to_string(), || this.get(id))
         })
-        .await
-        .map_err(ApiError::internal)?
-        .map_err(ApiError::internal)
+        .await??;
+        Ok(())
     }
 
-    /// Queues a job. The record is on disk when this returns.
+    /// [`Jobs::persist`] where no request waits for the answer (shutdown): a failure is logged
+    /// with the line a request's internal error logs.
+    async fn persist_or_log(self: &Arc<Self>, id: Uuid) {
+        if let Err(cause) = self.persist(id).await {
+            tracing::error!(target: "afdi::service::error", %cause, "internal error");
+        }
+    }
+
+    /// Queues a job of `spec` for `case`. The record is on disk when this returns.
     ///
     /// # Errors
-    /// 429 when the queue is full, 503 when the server is stopping, 500 when the record cannot
-    /// be written.
+    /// [`QueueError::Full`] when the queue is full, [`QueueError::ShuttingDown`] when the
+    /// server is stopping, a storage error when the record cannot be written.
     pub async fn submit(
         self: &Arc<Self>,
         case: String,
         spec: JobSpec,
-        work: Work,
-    ) -> Result<JobRecord, ApiError> {
+    ) -> Result<JobRecord, QueueError> {
         let id = Uuid::new_v4();
         let record = JobRecord {
             id,
@@ -543,30 +291,21 @@ impl Jobs {
             error: None,
         };
         let (events, _) = watch::channel(record.event());
-        let control = Arc::new(Control {
-            tracker: Tracker::default(),
-            token: CancellationToken::new(),
-            events: events.clone(),
-            last_percent: AtomicU32::new(0),
-            timed_out: AtomicBool::new(false),
-        });
+        let control = Arc::new(Control::new(events.clone()));
         {
             let mut inner = self.lock();
             if self.stopping.load(Ordering::SeqCst) {
-                return Err(ApiError::new(
-                    ProblemKind::Unavailable,
-                    "the server is shutting down",
-                ));
+                return Err(QueueError::ShuttingDown);
             }
             let capacity = self.limits.max_running + self.limits.max_queued;
             if inner.active >= capacity {
-                return Err(ApiError::queue_full(
-                    format!(
-                        "{} jobs are queued or running, the limit is {capacity} ({} running, {} waiting); retry later",
-                        inner.active, self.limits.max_running, self.limits.max_queued
-                    ),
-                    self.limits.retry_after_secs,
-                ));
+                return Err(QueueError::Full {
+                    active: inner.active,
+                    capacity,
+                    running: self.limits.max_running,
+                    waiting: self.limits.max_queued,
+                    retry_after_secs: self.limits.retry_after_secs,
+                });
             }
             inner.active += 1;
             inner.jobs.insert(
@@ -585,16 +324,20 @@ impl Jobs {
             return Err(e);
         }
         let kind = record.kind();
-        tracing::info!(job = %id, kind = kind.as_str(), case = %record.case, "job queued");
+        tracing::info!(target: LOG_TARGET, job = %id, kind = kind.as_str(), case = %record.case, "job queued");
         let this = self.clone();
-        tokio::spawn(async move { this.run(id, control, work).await });
+        let job = record.clone();
+        tokio::spawn(async move { this.run(job, control).await });
         Ok(record)
     }
 
-    async fn run(self: Arc<Self>, id: Uuid, control: Arc<Control>, work: Work) {
+    /// A job's life after submission: waits for a slot, runs on a blocking thread under the
+    /// time limit, records how it ended.
+    async fn run(self: Arc<Self>, job: JobRecord, control: Arc<Control>) {
+        let id = job.id;
         let permit = tokio::select! {
             permit = self.semaphore.clone().acquire_owned() => permit,
-            () = control.token.cancelled() => return,
+            () = control.cancelled_async() => return,
         };
         let Ok(permit) = permit else {
             // the semaphore is never closed; treat it as a stop
@@ -613,24 +356,18 @@ impl Jobs {
             })
         });
         let this = self.clone();
-        let pool = self.pool.clone();
-        let span = tracing::info_span!("job", %id);
+        let span = tracing::info_span!(target: LOG_TARGET, "job", %id);
         let joined = tokio::task::spawn_blocking(move || {
             let _entered = span.enter();
             this.persist_blocking(id);
-            tracing::info!("job started");
-            let compute = || work(id, control.as_ref());
-            let outcome = match catch_unwind(AssertUnwindSafe(|| match &pool {
-                Some(pool) => pool.install(compute),
-                None => compute(),
-            })) {
-                Ok(outcome) => outcome.map_err(|e| (e, false)),
-                Err(payload) => Err((WorkError::Failed(panic_message(payload.as_ref())), true)),
-            };
-            match outcome {
-                Ok(output) => this.finish(id, Ok(output), false),
-                Err((e, panicked)) => this.finish(id, Err(e), panicked),
-            }
+            tracing::info!(target: LOG_TARGET, "job started");
+            let (outcome, panicked) = runner::execute(
+                this.runner.as_ref(),
+                this.pool.as_deref(),
+                &job,
+                control.as_ref(),
+            );
+            this.finish(id, outcome, panicked);
         })
         .await;
         drop(permit);
@@ -674,10 +411,7 @@ impl Jobs {
             if entry.record.status.is_terminal() {
                 return;
             }
-            let timed_out = entry
-                .control
-                .as_ref()
-                .is_some_and(|c| c.timed_out.load(Ordering::SeqCst));
+            let timed_out = entry.control.as_ref().is_some_and(|c| c.timed_out());
             let r = &mut entry.record;
             r.finished_ms = Some(clock::now_ms());
             match outcome {
@@ -723,7 +457,7 @@ impl Jobs {
             if let Some(c) = entry.control.take()
                 && r.status != JobStatus::Succeeded
             {
-                r.progress = c.tracker.fraction().max(r.progress);
+                r.progress = c.fraction().max(r.progress);
             }
             let event = entry.record.event();
             entry.events.send_replace(event);
@@ -737,9 +471,10 @@ impl Jobs {
                 .map(|(f, s)| f.saturating_sub(s));
             match &r.error {
                 Some(e) => {
-                    tracing::warn!(status = r.status.as_str(), reason = ?e.reason, message = %e.message, elapsed_ms = elapsed.unwrap_or(0), "job finished")
+                    tracing::warn!(target: LOG_TARGET, status = r.status.as_str(), reason = ?e.reason, message = %e.message, elapsed_ms = elapsed.unwrap_or(0), "job finished")
                 }
                 None => tracing::info!(
+                    target: LOG_TARGET,
                     status = r.status.as_str(),
                     elapsed_ms = elapsed.unwrap_or(0),
                     "job finished"
@@ -752,8 +487,8 @@ impl Jobs {
     /// Cancels a job (see [`CancelOutcome`]); `None` if it is unknown.
     ///
     /// # Errors
-    /// 500 when the record of a cancelled queued job cannot be written.
-    pub async fn cancel(self: &Arc<Self>, id: Uuid) -> Result<Option<CancelOutcome>, ApiError> {
+    /// A storage error when the record of a cancelled queued job cannot be written.
+    pub async fn cancel(self: &Arc<Self>, id: Uuid) -> Result<Option<CancelOutcome>, QueueError> {
         let queued_cancelled = {
             let mut inner = self.lock();
             let Some(entry) = inner.jobs.get_mut(&id) else {
@@ -781,7 +516,7 @@ impl Jobs {
             }
         };
         if queued_cancelled {
-            tracing::info!(job = %id, "queued job cancelled");
+            tracing::info!(target: LOG_TARGET, job = %id, "queued job cancelled");
             self.persist(id).await?;
             self.prune();
         }
@@ -816,7 +551,7 @@ impl Jobs {
         };
         for id in doomed {
             if let Err(e) = self.store.remove(Collection::Jobs, &id.to_string()) {
-                tracing::warn!(job = %id, error = %e, "cannot remove a pruned job record");
+                tracing::warn!(target: LOG_TARGET, job = %id, error = %e, "cannot remove a pruned job record");
             }
         }
     }
@@ -866,7 +601,7 @@ impl Jobs {
             queued
         };
         for id in queued {
-            let _ = self.persist(id).await;
+            self.persist_or_log(id).await;
         }
         let deadline = tokio::time::Instant::now() + timeout;
         while self.lock().active > 0 && tokio::time::Instant::now() < deadline {
@@ -891,8 +626,8 @@ impl Jobs {
             stuck
         };
         for id in stuck {
-            tracing::warn!(job = %id, "job did not stop within the shutdown grace; recorded as interrupted");
-            let _ = self.persist(id).await;
+            tracing::warn!(target: LOG_TARGET, job = %id, "job did not stop within the shutdown grace; recorded as interrupted");
+            self.persist_or_log(id).await;
         }
     }
 }
@@ -900,40 +635,90 @@ impl Jobs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::service::dto::{Constraint, Pac, Prior};
+    use crate::service::classifiers::Classifiers;
+    use crate::service::dto::{Constraint, DesignSettings, Pac, Prior};
     use afdi_core::design::criteria::Criterion;
     use afdi_core::design::optimize::DesignOptions;
+    use afdi_core::model::cases;
+    use afdi_core::progress::Progress;
 
-    fn settings() -> JobSpec {
+    /// Seeds of design jobs that tell [`Scripted`] what to do.
+    const PANIC: u64 = 1;
+    const WAIT: u64 = 2;
+    const FAIL: u64 = 3;
+
+    /// Runs design jobs by their seed: panics, waits for the cancellation, or fails.
+    struct Scripted;
+
+    impl Runner for Scripted {
+        fn run(&self, record: &JobRecord, progress: &dyn Progress) -> Result<JobOutput, WorkError> {
+            let JobSpec::Design(settings) = &record.spec else {
+                return Err(WorkError::Failed("not a design".into()));
+            };
+            match settings.seed {
+                PANIC => panic!("deliberate test panic"),
+                WAIT => {
+                    while !progress.cancelled() {
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                    Err(WorkError::Cancelled)
+                }
+                _ => Err(WorkError::Failed("no feasible design".into())),
+            }
+        }
+    }
+
+    /// A three-tank D design of seed `seed`, with a budget of a few evaluations.
+    fn design(seed: u64) -> JobSpec {
         let d = DesignOptions::new(Criterion::D);
         JobSpec::Design(DesignSettings {
             criterion: Criterion::D,
             constraint: Constraint::Robust,
             prior: Prior::Auto,
             pac_pairs: Pac::default(),
-            seed: d.seed,
-            random_starts: d.random_starts,
-            grid_points: d.grid_points,
-            local_starts: d.local_starts,
+            seed,
+            random_starts: 0,
+            grid_points: 4,
+            local_starts: 0,
             max_local_evaluations: d.max_local_evaluations,
         })
     }
 
-    fn registry(dir: &std::path::Path, running: usize, queued: usize) -> Arc<Jobs> {
-        let store = Arc::new(Store::open(dir).expect("store"));
-        let limits = JobLimits {
+    fn limits(running: usize, queued: usize, history: usize) -> JobLimits {
+        JobLimits {
             max_running: running,
             max_queued: queued,
-            max_history: 100,
+            max_history: history,
             retry_after_secs: 3,
             threads: 1,
             job_timeout: None,
-        };
-        Arc::new(Jobs::load(store, limits, |_| None, |_| true).0)
+        }
+    }
+
+    fn context(store: &Arc<Store>) -> Arc<JobContext> {
+        let cases: HashMap<String, Arc<dyn afdi_core::model::Plant>> = cases::all()
+            .into_iter()
+            .map(|p| (p.spec().id.clone(), p))
+            .collect();
+        let classifiers = Arc::new(Classifiers::load(store.clone(), &cases));
+        Arc::new(JobContext { cases, classifiers })
+    }
+
+    /// A registry whose jobs [`Scripted`] runs.
+    fn scripted(dir: &std::path::Path, limits: JobLimits) -> Arc<Jobs> {
+        let store = Arc::new(Store::open(dir).expect("store"));
+        let context = context(&store);
+        Arc::new(Jobs::load_with(store, limits, &context, Arc::new(Scripted)))
+    }
+
+    async fn submit(jobs: &Arc<Jobs>, spec: JobSpec) -> JobRecord {
+        jobs.submit("three-tank".into(), spec)
+            .await
+            .expect("queued")
     }
 
     async fn wait_terminal(jobs: &Jobs, id: Uuid) -> JobRecord {
-        for _ in 0..500 {
+        for _ in 0..3000 {
             if let Some(r) = jobs.get(id)
                 && r.status.is_terminal()
             {
@@ -958,27 +743,12 @@ mod tests {
         }
     }
 
-    fn failing(message: &'static str) -> Work {
-        Box::new(move |_, _| Err(WorkError::Failed(message.into())))
-    }
-
     #[tokio::test]
     async fn a_panicking_job_fails_alone() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let jobs = registry(dir.path(), 1, 4);
-        let boom: Work = Box::new(|_, _| panic!("deliberate test panic"));
-        let a = jobs
-            .submit("three-tank".into(), settings(), boom)
-            .await
-            .expect("queued");
-        let b = jobs
-            .submit(
-                "three-tank".into(),
-                settings(),
-                failing("no feasible design"),
-            )
-            .await
-            .expect("queued");
+        let jobs = scripted(dir.path(), limits(1, 4, 100));
+        let a = submit(&jobs, design(PANIC)).await;
+        let b = submit(&jobs, design(FAIL)).await;
         let a = wait_terminal(&jobs, a.id).await;
         assert_eq!(a.status, JobStatus::Failed);
         let e = a.error.expect("error");
@@ -989,7 +759,7 @@ mod tests {
         // the records are on disk (read from a copy: this registry still holds the directory)
         let copy = tempfile::tempdir().expect("tempdir");
         copy_tree(dir.path(), copy.path());
-        let reloaded = registry(copy.path(), 1, 4);
+        let reloaded = scripted(copy.path(), limits(1, 4, 100));
         assert_eq!(
             reloaded.get(a.id).map(|r| r.status),
             Some(JobStatus::Failed)
@@ -999,28 +769,16 @@ mod tests {
     #[tokio::test]
     async fn queued_and_running_records_become_interrupted_on_load() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let jobs = registry(dir.path(), 1, 4);
-        let slow: Work = Box::new(|_, p: &dyn Progress| {
-            while !p.cancelled() {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            Err(WorkError::Cancelled)
-        });
-        let running = jobs
-            .submit("three-tank".into(), settings(), slow)
-            .await
-            .expect("queued");
-        let queued = jobs
-            .submit("three-tank".into(), settings(), failing("never runs"))
-            .await
-            .expect("queued");
+        let jobs = scripted(dir.path(), limits(1, 4, 100));
+        let running = submit(&jobs, design(WAIT)).await;
+        let queued = submit(&jobs, design(FAIL)).await;
         while jobs.get(running.id).map(|r| r.status) != Some(JobStatus::Running) {
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
         // a registry on a copy of the directory as it is now sees what a crash would leave
         let copy = tempfile::tempdir().expect("tempdir");
         copy_tree(dir.path(), copy.path());
-        let after_crash = registry(copy.path(), 1, 4);
+        let after_crash = scripted(copy.path(), limits(1, 4, 100));
         for id in [running.id, queued.id] {
             let r = after_crash.get(id).expect("kept");
             assert_eq!(r.status, JobStatus::Failed);
@@ -1034,22 +792,10 @@ mod tests {
     #[tokio::test]
     async fn history_is_pruned_oldest_first() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let store = Arc::new(Store::open(dir.path()).expect("store"));
-        let limits = JobLimits {
-            max_running: 2,
-            max_queued: 10,
-            max_history: 3,
-            retry_after_secs: 1,
-            threads: 1,
-            job_timeout: None,
-        };
-        let jobs = Arc::new(Jobs::load(store, limits, |_| None, |_| true).0);
+        let jobs = scripted(dir.path(), limits(2, 10, 3));
         let mut ids = Vec::new();
         for _ in 0..5 {
-            let r = jobs
-                .submit("three-tank".into(), settings(), failing("x"))
-                .await
-                .expect("queued");
+            let r = submit(&jobs, design(FAIL)).await;
             wait_terminal(&jobs, r.id).await;
             ids.push(r.id);
             tokio::time::sleep(Duration::from_millis(3)).await;
@@ -1065,5 +811,69 @@ mod tests {
         assert_eq!(jobs.list(JobKind::Design).len(), 3);
         assert!(jobs.get(ids[0]).is_none() && jobs.get(ids[4]).is_some());
         assert_eq!(files(), 3);
+    }
+
+    #[tokio::test]
+    async fn a_full_queue_and_a_stopping_server_refuse_with_their_own_errors() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let jobs = scripted(dir.path(), limits(1, 1, 100));
+        submit(&jobs, design(WAIT)).await;
+        submit(&jobs, design(WAIT)).await;
+        let full = jobs
+            .submit("three-tank".into(), design(WAIT))
+            .await
+            .expect_err("full");
+        assert!(matches!(
+            full,
+            QueueError::Full {
+                active: 2,
+                capacity: 2,
+                retry_after_secs: 3,
+                ..
+            }
+        ));
+        assert_eq!(
+            full.to_string(),
+            "2 jobs are queued or running, the limit is 2 (1 running, 1 waiting); retry later"
+        );
+        jobs.shutdown(Duration::from_secs(5)).await;
+        let stopping = jobs
+            .submit("three-tank".into(), design(WAIT))
+            .await
+            .expect_err("stopping");
+        assert!(matches!(stopping, QueueError::ShuttingDown));
+    }
+
+    #[tokio::test]
+    async fn a_design_runs_from_its_spec_and_its_record_reloads_the_same() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Arc::new(Store::open(dir.path()).expect("store"));
+        let jobs = Arc::new(Jobs::load(
+            store.clone(),
+            limits(1, 1, 100),
+            context(&store),
+        ));
+        let r = submit(&jobs, design(2019)).await;
+        let done = wait_terminal(&jobs, r.id).await;
+        assert_eq!(done.status, JobStatus::Succeeded, "{:?}", done.error);
+        let Some(JobOutput::Design(result)) = &done.output else {
+            panic!("no design output: {done:?}");
+        };
+        assert!(result.feasible);
+        // the terminal state is on disk a moment after it is in memory
+        let path = store.path_of(Collection::Jobs, &r.id.to_string());
+        let mut text = String::new();
+        for _ in 0..500 {
+            text = std::fs::read_to_string(&path).expect("record file");
+            if text.contains(r#""status":"succeeded""#) {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        assert!(text.contains(r#""kind":"job""#) && text.contains(r#""version":1"#));
+        let copy = tempfile::tempdir().expect("tempdir");
+        copy_tree(dir.path(), copy.path());
+        let reloaded = scripted(copy.path(), limits(1, 1, 100));
+        assert_eq!(reloaded.get(r.id), Some(done));
     }
 }

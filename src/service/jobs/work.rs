@@ -1,0 +1,131 @@
+//! What each kind of job computes. A job is data ([`JobSpec`], persisted with its record) and
+//! [`JobSpec::run`] computes it with what the server shares ([`JobContext`]), as a background
+//! job of a worker queue does: the handler only validates and submits.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use uuid::Uuid;
+
+use super::record::{JobOutput, JobRecord, JobSpec};
+use super::runner::Runner;
+use crate::service::classifiers::{Classifiers, StoredClassifier};
+use crate::service::clock;
+use crate::service::dto::{AssessmentView, DesignResultView, TrainingResultView};
+use afdi_core::design::optimize::{DesignError, optimize};
+use afdi_core::diagnosis::training::{TrainingError, train};
+use afdi_core::model::Plant;
+use afdi_core::progress::Progress;
+
+/// How a job's computation ended, short of success.
+#[derive(Debug, Clone, PartialEq)]
+pub enum WorkError {
+    /// It saw the cancellation.
+    Cancelled,
+    /// It failed.
+    Failed(String),
+    /// Its result could not be stored.
+    Storage(String),
+}
+
+/// What jobs use while they run: the cases and the classifier registry (where a training
+/// stores its classifier).
+pub struct JobContext {
+    /// The cases by id.
+    pub cases: HashMap<String, Arc<dyn Plant>>,
+    /// Trained classifiers.
+    pub classifiers: Arc<Classifiers>,
+}
+
+impl std::fmt::Debug for JobContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("JobContext")
+            .field("cases", &self.cases.keys())
+            .finish_non_exhaustive()
+    }
+}
+
+impl JobContext {
+    /// The case of this id.
+    pub fn plant(&self, case: &str) -> Option<&Arc<dyn Plant>> {
+        self.cases.get(case)
+    }
+}
+
+impl JobSpec {
+    /// Computes the job `id` of case `plant` (blocking: on a job thread), reporting to and
+    /// polling `progress`. A training stores its classifier, linked to `id`, and makes it the
+    /// case's active one.
+    ///
+    /// # Errors
+    /// [`WorkError`]: cancelled, failed, or the classifier could not be written.
+    pub fn run(
+        &self,
+        id: Uuid,
+        plant: &Arc<dyn Plant>,
+        ctx: &JobContext,
+        progress: &dyn Progress,
+    ) -> Result<JobOutput, WorkError> {
+        match self {
+            Self::Design(settings) => match optimize(plant.as_ref(), &settings.options(), progress)
+            {
+                Ok(r) => Ok(JobOutput::Design(DesignResultView::from(&r))),
+                Err(DesignError::Cancelled) => Err(WorkError::Cancelled),
+                Err(e) => Err(WorkError::Failed(e.to_string())),
+            },
+            Self::Training(settings) => {
+                let design = settings
+                    .design_vector(plant.spec())
+                    .map_err(|e| WorkError::Failed(e.to_string()))?;
+                let classifier = train(plant.as_ref(), &design, &settings.options(), progress)
+                    .map_err(|e| match e {
+                        TrainingError::Cancelled => WorkError::Cancelled,
+                        e => WorkError::Failed(e.to_string()),
+                    })?;
+                let stored = StoredClassifier {
+                    id: Uuid::new_v4(),
+                    case: plant.spec().id.clone(),
+                    created_ms: clock::now_ms(),
+                    job_id: Some(id),
+                    classifier,
+                };
+                let stored = ctx
+                    .classifiers
+                    .add_and_activate(stored)
+                    .map_err(|e| WorkError::Storage(e.to_string()))?;
+                Ok(JobOutput::Training(training_view(&stored)))
+            }
+        }
+    }
+
+    /// The output of job `id` if it was stored before the server stopped it (a training whose
+    /// classifier was written just before a crash).
+    pub fn recover(&self, id: Uuid, ctx: &JobContext) -> Option<JobOutput> {
+        match self {
+            Self::Design(_) => None,
+            Self::Training(_) => {
+                let c = ctx.classifiers.by_job(id)?;
+                Some(JobOutput::Training(training_view(&c)))
+            }
+        }
+    }
+}
+
+/// The result a training shows: the classifier it stored.
+fn training_view(c: &StoredClassifier) -> TrainingResultView {
+    TrainingResultView {
+        classifier_id: c.id,
+        classifier_url: format!("/classifiers/{}", c.id),
+        components: c.classifier.pca.n_components,
+        assessment: AssessmentView::new(&c.classifier.assessment, &c.class_ids()),
+    }
+}
+
+impl Runner for JobContext {
+    fn run(&self, record: &JobRecord, progress: &dyn Progress) -> Result<JobOutput, WorkError> {
+        let plant = self
+            .plant(&record.case)
+            .ok_or_else(|| WorkError::Failed(format!("unknown case {:?}", record.case)))?;
+        record.spec.run(record.id, plant, self, progress)
+    }
+}
