@@ -1,9 +1,11 @@
-//! The JSON shapes of library values as the API shows them (and as job records store them).
+//! The JSON shapes of library values as the API shows them, and the settings of design and
+//! training jobs (which job records also store, as the API shows them).
 //!
-//! The library's own serde forms are internal; these types are the contract. They name classes
-//! by scenario id rather than index, give designs as `input name → value` maps, and derive the
-//! OpenAPI schemas. Conversions from the library are exhaustive matches, so a new library variant
-//! fails to compile here instead of leaking an undocumented shape.
+//! These types are the API's contract; job outputs are stored as library values and turned into
+//! these views when read. They name classes by scenario id rather than index, give designs as
+//! `input name → value` maps, and derive the OpenAPI schemas. Conversions from the library are
+//! exhaustive matches, so a new library variant fails to compile here instead of leaking an
+//! undocumented shape.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -222,7 +224,7 @@ impl DesignSettings {
 }
 
 /// The value of the criterion at a design.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum CriterionValueView {
     /// A meaningful value.
@@ -260,7 +262,7 @@ impl From<&CriterionValue> for CriterionValueView {
 }
 
 /// Rank, eigenvalues and correlations of the Fisher information at a design.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct InformationView {
     /// Numerical rank (with the prior when used).
     pub rank: usize,
@@ -293,7 +295,7 @@ impl From<&InformationSummary> for InformationView {
 }
 
 /// Which side of a state's range a bound is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Side {
     /// `x ≥ limit`.
@@ -303,7 +305,7 @@ pub enum Side {
 }
 
 /// The slack of one state bound at a design.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct MarginView {
     /// State name.
     pub state: String,
@@ -339,7 +341,7 @@ impl From<&Margin> for MarginView {
 }
 
 /// The result of a design job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct DesignResultView {
     /// The optimal design: input name → value (SI).
     pub design: DesignValues,
@@ -462,7 +464,7 @@ impl TrainingSettings {
 }
 
 /// One point of a ROC curve, at threshold δ (Eq. 21).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, ToSchema)]
 pub struct RocPointView {
     /// δ: minimum p(healthy) for a run to be declared healthy (the last point lies above 1).
     pub threshold: f64,
@@ -489,7 +491,7 @@ impl From<&RocPoint> for RocPointView {
 }
 
 /// The ROC of one fault against the fault-free scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct RocCurveView {
     /// The fault's scenario id.
     pub fault: String,
@@ -502,7 +504,7 @@ pub struct RocCurveView {
 }
 
 /// A classifier's assessment on the independent test set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct AssessmentView {
     /// Scenario ids, in the order of the rows and columns below.
     pub classes: Vec<String>,
@@ -551,7 +553,7 @@ impl AssessmentView {
 }
 
 /// The result of a training job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct TrainingResultView {
     /// The classifier it produced (now the case's active one).
     pub classifier_id: Uuid,

@@ -3,7 +3,8 @@
 //! Layout:
 //! ```text
 //! <data-dir>/classifiers/<uuid>.json   one trained classifier each (version 1)
-//! <data-dir>/jobs/<uuid>.json          one design or training job record each (version 1)
+//! <data-dir>/jobs/<uuid>.json          one design or training job record each (version 2;
+//!                                      version 1, whose outputs were API views, still read)
 //! <data-dir>/active.json               the active classifier of each case (version 1)
 //! ```
 //! Every file is one JSON envelope
@@ -13,7 +14,8 @@
 //!
 //! Every kind is stored the same way: its owner implements [`Stored`] for its payload type,
 //! which names the kind's [`Collection`], the payload version this build writes (the envelope's
-//! `version`) and how each version it still reads is decoded.
+//! `version`) and how each version it still reads is decoded. The payloads are records of
+//! library values (a classifier, a design result), never the API's views.
 //!
 //! A write goes to a temporary file in the same directory (`.tmp-*`), is fsynced, renamed over
 //! the target, and the directory is fsynced: a reader sees the old file or the new one, never a

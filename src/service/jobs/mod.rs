@@ -1,7 +1,9 @@
 //! Design and training jobs: a bounded queue, progress, cooperative cancellation, persistence.
 //!
 //! - [`record`]: what a job is, in memory and on disk. A job is data: its [`JobSpec`] (the
-//!   settings) holds what it needs to run. [`stored`]: their files.
+//!   settings) holds what it needs to run, and its output is stored as library values
+//!   ([`JobOutput`]) that the routes turn into views when read. [`stored`]: their files, in
+//!   store version 2; [`record_v1`] reads those of servers that stored outputs as views.
 //! - [`work`]: what each kind computes ([`JobSpec::run`]) with what the server shares
 //!   ([`JobContext`]: the cases and the classifier registry).
 //! - [`queue`]: the registry ([`Jobs`]). At most `max_running_jobs` run at once (a semaphore)
@@ -29,6 +31,7 @@
 pub mod control;
 pub mod queue;
 pub mod record;
+pub mod record_v1;
 pub mod runner;
 pub mod stored;
 pub mod work;
@@ -36,7 +39,9 @@ pub mod work;
 pub use queue::{CancelOutcome, JobLimits, Jobs, QueueError};
 pub use record::{
     FailureReason, JobError, JobEvent, JobKind, JobOutput, JobRecord, JobSpec, JobStatus,
+    TrainingOutput,
 };
+pub use stored::ReadRecord;
 pub use work::{JobContext, WorkError};
 
 /// The target of every log line of the jobs (one for the whole module, as before it was split).

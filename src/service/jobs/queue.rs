@@ -149,15 +149,22 @@ impl Jobs {
         let loaded = store.load_all::<JobRecord>();
         let mut inner = Inner::default();
         let mut recovered = Vec::new();
-        for (stem, mut record) in loaded.items {
-            if let Err(reason) = record.check(&stem) {
+        for (stem, read) in loaded.items {
+            if let Err(reason) = read.check(&stem) {
                 tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
                 continue;
             }
-            if context.plant(&record.case).is_none() {
-                tracing::warn!(target: LOG_TARGET, file = %stem, case = %record.case, "skipping a job record of an unknown case");
+            let Some(plant) = context.plant(read.case()) else {
+                tracing::warn!(target: LOG_TARGET, file = %stem, case = %read.case(), "skipping a job record of an unknown case");
                 continue;
-            }
+            };
+            let mut record = match read.into_current(plant.as_ref()) {
+                Ok(record) => record,
+                Err(reason) => {
+                    tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
+                    continue;
+                }
+            };
             if !record.status.is_terminal() {
                 let now = clock::now_ms();
                 record.finished_ms = Some(now);
@@ -859,7 +866,7 @@ mod tests {
         let Some(JobOutput::Design(result)) = &done.output else {
             panic!("no design output: {done:?}");
         };
-        assert!(result.feasible);
+        assert_eq!(result.case, "three-tank");
         // the terminal state is on disk a moment after it is in memory
         let path = store.path_of(Collection::Jobs, &r.id.to_string());
         let mut text = String::new();
@@ -870,7 +877,7 @@ mod tests {
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
-        assert!(text.contains(r#""kind":"job""#) && text.contains(r#""version":1"#));
+        assert!(text.contains(r#""kind":"job""#) && text.contains(r#""version":2"#));
         let copy = tempfile::tempdir().expect("tempdir");
         copy_tree(dir.path(), copy.path());
         let reloaded = scripted(copy.path(), limits(1, 1, 100));

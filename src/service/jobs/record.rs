@@ -1,12 +1,16 @@
 //! What a job is, as kept in memory and on disk (`jobs/<id>.json`, see [`super::stored`]): its
 //! case, what it was asked to do ([`JobSpec`]: the settings, which hold everything it needs to
-//! run), where it is in its life, and its output ([`JobOutput`]).
+//! run), where it is in its life, and its output as library values ([`JobOutput`]), which the
+//! routes turn into views when read.
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::dto::{DesignResultView, DesignSettings, TrainingResultView, TrainingSettings};
+use crate::service::classifiers::StoredClassifier;
+use crate::service::dto::{DesignSettings, TrainingSettings};
+use afdi_core::design::optimize::DesignResult;
+use afdi_core::diagnosis::assessment::Assessment;
 
 /// What a job computes.
 #[derive(
@@ -129,14 +133,14 @@ impl JobSpec {
     }
 }
 
-/// What a succeeded job produced.
+/// What a succeeded job produced, as library values.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum JobOutput {
-    /// A design.
-    Design(DesignResultView),
-    /// A training.
-    Training(TrainingResultView),
+    /// The optimal design.
+    Design(DesignResult),
+    /// The classifier a training stored, and its assessment.
+    Training(TrainingOutput),
 }
 
 impl JobOutput {
@@ -145,6 +149,32 @@ impl JobOutput {
         match self {
             Self::Design(_) => JobKind::Design,
             Self::Training(_) => JobKind::Training,
+        }
+    }
+}
+
+/// What a training produced: the classifier it stored (in `classifiers/`, where it may be
+/// deleted later) and what its job keeps showing of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingOutput {
+    /// The classifier.
+    pub classifier_id: Uuid,
+    /// Principal components kept.
+    pub components: usize,
+    /// Scenario ids in class order (the assessment's rows and columns).
+    pub classes: Vec<String>,
+    /// The assessment on the independent test set.
+    pub assessment: Assessment,
+}
+
+impl TrainingOutput {
+    /// The output of the training that stored `c`.
+    pub fn of(c: &StoredClassifier) -> Self {
+        Self {
+            classifier_id: c.id,
+            components: c.classifier.pca.n_components,
+            classes: c.class_ids(),
+            assessment: c.classifier.assessment.clone(),
         }
     }
 }

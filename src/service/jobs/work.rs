@@ -7,11 +7,10 @@ use std::sync::Arc;
 
 use uuid::Uuid;
 
-use super::record::{JobOutput, JobRecord, JobSpec};
+use super::record::{JobOutput, JobRecord, JobSpec, TrainingOutput};
 use super::runner::Runner;
 use crate::service::classifiers::{Classifiers, StoredClassifier};
 use crate::service::clock;
-use crate::service::dto::{AssessmentView, DesignResultView, TrainingResultView};
 use afdi_core::design::optimize::{DesignError, optimize};
 use afdi_core::diagnosis::training::{TrainingError, train};
 use afdi_core::model::Plant;
@@ -69,7 +68,7 @@ impl JobSpec {
         match self {
             Self::Design(settings) => match optimize(plant.as_ref(), &settings.options(), progress)
             {
-                Ok(r) => Ok(JobOutput::Design(DesignResultView::from(&r))),
+                Ok(r) => Ok(JobOutput::Design(r)),
                 Err(DesignError::Cancelled) => Err(WorkError::Cancelled),
                 Err(e) => Err(WorkError::Failed(e.to_string())),
             },
@@ -93,7 +92,7 @@ impl JobSpec {
                     .classifiers
                     .add_and_activate(stored)
                     .map_err(|e| WorkError::Storage(e.to_string()))?;
-                Ok(JobOutput::Training(training_view(&stored)))
+                Ok(JobOutput::Training(TrainingOutput::of(&stored)))
             }
         }
     }
@@ -105,19 +104,9 @@ impl JobSpec {
             Self::Design(_) => None,
             Self::Training(_) => {
                 let c = ctx.classifiers.by_job(id)?;
-                Some(JobOutput::Training(training_view(&c)))
+                Some(JobOutput::Training(TrainingOutput::of(&c)))
             }
         }
-    }
-}
-
-/// The result a training shows: the classifier it stored.
-fn training_view(c: &StoredClassifier) -> TrainingResultView {
-    TrainingResultView {
-        classifier_id: c.id,
-        classifier_url: format!("/classifiers/{}", c.id),
-        components: c.classifier.pca.n_components,
-        assessment: AssessmentView::new(&c.classifier.assessment, &c.class_ids()),
     }
 }
 

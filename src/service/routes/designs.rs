@@ -95,7 +95,7 @@ impl JobView for DesignJob {
             return None;
         };
         let result = match &r.output {
-            Some(JobOutput::Design(d)) => Some(d.clone()),
+            Some(JobOutput::Design(d)) => Some(DesignResultView::from(d)),
             _ => None,
         };
         Some(Self {

@@ -15,11 +15,12 @@ use utoipa::ToSchema;
 use uuid::Uuid;
 
 use crate::service::dto::{
-    CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
+    AssessmentView, CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
+    design_values,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, TrainingOutput};
 use crate::service::routes::cases::max_runs;
 use crate::service::routes::job_views::{self, JobHeader, JobView};
 use crate::service::state::AppState;
@@ -93,7 +94,7 @@ impl JobView for TrainingJob {
             return None;
         };
         let result = match &r.output {
-            Some(JobOutput::Training(t)) => Some(t.clone()),
+            Some(JobOutput::Training(t)) => Some(result_view(t)),
             _ => None,
         };
         Some(Self {
@@ -109,6 +110,16 @@ impl JobView for TrainingJob {
 pub struct TrainingList {
     /// The jobs.
     pub items: Vec<TrainingJob>,
+}
+
+/// The result view of a training's output.
+pub fn result_view(t: &TrainingOutput) -> TrainingResultView {
+    TrainingResultView {
+        classifier_id: t.classifier_id,
+        classifier_url: format!("/classifiers/{}", t.classifier_id),
+        components: t.components,
+        assessment: AssessmentView::new(&t.assessment, &t.classes),
+    }
 }
 
 /// The design vector of `values`, or a 422 naming the first bad input as `design.<name>`.
@@ -151,7 +162,7 @@ fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValu
         .with_field("design_id"));
     }
     match (&record.status, &record.output) {
-        (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(d.design.clone()),
+        (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(design_values(&d.design)),
         (status, _) => Err(ApiError::conflict(format!(
             "design job {id} is {}; only a succeeded design can be trained at",
             status.as_str()
