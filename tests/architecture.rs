@@ -1,6 +1,7 @@
 //! The import graph the README's layout table states, checked on the source:
 //! - `afdi-core` names no HTTP, async runtime, file system or network outside its tests;
-//! - no import cycle between the top-level modules of `core/src` or of `src/service`;
+//! - the README's arrows between the top-level modules of `core/src` (the service's layers are
+//!   checked by `src/service/layers.rs`);
 //! - no import cycle between sibling modules (files of one directory), a module's own
 //!   submodules counting as part of it and references to the parent left out.
 //!
@@ -356,6 +357,8 @@ fn the_core_modules_import_one_way() {
     );
 }
 
+/// The service's top-level layering is an allow-list of its own (`src/service/layers.rs`);
+/// here, no cycle between sibling modules at any depth (e.g. the files of `service/jobs`).
 #[test]
 fn the_service_modules_import_one_way() {
     let service: Vec<Source> = sources("src")
@@ -363,35 +366,6 @@ fn the_service_modules_import_one_way() {
         .filter(|s| s.module.first().is_some_and(|m| m == "service"))
         .collect();
     assert_acyclic(&service, &["crate::"], "afdi service");
-    // absolute paths inside the service: `crate::service::x` names service module x
-    let absolute: Vec<Source> = service
-        .iter()
-        .map(|s| Source {
-            module: s.module.clone(),
-            code: s.code.replace("crate::service::", "crate::SERVICE::"),
-        })
-        .collect();
-    let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    for s in &absolute {
-        let Some(from) = s.module.get(1) else {
-            continue;
-        };
-        let mut targets = segments_after(&s.code, "crate::SERVICE::");
-        targets.extend(
-            references(s, &[])
-                .into_iter()
-                .filter(|r| r.len() >= 2 && r[0] == "service")
-                .map(|r| r[1].clone()),
-        );
-        for to in targets {
-            if &to != from {
-                edges.entry(from.clone()).or_default().insert(to);
-            }
-        }
-    }
-    if let Some(cycle) = find_cycle(&edges) {
-        panic!("service: import cycle: {}", cycle.join(" → "));
-    }
 }
 
 #[test]

@@ -266,7 +266,12 @@ fn settings_quoted_from_files_are_the_files_s() {
         );
     }
     assert_eq!(afdi::service::store::STORE_FORMAT, "afdi-store");
-    assert_eq!(afdi::service::store::STORE_VERSION, 1);
+    {
+        use afdi::service::store::Stored;
+        assert_eq!(afdi::service::classifiers::StoredClassifier::VERSION, 1);
+        assert_eq!(afdi::service::jobs::JobRecord::VERSION, 2);
+        assert_eq!(afdi::service::jobs::JobRecord::OLDEST_VERSION, 1);
+    }
     let readme = read("README.md");
     for phrase in [
         "from 64 keep-alive connections",

@@ -1,9 +1,11 @@
-//! The JSON shapes of library values as the API shows them (and as job records store them).
+//! The JSON shapes of library values as the API shows them, and the settings of design and
+//! training jobs (which job records also store, as the API shows them).
 //!
-//! The library's own serde forms are internal; these types are the contract. They name classes
-//! by scenario id rather than index, give designs as `input name → value` maps, and derive the
-//! OpenAPI schemas. Conversions from the library are exhaustive matches, so a new library variant
-//! fails to compile here instead of leaking an undocumented shape.
+//! These types are the API's contract; job outputs are stored as library values and turned into
+//! these views when read. They name classes by scenario id rather than index, give designs as
+//! `input name → value` maps, and derive the OpenAPI schemas. Conversions from the library are
+//! exhaustive matches, so a new library variant fails to compile here instead of leaking an
+//! undocumented shape.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -19,7 +21,8 @@ use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
 use afdi_core::design::information::{InformationSummary, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
 use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
-use afdi_core::model::{Components, NamedValue, cases};
+use afdi_core::diagnosis::params::ValidTrainingParams;
+use afdi_core::model::{Components, DesignVectorError, NamedValue, PlantSpec, cases};
 
 /// A design: input name → value (SI units, see the case's inputs).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
@@ -240,7 +243,7 @@ impl DesignSettings {
 }
 
 /// The value of the criterion at a design.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum CriterionValueView {
     /// A meaningful value.
@@ -278,7 +281,7 @@ impl From<&CriterionValue> for CriterionValueView {
 }
 
 /// Rank, eigenvalues and correlations of the Fisher information at a design.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct InformationView {
     /// Numerical rank (with the prior when used).
     pub rank: usize,
@@ -311,7 +314,7 @@ impl From<&InformationSummary> for InformationView {
 }
 
 /// Which side of a state's range a bound is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Side {
     /// `x ≥ limit`.
@@ -321,7 +324,7 @@ pub enum Side {
 }
 
 /// The slack of one state bound at a design.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct MarginView {
     /// State name.
     pub state: String,
@@ -357,7 +360,7 @@ impl From<&Margin> for MarginView {
 }
 
 /// The result of a design job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct DesignResultView {
     /// The optimal design: input name → value (SI).
     pub design: DesignValues,
@@ -457,8 +460,30 @@ pub struct TrainingSettings {
     pub k_candidates: Vec<usize>,
 }
 
+impl TrainingSettings {
+    /// The library parameters of the training (the settings are the checked parameters, so
+    /// this is exactly what was validated).
+    pub fn options(&self) -> ValidTrainingParams {
+        ValidTrainingParams {
+            runs_per_scenario: self.runs_per_scenario,
+            seed: self.seed,
+            components: self.components.into(),
+            standardise: self.standardise,
+            k_candidates: self.k_candidates.clone(),
+        }
+    }
+
+    /// The design vector of the case `spec` (in its input order).
+    ///
+    /// # Errors
+    /// When the design does not name every input of the case once.
+    pub fn design_vector(&self, spec: &PlantSpec) -> Result<Vec<f64>, DesignVectorError> {
+        spec.design_from_pairs(self.design.iter().map(|(k, v)| (k.as_str(), *v)))
+    }
+}
+
 /// One point of a ROC curve, at threshold δ (Eq. 21).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, ToSchema)]
 pub struct RocPointView {
     /// δ: minimum p(healthy) for a run to be declared healthy (the last point lies above 1).
     pub threshold: f64,
@@ -485,7 +510,7 @@ impl From<&RocPoint> for RocPointView {
 }
 
 /// The ROC of one fault against the fault-free scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct RocCurveView {
     /// The fault's scenario id.
     pub fault: String,
@@ -498,7 +523,7 @@ pub struct RocCurveView {
 }
 
 /// A classifier's assessment on the independent test set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct AssessmentView {
     /// Scenario ids, in the order of the rows and columns below.
     pub classes: Vec<String>,
@@ -547,7 +572,7 @@ impl AssessmentView {
 }
 
 /// The result of a training job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct TrainingResultView {
     /// The classifier it produced (now the case's active one).
     pub classifier_id: Uuid,

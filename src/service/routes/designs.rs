@@ -7,16 +7,16 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
 use crate::service::dto::{
     CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, Work, WorkError};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
+use crate::service::state::AppState;
 use afdi_core::design::criteria::Criterion;
-use afdi_core::design::optimize::{DesignError, optimize};
+use afdi_core::design::optimize::DesignError;
 use afdi_core::design::params::DesignParams;
 
 /// A design request. Unset options take their defaults; unknown members are rejected.
@@ -94,7 +94,7 @@ impl JobView for DesignJob {
             return None;
         };
         let result = match &r.output {
-            Some(JobOutput::Design(d)) => Some(d.clone()),
+            Some(JobOutput::Design(d)) => Some(DesignResultView::from(d)),
             _ => None,
         };
         Some(Self {
@@ -139,23 +139,15 @@ pub async fn create_design(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<DesignRequest>,
 ) -> ApiResult<Response> {
-    let plant = state.case(&request.case, "case")?;
+    state.case(&request.case, "case")?;
     let options = request
         .params()
         .check()
         .map_err(|e| option_error(e.into()))?;
     let settings = DesignSettings::from(&options);
-    let work: Work =
-        Box::new(
-            move |_id, progress| match optimize(plant.as_ref(), &options, progress) {
-                Ok(r) => Ok(JobOutput::Design(DesignResultView::from(&r))),
-                Err(DesignError::Cancelled) => Err(WorkError::Cancelled),
-                Err(e) => Err(WorkError::Failed(e.to_string())),
-            },
-        );
     let record = state
         .jobs
-        .submit(request.case, JobSpec::Design(settings), work)
+        .submit(request.case, JobSpec::Design(settings))
         .await?;
     job_views::accepted::<DesignJob>(&record)
 }

@@ -8,8 +8,6 @@
 //! the k candidates (all through the library's `TrainingParams::check_within`, the one place of
 //! their defaults and limits, which the command line uses too).
 
-use std::sync::Arc;
-
 use axum::Json;
 use axum::extract::State;
 use axum::response::Response;
@@ -17,18 +15,16 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-use crate::service::app::AppState;
-use crate::service::classifiers::StoredClassifier;
-use crate::service::clock;
 use crate::service::dto::{
     AssessmentView, CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
+    design_values,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
-use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, Work, WorkError};
+use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, TrainingOutput};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
-use afdi_core::diagnosis::params::{ParamError, TrainingParams, ValidTrainingParams};
-use afdi_core::diagnosis::training::{TrainingError, train};
+use crate::service::state::AppState;
+use afdi_core::diagnosis::params::{ParamError, TrainingParams};
 use afdi_core::model::{Components, Plant};
 
 /// A training request: the case, and either `design` or `design_id`. Unset options take the
@@ -85,7 +81,7 @@ impl JobView for TrainingJob {
             return None;
         };
         let result = match &r.output {
-            Some(JobOutput::Training(t)) => Some(t.clone()),
+            Some(JobOutput::Training(t)) => Some(result_view(t)),
             _ => None,
         };
         Some(Self {
@@ -103,13 +99,13 @@ pub struct TrainingList {
     pub items: Vec<TrainingJob>,
 }
 
-/// The result view of a stored classifier.
-pub fn result_view(c: &StoredClassifier) -> TrainingResultView {
+/// The result view of a training's output.
+pub fn result_view(t: &TrainingOutput) -> TrainingResultView {
     TrainingResultView {
-        classifier_id: c.id,
-        classifier_url: format!("/classifiers/{}", c.id),
-        components: c.classifier.pca.n_components,
-        assessment: AssessmentView::new(&c.classifier.assessment, &c.class_ids()),
+        classifier_id: t.classifier_id,
+        classifier_url: format!("/classifiers/{}", t.classifier_id),
+        components: t.components,
+        assessment: AssessmentView::new(&t.assessment, &t.classes),
     }
 }
 
@@ -144,7 +140,7 @@ fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValu
         .with_field("design_id"));
     }
     match (&record.status, &record.output) {
-        (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(d.design.clone()),
+        (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(design_values(&d.design)),
         (status, _) => Err(ApiError::conflict(format!(
             "design job {id} is {}; only a succeeded design can be trained at",
             status.as_str()
@@ -157,14 +153,10 @@ fn param_error(e: ParamError) -> ApiError {
     ApiError::validation(e.field, e.to_string())
 }
 
-struct Prepared {
-    plant: Arc<dyn Plant>,
-    design: Vec<f64>,
-    options: ValidTrainingParams,
-    settings: TrainingSettings,
-}
-
-fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
+/// The settings of a valid request, every default filled in: all the job needs to run
+/// ([`TrainingSettings::options`] and [`TrainingSettings::design_vector`] give back the
+/// options and the design checked here).
+fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSettings> {
     let plant = state.case(&request.case, "case")?;
     let (values, design_id) = match (&request.design, request.design_id) {
         (Some(_), Some(_)) => {
@@ -208,12 +200,7 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<Prepared> {
         standardise: options.standardise,
         k_candidates: options.k_candidates.clone(),
     };
-    Ok(Prepared {
-        plant,
-        design,
-        options,
-        settings,
-    })
+    Ok(settings)
 }
 
 /// Starts a training job.
@@ -235,35 +222,10 @@ pub async fn create_training(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<TrainingRequest>,
 ) -> ApiResult<Response> {
-    let Prepared {
-        plant,
-        design,
-        options,
-        settings,
-    } = prepare(&state, &request)?;
-    let classifiers = state.classifiers.clone();
-    let case = request.case.clone();
-    let work: Work = Box::new(move |job_id, progress| {
-        let classifier =
-            train(plant.as_ref(), &design, &options, progress).map_err(|e| match e {
-                TrainingError::Cancelled => WorkError::Cancelled,
-                e => WorkError::Failed(e.to_string()),
-            })?;
-        let stored = StoredClassifier {
-            id: Uuid::new_v4(),
-            case,
-            created_ms: clock::now_ms(),
-            job_id: Some(job_id),
-            classifier,
-        };
-        let stored = classifiers
-            .add_and_activate(stored)
-            .map_err(|e| WorkError::Storage(e.to_string()))?;
-        Ok(JobOutput::Training(result_view(&stored)))
-    });
+    let settings = prepare(&state, &request)?;
     let record = state
         .jobs
-        .submit(request.case, JobSpec::Training(settings), work)
+        .submit(request.case, JobSpec::Training(settings))
         .await?;
     job_views::accepted::<TrainingJob>(&record)
 }
