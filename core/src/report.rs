@@ -208,6 +208,8 @@ fn describe(weights: &[Weight], confounded: bool) -> String {
 
 fn direction(names: &[String], v: &[f64], relative_eigenvalue: f64, confounded: bool) -> Direction {
     let largest = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    // every element of a minimal confounded set matters; a null direction is summarised
+    let negligible = if confounded { 0.0 } else { NEGLIGIBLE_WEIGHT * largest };
     // sign convention: the largest weight positive
     let sign = v
         .iter()
@@ -216,7 +218,7 @@ fn direction(names: &[String], v: &[f64], relative_eigenvalue: f64, confounded: 
     let mut weights: Vec<Weight> = names
         .iter()
         .zip(v)
-        .filter(|(_, w)| w.abs() >= NEGLIGIBLE_WEIGHT * largest)
+        .filter(|(_, w)| w.abs() > negligible)
         .map(|(n, &w)| Weight {
             name: n.clone(),
             weight: sign * w,
@@ -256,15 +258,21 @@ fn subsets(p: usize, k: usize) -> Vec<Vec<usize>> {
     out
 }
 
-/// The minimal sets of up to [`MAX_CONFOUNDED_SET`] elements whose columns of the data
+/// The minimal sets of up to [`MAX_CONFOUNDED_SET`] elements, and at most `rank` (any
+/// `rank + 1` elements are dependent, which says nothing), whose columns of the data
 /// information are dependent (smallest eigenvalue of `H_SS` below the rank threshold of `H`),
 /// each with its null direction.
-fn confounded_sets(h: &DMatrix<f64>, names: &[String], lambda_max: f64) -> Vec<Direction> {
+fn confounded_sets(
+    h: &DMatrix<f64>,
+    names: &[String],
+    lambda_max: f64,
+    rank: usize,
+) -> Vec<Direction> {
     let p = h.nrows();
     let threshold = RANK_TOLERANCE * lambda_max;
     let mut found: Vec<(Vec<usize>, Direction)> = Vec::new();
     // a set of 2 columns of 32 is C(32, 2) = 496 checks; sets of 4, 35 960 small eigenproblems
-    for size in 1..=MAX_CONFOUNDED_SET.min(p) {
+    for size in 1..=MAX_CONFOUNDED_SET.min(p).min(rank) {
         for set in subsets(p, size) {
             if found.iter().any(|(f, _)| f.iter().all(|i| set.contains(i))) {
                 continue; // not minimal
@@ -503,8 +511,17 @@ pub fn model_report_at(plant: &dyn Plant, u: &[f64]) -> Result<ModelReport, Repo
         warn(
             "rank_deficient",
             format!(
-                "the data information has rank {} of {}: this test cannot estimate every element of ξ (see the confounded sets)",
-                data.rank, data.size
+                "the data information has rank {} of {}: this test measures {} independent combinations of the {} elements of ξ (at most {} outputs × {} distinct samples), so it cannot estimate each of them (see the confounded sets and the null space)",
+                data.rank,
+                data.size,
+                data.rank,
+                data.size,
+                ny,
+                if matches!(spec.test, crate::model::TestSpec::Steady { .. }) {
+                    1
+                } else {
+                    spec.test.samples()
+                }
             ),
         );
     }
@@ -522,7 +539,7 @@ pub fn model_report_at(plant: &dyn Plant, u: &[f64]) -> Result<ModelReport, Repo
                 let v: Vec<f64> = eig.eigenvectors.column(i).iter().copied().collect();
                 null_space.push(direction(&names, &v, l.max(0.0) / lambda_max, false));
             }
-            confounded = confounded_sets(&h, &names, lambda_max);
+            confounded = confounded_sets(&h, &names, lambda_max, information[0].rank);
         }
     }
     Ok(ModelReport {
