@@ -8,8 +8,9 @@
 
 # --- build -------------------------------------------------------------------------------
 # Every path the build needs, and only those: the workspace manifest and lock file, each member
-# (the root package `afdi`: src/, static/ embedded in the binary; the library `core/`), and the
-# benches, which the root manifest declares, so cargo wants their files even for `--bin`.
+# (the root package `afdi`: src/, static/ embedded in the binary; the library `core/`), the
+# benches, which the root manifest declares, so cargo wants their files even for `--bin`, and
+# the example model files (some sources embed them; the image ships them under /examples).
 # `.ci/dockerfile-check.sh` (run by .ci/run) checks this list with `cargo metadata` on a copy of
 # exactly these paths.
 FROM rust:1.95-slim-trixie AS build
@@ -19,6 +20,7 @@ COPY core ./core
 COPY src ./src
 COPY static ./static
 COPY benches ./benches
+COPY examples ./examples
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/src/target \
     cargo build --release --locked --bin afdi \
@@ -31,6 +33,7 @@ RUN useradd --system --uid 10001 --user-group --no-create-home --home-dir /nonex
  && mkdir /data \
  && chown afdi:afdi /data
 COPY --from=build /usr/local/bin/afdi /usr/local/bin/afdi
+COPY --from=build /src/examples /examples
 USER afdi:afdi
 ENV AFDI_ADDR=0.0.0.0:8080 \
     AFDI_DATA_DIR=/data \

@@ -457,17 +457,16 @@ fn serve(args: crate::service::ServeArgs) -> Result<(), String> {
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Serve(args) => serve(args),
-        Command::Openapi => {
-            std::io::stdout()
-                .lock()
-                .write_all(
-                    crate::service::openapi::spec_json(
-                        &crate::service::openapi::DocConfig::reference(),
-                    )
-                    .as_bytes(),
+        Command::Openapi => std::io::stdout()
+            .lock()
+            .write_all(
+                crate::service::openapi::spec_json(
+                    &crate::service::openapi::DocConfig::reference(),
+                    &cases::all(),
                 )
-                .map_err(|e| format!("cannot write the document: {e}"))
-        }
+                .as_bytes(),
+            )
+            .map_err(|e| format!("cannot write the document: {e}")),
         Command::Healthcheck { addr } => {
             crate::service::healthcheck(addr, std::time::Duration::from_secs(3))
         }

@@ -209,7 +209,11 @@ fn describe(weights: &[Weight], confounded: bool) -> String {
 fn direction(names: &[String], v: &[f64], relative_eigenvalue: f64, confounded: bool) -> Direction {
     let largest = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     // every element of a minimal confounded set matters; a null direction is summarised
-    let negligible = if confounded { 0.0 } else { NEGLIGIBLE_WEIGHT * largest };
+    let negligible = if confounded {
+        0.0
+    } else {
+        NEGLIGIBLE_WEIGHT * largest
+    };
     // sign convention: the largest weight positive
     let sign = v
         .iter()

@@ -16,9 +16,9 @@ use std::sync::{Arc, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
+use super::cases::{Case, Cases};
 use super::store::{Collection, Store, StoreError, Stored};
 use afdi_core::diagnosis::classifier::Classifier;
-use afdi_core::model::Plant;
 
 /// A classifier with its identity, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +31,10 @@ pub struct StoredClassifier {
     pub created_ms: u64,
     /// The training job that produced it.
     pub job_id: Option<Uuid>,
+    /// For a user case: the hash of the definition it was trained on (a classifier whose hash
+    /// differs from its case's is not loaded). Absent for built-in cases.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub definition_hash: Option<String>,
     /// The classifier.
     pub classifier: Classifier,
 }
@@ -45,7 +49,7 @@ impl StoredClassifier {
             .collect()
     }
 
-    fn check(&self, stem: &str, plant: Option<&Arc<dyn Plant>>) -> Result<(), String> {
+    fn check(&self, stem: &str, case: Option<&Case>) -> Result<(), String> {
         if self.id.to_string() != stem {
             return Err(format!("id {} does not match its file name", self.id));
         }
@@ -56,10 +60,18 @@ impl StoredClassifier {
             ));
         }
         self.classifier.validate().map_err(|e| e.to_string())?;
-        let Some(plant) = plant else {
+        let Some(case) = case else {
             return Err(format!("unknown case {:?}", self.case));
         };
-        let spec = plant.spec();
+        if case.hash() != self.definition_hash.as_deref() {
+            return Err(format!(
+                "trained on another definition of case {:?} (hash {:?}, the case's {:?})",
+                self.case,
+                self.definition_hash,
+                case.hash()
+            ));
+        }
+        let spec = case.plant.spec();
         let outputs: Vec<&str> = spec.outputs.iter().map(|o| o.name.as_str()).collect();
         let layout = &self.classifier.layout;
         if layout.samples != spec.test.samples()
@@ -154,10 +166,10 @@ impl std::fmt::Debug for Classifiers {
 
 impl Classifiers {
     /// Loads every valid classifier of the store; bad files are logged and skipped.
-    pub fn load(store: Arc<Store>, cases: &HashMap<String, Arc<dyn Plant>>) -> Self {
+    pub fn load(store: Arc<Store>, cases: &Cases) -> Self {
         let mut index = Index::default();
         for (stem, stored) in store.load_all::<StoredClassifier>().items {
-            match stored.check(&stem, cases.get(&stored.case)) {
+            match stored.check(&stem, cases.get(&stored.case).as_deref()) {
                 Ok(()) => {
                     index.by_id.insert(stored.id, Arc::new(stored));
                 }

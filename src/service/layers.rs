@@ -13,8 +13,12 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("extract", &["error"]),
     // the domain: no HTTP, no state
     ("store", &["clock"]),
-    ("classifiers", &["store"]),
-    ("jobs", &["classifiers", "clock", "dto", "panics", "store"]),
+    ("cases", &["clock", "store"]),
+    ("classifiers", &["cases", "store"]),
+    (
+        "jobs",
+        &["cases", "classifiers", "clock", "dto", "panics", "store"],
+    ),
     ("metrics", &["jobs"]),
     ("auth", &["config", "error"]),
     // what the handlers share
@@ -22,6 +26,7 @@ const LAYERS: &[(&str, &[&str])] = &[
         "state",
         &[
             "auth",
+            "cases",
             "classifiers",
             "config",
             "error",
@@ -34,6 +39,7 @@ const LAYERS: &[(&str, &[&str])] = &[
     (
         "routes",
         &[
+            "cases",
             "classifiers",
             "clock",
             "config",

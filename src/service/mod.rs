@@ -7,8 +7,8 @@
 //!   (the JSON shapes of library values, and the job settings), [`error`] (the one HTTP error,
 //!   `application/problem+json`) and [`extract`] (request extractors answering it);
 //! - the domain, which knows no HTTP: [`store`] (atomic, versioned, checksummed files in the
-//!   data directory, one style for every kind), [`classifiers`] (trained classifiers per
-//!   case), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
+//!   data directory, one style for every kind), [`cases`] (the built-in and user-defined
+//!   cases), [`classifiers`] (trained classifiers per case), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
 //!   (the Prometheus registry and its middleware); [`auth`] (bearer authentication);
 //! - [`state`]: what the handlers share, and its loading;
 //! - [`routes`]: one file per resource, turning stored library values into views;
@@ -20,6 +20,7 @@
 
 pub mod app;
 pub mod auth;
+pub mod cases;
 pub mod classifiers;
 pub mod clock;
 pub mod config;
@@ -141,12 +142,9 @@ pub async fn start(mut args: ServeArgs) -> anyhow::Result<RunningServer> {
         .resolve_token_file()
         .map_err(anyhow::Error::msg)?;
     let grace = args.limits.shutdown_grace();
-    let state = tokio::task::spawn_blocking(move || {
-        let document = openapi::spec_json(&openapi::DocConfig::of(&args));
-        AppState::load(args, document.into())
-    })
-    .await
-    .context("loading the data directory")??;
+    let state = tokio::task::spawn_blocking(move || AppState::load(args))
+        .await
+        .context("loading the data directory")??;
     let security = &state.config.security;
     let requested = state.config.addr;
     let (bind, narrowed) = bind_address(
@@ -238,7 +236,7 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     tracing::info!(
         data_dir = %data_dir.display(),
         classifiers = state.classifiers.len(),
-        cases = state.cases.len(),
+        cases = state.cases.ids().len(),
         max_running_jobs = limits.max_running_jobs,
         job_threads = limits.job_threads(),
         max_queued_jobs = limits.max_queued_jobs,

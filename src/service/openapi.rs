@@ -45,7 +45,9 @@ use super::state::AppState;
 use afdi_core::diagnosis::params::{
     MAX_K_CANDIDATES, MAX_VALUES_PER_SET, MIN_RUNS_PER_SCENARIO, TrainingLimits,
 };
-use afdi_core::model::cases;
+use std::sync::Arc;
+
+use afdi_core::model::Plant;
 
 const OVERVIEW: &str = "Active fault diagnosis (Palmer & Bollas, ISA Transactions 2019): optimal \
 test designs and PCA + k-nearest-neighbour classifiers for the built-in cases.\n\n\
@@ -250,11 +252,12 @@ pub fn spec() -> utoipa::openapi::OpenApi {
     finish(api().split_for_parts().1)
 }
 
-/// The document of a server configured as `config`, as JSON.
-pub fn spec_value(config: &DocConfig) -> Value {
+/// The document of a server configured as `config` with these cases, as JSON.
+pub fn spec_value(config: &DocConfig, plants: &[Arc<dyn Plant>]) -> Value {
     let mut doc = serde_json::to_value(spec()).unwrap_or_else(|e| json!({"error": e.to_string()}));
     unsigned_seeds(&mut doc);
-    per_case_requests(&mut doc, config);
+    case_ids(&mut doc, plants);
+    per_case_requests(&mut doc, config, plants);
     event_stream(&mut doc);
     security(&mut doc, config);
     doc
@@ -262,8 +265,8 @@ pub fn spec_value(config: &DocConfig) -> Value {
 
 /// The document as pretty JSON with a final newline (the form committed in
 /// `openapi/openapi.json`, for [`DocConfig::reference`]).
-pub fn spec_json(config: &DocConfig) -> String {
-    match serde_json::to_string_pretty(&spec_value(config)) {
+pub fn spec_json(config: &DocConfig, plants: &[Arc<dyn Plant>]) -> String {
+    match serde_json::to_string_pretty(&spec_value(config, plants)) {
         Ok(mut s) => {
             s.push('\n');
             s
@@ -307,9 +310,19 @@ fn nullable(schema: Value) -> Value {
     json!({"oneOf": [schema, {"type": "null"}]})
 }
 
+/// The `CaseId` schema lists this server's cases.
+fn case_ids(doc: &mut Value, plants: &[Arc<dyn Plant>]) {
+    let ids: Vec<Value> = plants.iter().map(|p| json!(p.spec().id)).collect();
+    if let Some(case_id) = schemas(doc)
+        .get_mut("CaseId")
+        .and_then(Value::as_object_mut)
+    {
+        case_id.insert("enum".into(), Value::Array(ids));
+    }
+}
+
 /// `POST /trainings` and `POST /diagnose`: one request schema per case.
-fn per_case_requests(doc: &mut Value, config: &DocConfig) {
-    let plants = cases::all();
+fn per_case_requests(doc: &mut Value, config: &DocConfig, plants: &[Arc<dyn Plant>]) {
     let schemas = schemas(doc);
     let base = schemas
         .get("TrainingRequest")
@@ -321,7 +334,7 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig) {
     let mut diagnose_branches = Vec::new();
     let mut diagnose_mapping = Map::new();
     let mut shapes = Vec::new();
-    for plant in &plants {
+    for plant in plants {
         let spec = plant.spec();
         let id = spec.id.as_str();
         let dim = spec.measurement_len();
@@ -640,7 +653,31 @@ fn security(doc: &mut Value, config: &DocConfig) {
     responses((status = 200, description = "The OpenAPI 3.1 document of this server", body = serde_json::Value, content_type = "application/json"))
 )]
 pub async fn openapi_json(State(state): State<AppState>) -> Response {
-    let mut response = state.openapi_json.clone().into_response();
+    let version = state.cases.version();
+    let cached = {
+        let document = state.document.lock().unwrap_or_else(|p| p.into_inner());
+        document
+            .as_ref()
+            .filter(|(v, _)| *v == version)
+            .map(|(_, bytes)| bytes.clone())
+    };
+    let bytes = match cached {
+        Some(bytes) => bytes,
+        None => {
+            // the document follows the cases: made again after each change (milliseconds)
+            let plants = state.cases.plants();
+            let config = DocConfig::of(&state.config);
+            let bytes: axum::body::Bytes =
+                tokio::task::spawn_blocking(move || spec_json(&config, &plants))
+                    .await
+                    .unwrap_or_default()
+                    .into();
+            let mut document = state.document.lock().unwrap_or_else(|p| p.into_inner());
+            *document = Some((version, bytes.clone()));
+            bytes
+        }
+    };
+    let mut response = bytes.into_response();
     response.headers_mut().insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("application/json"),

@@ -1,30 +1,28 @@
 //! The state the handlers share ([`AppState`]) and its loading from the configuration and the
 //! data directory.
 
-use std::collections::HashMap;
 use std::ops::Deref;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use tokio_util::sync::CancellationToken;
 
 use super::auth::Policy;
+use super::cases::Cases;
 use super::classifiers::Classifiers;
 use super::config::ServeArgs;
 use super::error::ApiError;
 use super::jobs::{JobContext, JobLimits, Jobs};
 use super::metrics::Metrics;
 use super::store::Store;
-use afdi_core::model::{Plant, cases};
+use afdi_core::model::Plant;
 
 /// Everything the handlers share.
 pub struct AppInner {
     /// The configuration.
     pub config: ServeArgs,
-    /// The cases, in `cases::all()` order.
-    pub cases: Vec<Arc<dyn Plant>>,
-    /// The cases by id.
-    pub case_index: HashMap<String, Arc<dyn Plant>>,
+    /// The built-in and user cases.
+    pub cases: Arc<Cases>,
     /// The data directory.
     pub store: Arc<Store>,
     /// Design and training jobs.
@@ -37,9 +35,9 @@ pub struct AppInner {
     pub shutdown: CancellationToken,
     /// Who may do what.
     pub auth: Arc<Policy>,
-    /// The OpenAPI document this server serves (its limits and authentication), serialised
-    /// once by whoever starts it.
-    pub openapi_json: axum::body::Bytes,
+    /// The OpenAPI document this server serves, with the [`Cases::version`] it was made for
+    /// (the document follows the cases; the OpenAPI module makes it).
+    pub document: Mutex<Option<(u64, axum::body::Bytes)>>,
 }
 
 /// The shared state (cheap to clone).
@@ -54,22 +52,17 @@ impl Deref for AppState {
 }
 
 impl AppState {
-    /// Opens the data directory and loads the classifiers and job records in it; the server
-    /// will serve `openapi_json` as its document.
+    /// Opens the data directory and loads the user cases, classifiers and job records in it.
     ///
     /// # Errors
     /// When the data directory cannot be created or listed. Bad files in it are logged and
     /// skipped, never fatal.
-    pub fn load(config: ServeArgs, openapi_json: axum::body::Bytes) -> anyhow::Result<Self> {
+    pub fn load(config: ServeArgs) -> anyhow::Result<Self> {
         let store = Arc::new(Store::open(&config.data_dir).with_context(|| {
             format!("opening the data directory {}", config.data_dir.display())
         })?);
-        let cases = cases::all();
-        let case_index: HashMap<String, Arc<dyn Plant>> = cases
-            .iter()
-            .map(|p| (p.spec().id.clone(), p.clone()))
-            .collect();
-        let classifiers = Arc::new(Classifiers::load(store.clone(), &case_index));
+        let cases = Arc::new(Cases::load(store.clone()));
+        let classifiers = Arc::new(Classifiers::load(store.clone(), &cases));
         let limits = &config.limits;
         let job_limits = JobLimits {
             max_running: limits.max_running_jobs as usize,
@@ -80,7 +73,7 @@ impl AppState {
             job_timeout: limits.job_timeout(),
         };
         let context = Arc::new(JobContext {
-            cases: case_index.clone(),
+            cases: cases.clone(),
             classifiers: classifiers.clone(),
         });
         let jobs = Jobs::load(store.clone(), job_limits, context);
@@ -88,14 +81,13 @@ impl AppState {
         Ok(Self(Arc::new(AppInner {
             config,
             cases,
-            case_index,
             store,
             jobs: Arc::new(jobs),
             classifiers,
             metrics: Arc::new(Metrics::default()),
             shutdown: CancellationToken::new(),
             auth,
-            openapi_json,
+            document: Mutex::new(None),
         })))
     }
 
@@ -104,14 +96,10 @@ impl AppState {
     /// # Errors
     /// 404 naming `field` when there is no such case.
     pub fn case(&self, id: &str, field: &str) -> Result<Arc<dyn Plant>, ApiError> {
-        self.case_index.get(id).cloned().ok_or_else(|| {
+        self.cases.plant(id).ok_or_else(|| {
             ApiError::not_found(format!(
                 "unknown case {id:?}; the cases are {}",
-                self.cases
-                    .iter()
-                    .map(|p| p.spec().id.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                self.cases.ids().join(", ")
             ))
             .with_field(field)
         })

@@ -57,6 +57,8 @@ pub const PAUSE_BEFORE_RENAME_ENV: &str = "AFDI_TEST_PAUSE_BEFORE_RENAME";
 /// A kind of file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Collection {
+    /// `cases/<id>.json`: user-defined cases.
+    Cases,
     /// `classifiers/<id>.json`.
     Classifiers,
     /// `jobs/<id>.json`.
@@ -68,6 +70,7 @@ pub enum Collection {
 impl Collection {
     fn kind(self) -> &'static str {
         match self {
+            Self::Cases => "case",
             Self::Classifiers => "classifier",
             Self::Jobs => "job",
             Self::Active => "active",
@@ -76,6 +79,7 @@ impl Collection {
 
     fn dir(self) -> Option<&'static str> {
         match self {
+            Self::Cases => Some("cases"),
             Self::Classifiers => Some("classifiers"),
             Self::Jobs => Some("jobs"),
             Self::Active => None,
@@ -241,7 +245,7 @@ impl Store {
         };
         fs::create_dir_all(&root).map_err(io(&root))?;
         let lock = lock_directory(&root)?;
-        for collection in [Collection::Classifiers, Collection::Jobs] {
+        for collection in [Collection::Cases, Collection::Classifiers, Collection::Jobs] {
             if let Some(dir) = collection.dir() {
                 let path = root.join(dir);
                 fs::create_dir_all(&path).map_err(io(&path))?;

@@ -296,9 +296,11 @@ async fn secured(app: &TestApp) -> Vec<(String, bool)> {
 #[tokio::test]
 async fn the_document_declares_the_scheme_and_what_needs_it() {
     let change_ops = [
+        "DELETE /cases/{case}",
         "DELETE /classifiers/{id}",
         "DELETE /designs/{id}",
         "DELETE /trainings/{id}",
+        "POST /cases",
         "POST /designs",
         "POST /trainings",
     ];

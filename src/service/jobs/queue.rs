@@ -531,6 +531,30 @@ impl Jobs {
         Ok(self.get(id).map(CancelOutcome::Finished))
     }
 
+    /// Cancels job `id` if it is queued or running, waits until it has stopped, then removes
+    /// its record from memory and disk (its case is being deleted). Nothing for an unknown id.
+    ///
+    /// # Errors
+    /// A storage error when the record cannot be written or removed.
+    pub async fn discard(self: &Arc<Self>, id: Uuid) -> Result<(), QueueError> {
+        if self.cancel(id).await?.is_none() {
+            return Ok(());
+        }
+        if let Some(mut events) = self.subscribe(id) {
+            // a running job stops at its next unit of work
+            while !events.borrow_and_update().status.is_terminal() {
+                if events.changed().await.is_err() {
+                    break;
+                }
+            }
+        }
+        self.lock().jobs.remove(&id);
+        let store = self.store.clone();
+        tokio::task::spawn_blocking(move || store.remove(Collection::Jobs, &id.to_string()))
+            .await??;
+        Ok(())
+    }
+
     /// Removes the oldest finished records beyond the history limit (memory and disk).
     fn prune(&self) {
         let doomed: Vec<Uuid> = {
@@ -647,7 +671,6 @@ mod tests {
     use crate::service::dto::{Constraint, DesignSettings, Pac, Prior};
     use afdi_core::design::criteria::Criterion;
     use afdi_core::design::optimize::DesignOptions;
-    use afdi_core::model::cases;
     use afdi_core::progress::Progress;
 
     /// Seeds of design jobs that tell [`Scripted`] what to do.
@@ -704,10 +727,7 @@ mod tests {
     }
 
     fn context(store: &Arc<Store>) -> Arc<JobContext> {
-        let cases: HashMap<String, Arc<dyn afdi_core::model::Plant>> = cases::all()
-            .into_iter()
-            .map(|p| (p.spec().id.clone(), p))
-            .collect();
+        let cases = Arc::new(crate::service::cases::Cases::load(store.clone()));
         let classifiers = Arc::new(Classifiers::load(store.clone(), &cases));
         Arc::new(JobContext { cases, classifiers })
     }

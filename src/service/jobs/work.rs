@@ -2,13 +2,13 @@
 //! [`JobSpec::run`] computes it with what the server shares ([`JobContext`]), as a background
 //! job of a worker queue does: the handler only validates and submits.
 
-use std::collections::HashMap;
 use std::sync::Arc;
 
 use uuid::Uuid;
 
 use super::record::{JobOutput, JobRecord, JobSpec, TrainingOutput};
 use super::runner::{Runner, WorkError};
+use crate::service::cases::Cases;
 use crate::service::classifiers::{Classifiers, StoredClassifier};
 use crate::service::clock;
 use afdi_core::design::optimize::{DesignError, optimize};
@@ -19,8 +19,8 @@ use afdi_core::progress::Progress;
 /// What jobs use while they run: the cases and the classifier registry (where a training
 /// stores its classifier).
 pub struct JobContext {
-    /// The cases by id.
-    pub cases: HashMap<String, Arc<dyn Plant>>,
+    /// The cases.
+    pub cases: Arc<Cases>,
     /// Trained classifiers.
     pub classifiers: Arc<Classifiers>,
 }
@@ -28,15 +28,15 @@ pub struct JobContext {
 impl std::fmt::Debug for JobContext {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("JobContext")
-            .field("cases", &self.cases.keys())
+            .field("cases", &self.cases.ids())
             .finish_non_exhaustive()
     }
 }
 
 impl JobContext {
     /// The case of this id.
-    pub fn plant(&self, case: &str) -> Option<&Arc<dyn Plant>> {
-        self.cases.get(case)
+    pub fn plant(&self, case: &str) -> Option<Arc<dyn Plant>> {
+        self.cases.plant(case)
     }
 }
 
@@ -70,9 +70,14 @@ impl JobSpec {
                         TrainingError::Cancelled => WorkError::Cancelled,
                         e => WorkError::Failed(e.to_string()),
                     })?;
+                let case = plant.spec().id.clone();
                 let stored = StoredClassifier {
                     id: Uuid::new_v4(),
-                    case: plant.spec().id.clone(),
+                    definition_hash: ctx
+                        .cases
+                        .get(&case)
+                        .and_then(|c| c.hash().map(String::from)),
+                    case,
                     created_ms: clock::now_ms(),
                     job_id: Some(id),
                     classifier,
@@ -104,6 +109,6 @@ impl Runner for JobContext {
         let plant = self
             .plant(&record.case)
             .ok_or_else(|| WorkError::Failed(format!("unknown case {:?}", record.case)))?;
-        record.spec.run(record.id, plant, self, progress)
+        record.spec.run(record.id, &plant, self, progress)
     }
 }

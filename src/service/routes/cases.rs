@@ -1,21 +1,30 @@
-//! `GET /cases` and `GET /cases/{case}`: what each built-in case is, what a design and a
-//! measurement look like, and what a training may ask for.
+//! `/cases`: what each case is (built-in or defined by a user as data), what a design and a
+//! measurement look like, and what a training may ask for; `POST /cases` adds a user case
+//! (compiled, checked and reported on before it is accepted), `DELETE /cases/{case}` removes
+//! one.
 
 use std::collections::BTreeMap;
 
 use axum::Json;
-use axum::extract::State;
-use serde::Serialize;
-use utoipa::ToSchema;
+use axum::extract::{Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
 use uuid::Uuid;
 
+use crate::service::cases::{Added, Case, CaseError, Source};
 use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
-use crate::service::error::ApiResult;
-use crate::service::extract::ApiPath;
+use crate::service::error::{ApiError, ApiResult, Problem};
+use crate::service::extract::{ApiJson, ApiPath};
+use crate::service::jobs::JobKind;
 use crate::service::state::AppState;
 use afdi_core::design::criteria::{Criterion, Sense};
 use afdi_core::diagnosis::params::MIN_RUNS_PER_SCENARIO;
-use afdi_core::model::{Distribution, Plant, Role, TestSpec};
+use afdi_core::model::user::UserPlant;
+use afdi_core::model::user::definition::ModelDefinition;
+use afdi_core::model::{Distribution, Role, TestSpec};
+use afdi_core::report::{ModelReport, ReportError, model_report};
 
 /// A designable input.
 #[derive(Debug, Serialize, ToSchema)]
@@ -188,6 +197,16 @@ pub struct TrainingLimitsView {
     pub default_runs_per_scenario: usize,
 }
 
+/// Where a case comes from.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceView {
+    /// Compiled into afdi.
+    Builtin,
+    /// Defined as data (`POST /cases`).
+    User,
+}
+
 /// A case study.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct CaseView {
@@ -195,6 +214,17 @@ pub struct CaseView {
     pub id: String,
     /// Title.
     pub title: String,
+    /// Built-in, or defined by a user.
+    pub source: SourceView,
+    /// For a user case: the SHA-256 of its definition (`sha256:<hex>`), which its classifiers
+    /// carry.
+    pub definition_hash: Option<String>,
+    /// For a user case, in `GET /cases/{case}` and `POST /cases` answers: the definition as
+    /// posted.
+    pub definition: Option<ModelDefinition>,
+    /// For a user case, in `GET /cases/{case}` and `POST /cases` answers: the model report at
+    /// the nominal design.
+    pub report: Option<ModelReport>,
     /// The test.
     pub test: TestView,
     /// Design inputs with bounds and units.
@@ -228,8 +258,10 @@ pub struct CaseList {
     pub items: Vec<CaseView>,
 }
 
-fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
+fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
+    let plant = case.plant.as_ref();
     let spec = plant.spec();
+    let user = case.user.as_ref();
     let (switch_time_s, sample_times_s) = match &spec.test {
         TestSpec::Steady { .. } => (None, Vec::new()),
         TestSpec::Dynamic(d) => (Some(d.switch_time_s), d.sample_times_s.clone()),
@@ -237,6 +269,13 @@ fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
     CaseView {
         id: spec.id.clone(),
         title: spec.title.clone(),
+        source: match case.source {
+            Source::Builtin => SourceView::Builtin,
+            Source::User => SourceView::User,
+        },
+        definition_hash: user.map(|u| u.hash.clone()),
+        definition: user.filter(|_| detailed).map(|u| u.definition.clone()),
+        report: user.filter(|_| detailed).map(|u| u.report.clone()),
         test: TestView {
             kind: spec.test.mode().into(),
             samples: spec.test.samples(),
@@ -352,21 +391,159 @@ fn view(state: &AppState, plant: &dyn Plant) -> CaseView {
     }
 }
 
-/// Lists the cases.
+/// Lists the cases: the built-in ones, then the user cases in the order they were added
+/// (without their definitions and reports, which `GET /cases/{case}` shows).
 #[utoipa::path(
     get,
     path = "/cases",
     tag = "cases",
-    responses((status = 200, description = "Every built-in case", body = CaseList))
+    responses((status = 200, description = "Every case", body = CaseList))
 )]
 pub async fn list_cases(State(state): State<AppState>) -> Json<CaseList> {
     Json(CaseList {
         items: state
             .cases
+            .list()
             .iter()
-            .map(|p| view(&state, p.as_ref()))
+            .map(|c| view(&state, c, false))
             .collect(),
     })
+}
+
+fn report_error(e: ReportError) -> ApiError {
+    let field = match &e {
+        ReportError::NominalFails { .. } => "test".to_string(),
+        ReportError::BoundViolated { state, .. } => format!("states.{state}"),
+        ReportError::Sensitivities(_) => "equations".to_string(),
+    };
+    ApiError::validation(field, format!("the model is refused: {e}"))
+}
+
+fn case_error(e: CaseError) -> ApiError {
+    match e {
+        CaseError::Builtin(_) | CaseError::Conflict(_) => {
+            ApiError::conflict(e.to_string()).with_field("id")
+        }
+        CaseError::Store(e) => ApiError::internal(e),
+    }
+}
+
+/// Adds a user-defined case: the definition is compiled, its nominal test run at ξ̃ and at
+/// every scenario's mean, and its model report made; a definition that does not compile or
+/// whose nominal test fails is refused (422, `field` naming the member, e.g.
+/// `equations.h2`). The case is then persisted and usable by every route that takes a case.
+#[utoipa::path(
+    post,
+    path = "/cases",
+    tag = "cases",
+    request_body = ModelDefinition,
+    responses(
+        (status = 201, description = "Added; the case with its definition and report", body = CaseView,
+            headers(("Location" = String, description = "The case's URL"))),
+        (status = 200, description = "The identical definition was already there", body = CaseView),
+        (status = 409, description = "The id is a built-in case's, or has another definition (definitions are immutable; `field`: `id`)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "The definition is invalid or its nominal test fails; `field` names the member", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn create_case(
+    State(state): State<AppState>,
+    ApiJson(definition): ApiJson<ModelDefinition>,
+) -> ApiResult<Response> {
+    let cases = state.cases.clone();
+    let added = tokio::task::spawn_blocking(move || -> ApiResult<Added> {
+        // compiling and the report take milliseconds to seconds: off the async workers
+        let plant = UserPlant::new(definition.clone())
+            .map_err(|e| ApiError::validation(e.field.clone(), e.to_string()))?;
+        let report = model_report(&plant).map_err(report_error)?;
+        cases.add(plant, definition, report).map_err(case_error)
+    })
+    .await
+    .map_err(ApiError::internal)??;
+    let (status, case) = match added {
+        Added::Created(c) => (StatusCode::CREATED, c),
+        Added::Unchanged(c) => (StatusCode::OK, c),
+    };
+    let location = format!("/cases/{}", case.plant.spec().id);
+    Ok((
+        status,
+        [(header::LOCATION, location)],
+        Json(view(&state, &case, true)),
+    )
+        .into_response())
+}
+
+/// Options of `DELETE /cases/{case}`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct DeleteCaseQuery {
+    /// Also delete the case's classifiers and finished job records, and cancel its queued
+    /// and running jobs (default false: refuse with 409 while any exist).
+    #[serde(default)]
+    pub with_dependents: bool,
+}
+
+/// Removes a user-defined case. Refused (409) for a built-in case, and while jobs or
+/// classifiers of the case exist unless `with_dependents=true`, which cancels its queued and
+/// running jobs and deletes its classifiers and job records with it.
+#[utoipa::path(
+    delete,
+    path = "/cases/{case}",
+    tag = "cases",
+    params(("case" = String, Path, description = "Case id"), DeleteCaseQuery),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 404, description = "No such case", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A built-in case, or jobs or classifiers of the case exist (`with_dependents=true` deletes them too)", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn delete_case(
+    State(state): State<AppState>,
+    ApiPath(case): ApiPath<String>,
+    Query(query): Query<DeleteCaseQuery>,
+) -> ApiResult<StatusCode> {
+    let found = state
+        .cases
+        .get(&case)
+        .ok_or_else(|| ApiError::not_found(format!("no case {case:?}")).with_field("case"))?;
+    if found.source == Source::Builtin {
+        return Err(case_error(CaseError::Builtin(case)));
+    }
+    let jobs: Vec<Uuid> = [JobKind::Design, JobKind::Training]
+        .into_iter()
+        .flat_map(|k| state.jobs.list(k))
+        .filter(|r| r.case == case)
+        .map(|r| r.id)
+        .collect();
+    let classifiers: Vec<Uuid> = state
+        .classifiers
+        .list()
+        .iter()
+        .filter(|c| c.case == case)
+        .map(|c| c.id)
+        .collect();
+    if !query.with_dependents && !(jobs.is_empty() && classifiers.is_empty()) {
+        return Err(ApiError::conflict(format!(
+            "case {case:?} has {} jobs and {} classifiers; delete them first, or with_dependents=true deletes them with it",
+            jobs.len(),
+            classifiers.len()
+        ))
+        .with_field("case"));
+    }
+    for id in jobs {
+        state.jobs.discard(id).await.map_err(ApiError::internal)?;
+    }
+    let (cases, registry) = (state.cases.clone(), state.classifiers.clone());
+    tokio::task::spawn_blocking(move || -> ApiResult<()> {
+        for id in classifiers {
+            registry.remove(id).map_err(ApiError::internal)?;
+        }
+        cases.remove(&case).map_err(case_error)?;
+        Ok(())
+    })
+    .await
+    .map_err(ApiError::internal)??;
+    Ok(StatusCode::NO_CONTENT)
 }
 
 /// Describes one case.
@@ -384,6 +561,12 @@ pub async fn get_case(
     State(state): State<AppState>,
     ApiPath(case): ApiPath<String>,
 ) -> ApiResult<Json<CaseView>> {
-    let plant = state.case(&case, "case")?;
-    Ok(Json(view(&state, plant.as_ref())))
+    let found = state.cases.get(&case).ok_or_else(|| {
+        ApiError::not_found(format!(
+            "unknown case {case:?}; the cases are {}",
+            state.cases.ids().join(", ")
+        ))
+        .with_field("case")
+    })?;
+    Ok(Json(view(&state, &found, true)))
 }

@@ -32,7 +32,7 @@ pub async fn health(State(state): State<AppState>) -> Json<Health> {
     Json(Health {
         status: "ok".into(),
         version: env!("CARGO_PKG_VERSION").into(),
-        cases: state.cases.len(),
+        cases: state.cases.ids().len(),
         classifiers: state.classifiers.len(),
     })
 }

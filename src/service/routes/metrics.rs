@@ -11,11 +11,8 @@ use crate::service::state::AppState;
 
 /// What the gauges show now: jobs by kind and status, classifiers by case.
 fn gauges(state: &AppState) -> Gauges {
-    let mut classifiers: BTreeMap<String, usize> = state
-        .cases
-        .iter()
-        .map(|p| (p.spec().id.clone(), 0))
-        .collect();
+    let mut classifiers: BTreeMap<String, usize> =
+        state.cases.ids().into_iter().map(|id| (id, 0)).collect();
     for c in state.classifiers.list() {
         *classifiers.entry(c.case.clone()).or_insert(0) += 1;
     }

@@ -22,8 +22,8 @@ use super::state::AppState;
 pub fn api(router: OpenApiRouter<AppState>) -> OpenApiRouter<AppState> {
     router
         .routes(routes!(health::health))
-        .routes(routes!(cases::list_cases))
-        .routes(routes!(cases::get_case))
+        .routes(routes!(cases::list_cases, cases::create_case))
+        .routes(routes!(cases::get_case, cases::delete_case))
         .routes(routes!(designs::create_design, designs::list_designs))
         .routes(routes!(designs::get_design, designs::cancel_design))
         .routes(routes!(
