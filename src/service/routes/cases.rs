@@ -522,7 +522,8 @@ pub async fn delete_case(
         .filter(|c| c.case == case)
         .map(|c| c.id)
         .collect();
-    if !query.with_dependents && !(jobs.is_empty() && classifiers.is_empty()) {
+    let has_dependents = !jobs.is_empty() || !classifiers.is_empty();
+    if has_dependents && !query.with_dependents {
         return Err(ApiError::conflict(format!(
             "case {case:?} has {} jobs and {} classifiers; delete them first, or with_dependents=true deletes them with it",
             jobs.len(),
