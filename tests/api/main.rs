@@ -2,6 +2,7 @@
 //! 127.0.0.1:0 with a temporary data directory).
 
 mod auth;
+mod cases;
 mod cli_parity;
 mod crash;
 mod errors;

@@ -12,6 +12,7 @@ pub mod jacobian;
 pub mod lu;
 pub mod newton;
 pub mod ode;
+pub mod pseudo_transient;
 pub mod scalar;
 pub mod steady;
 pub mod system;

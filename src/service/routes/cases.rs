@@ -507,7 +507,7 @@ pub async fn delete_case(
         .get(&case)
         .ok_or_else(|| ApiError::not_found(format!("no case {case:?}")).with_field("case"))?;
     if found.source == Source::Builtin {
-        return Err(case_error(CaseError::Builtin(case)));
+        return Err(ApiError::conflict(CaseError::Builtin(case).to_string()).with_field("case"));
     }
     let jobs: Vec<Uuid> = [JobKind::Design, JobKind::Training]
         .into_iter()

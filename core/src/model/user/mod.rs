@@ -10,7 +10,10 @@
 //! 1. Newton's method from the states' `start` values;
 //! 2. Newton's method from the steady state at the nominal design and ξ̃ (a continuation in
 //!    the parameters: Monte Carlo draws lie near it);
-//! 3. the simulated approach: integrating from the `start` values over growing horizons
+//! 3. pseudo-transient continuation from the `start` values (backward-Euler steps that grow as
+//!    the residual falls: the trajectory's path at a fraction of a simulation's cost), then
+//!    Newton;
+//! 4. the simulated approach: integrating from the `start` values over growing horizons
 //!    (10⁻³ to 10¹² time units), polishing by Newton after each.
 //!
 //! When a model has several stable steady states, the one meant is the one reached by
@@ -33,6 +36,7 @@ use crate::model::{ModelError, Plant, PlantSpec};
 use crate::numerics::jacobian::state_jacobian;
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::{OdeOptions, integrate};
+use crate::numerics::pseudo_transient::{PseudoTransientOptions, solve_by_pseudo_transient};
 use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 /// Scaled residual below which a point is a steady state (see [`UserPlant::residual_scale`]).
@@ -174,10 +178,36 @@ impl UserPlant {
         Ok(x)
     }
 
-    /// Stages 1 and 3 of the module's steady-state search (no continuation).
+    /// Stages 1, 3 and 4 of the module's steady-state search (no continuation).
     fn steady_from_start(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
         self.newton(&self.compiled.start, u, xi)
+            .or_else(|_| self.pseudo_transient(u, xi))
             .or_else(|_| self.simulated_steady_state(u, xi))
+    }
+
+    /// Stage 3: pseudo-transient continuation from the start values, then Newton.
+    fn pseudo_transient(&self, u: &[f64], xi: &[f64]) -> Result<Vec<f64>, ModelError> {
+        let start = &self.compiled.start;
+        let scale = self.residual_scale(start, u, xi);
+        let n = start.len();
+        let jac = state_jacobian(&Problem::new(self, u, xi), start);
+        // the fastest rate at the start sets the first pseudo-time step
+        let rate = (0..n)
+            .map(|i| (0..n).map(|j| jac[i * n + j].abs()).sum::<f64>())
+            .fold(0.0f64, f64::max);
+        let options = PseudoTransientOptions {
+            initial_step: if rate.is_finite() && rate > 0.0 {
+                0.1 / rate
+            } else {
+                1e-3
+            },
+            max_step: 1e15,
+            max_steps: 500,
+            tolerance: 1e-6,
+            residual_scale: scale,
+        };
+        let near = solve_by_pseudo_transient(&Problem::new(self, u, xi), start, &options)?;
+        self.newton(&near, u, xi)
     }
 
     /// Stage 3: integrate from the start values over growing horizons, polishing by Newton.
@@ -262,6 +292,7 @@ impl SteadySystem for UserPlant {
                 Some(x0) => self.newton(x0, u, xi).map_err(|_| first),
                 None => Err(first),
             })
+            .or_else(|_| self.pseudo_transient(u, xi))
             .or_else(|_| self.simulated_steady_state(u, xi))
     }
 }
