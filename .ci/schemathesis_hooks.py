@@ -19,12 +19,22 @@ layout of that classifier's case, which depends on the server's state (the docum
 "one of the cases' layouts"). When the id names an existing classifier, the hook reshapes the
 generated samples to its layout (read from `GET /classifiers/{id}`), keeping the drawn values.
 
+And `POST /cases`: a definition is valid only when its expressions parse and name its own
+inputs, states and parameters, it has one equation per state, a distribution for every element
+of ξ in every scenario, and a nominal test within the state bounds: rules across members that no
+JSON Schema states. A generated definition almost never keeps them, so for positive requests the
+hook sends the three-tank example (examples/three-tank.json) under the generated id and title;
+the server then compiles, checks and reports a real definition (201, or 200/409 when the id is
+taken). Negative requests still exercise every refusal.
+
 Negative requests are left as generated.
 """
 
 import json
 import os
 import urllib.request
+
+import pathlib
 
 import schemathesis
 from schemathesis import GenerationMode
@@ -103,4 +113,23 @@ def measurement_of_the_classifiers_case(context, case):
     body["samples"] = [
         [values[(r * columns + c) % len(values)] for c in range(columns)] for r in range(rows)
     ]
+    return case
+
+
+_EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "three-tank.json"
+
+
+@schemathesis.hook("map_case").apply_to(name="POST /cases")
+def a_definition_that_compiles(context, case):
+    meta = case.meta
+    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
+        return case
+    body = case.body
+    if not isinstance(body, dict):
+        return case
+    definition = json.loads(_EXAMPLE.read_text())
+    for member in ("id", "title"):
+        if isinstance(body.get(member), str):
+            definition[member] = body[member]
+    case.body = definition
     return case

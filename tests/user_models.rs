@@ -114,3 +114,25 @@ fn the_report_finds_rank_3_of_5_and_the_leak_confounded_with_c2() {
         pair.description
     );
 }
+
+/// The README's figures for the quadruple-tank example: its Ds design and the accuracy there
+/// and at the nominal design, 2000 runs per scenario (within three sampling errors).
+#[test]
+fn the_quadruple_tank_figures_of_the_readme() {
+    let plant = example("quadruple-tank.json");
+    let (u, _) = design(&plant, Criterion::Ds);
+    assert!(
+        (u[0] - 5.4232).abs() < 1e-3 && (u[1] - 0.1477).abs() < 1e-3,
+        "Ds design {u:?}"
+    );
+    let params = TrainingParams::default().check(plant.spec()).expect("valid");
+    for (design, reached) in [(vec![3.0, 3.0], 0.9891), (u, 0.9341)] {
+        let c = train(&plant, &design, &params, &Silent).expect("trains");
+        let sd = (reached * (1.0 - reached) / 8000.0f64).sqrt();
+        let a = c.assessment.accuracy;
+        assert!(
+            (a - reached).abs() <= 3.0 * sd,
+            "quadruple tank at {design:?}: {a} (we reach {reached})"
+        );
+    }
+}

@@ -257,6 +257,43 @@ fn path_rejection(rejection: PathRejection) -> ApiError {
     }
 }
 
+/// A query string, rejected as a 400 problem naming the parameter.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ApiQuery<T>(pub T);
+
+impl<S, T> FromRequestParts<S> for ApiQuery<T>
+where
+    T: DeserializeOwned + Send,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(value)) => Ok(ApiQuery(value)),
+            Err(rejection) => Err(query_rejection(&rejection.body_text())),
+        }
+    }
+}
+
+/// axum says "Failed to deserialize query string: NAME: MESSAGE"; the problem names NAME.
+fn query_rejection(text: &str) -> ApiError {
+    let detail = text
+        .strip_prefix("Failed to deserialize query string: ")
+        .unwrap_or(text);
+    let field = detail
+        .split_once(": ")
+        .map(|(name, _)| name)
+        .filter(|name| !name.is_empty() && !name.contains(' '))
+        .map(str::to_string)
+        .or_else(|| backticked(detail).map(str::to_string));
+    let e = ApiError::new(ProblemKind::MalformedRequest, detail);
+    match field {
+        Some(f) => e.with_field(f),
+        None => e,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use serde::Deserialize;
@@ -356,5 +393,16 @@ mod tests {
         ))));
         assert!(!is_json_content_type(Some(&v("text/plain"))));
         assert!(!is_json_content_type(None));
+    }
+
+    #[test]
+    fn a_bad_query_value_names_its_parameter() {
+        let e = query_rejection(
+            "Failed to deserialize query string: with_dependents: provided string was not `true` or `false`",
+        );
+        assert_eq!(e.field.as_deref(), Some("with_dependents"));
+        assert_eq!(e.kind, ProblemKind::MalformedRequest);
+        let e = query_rejection("Failed to deserialize query string: unknown field `x`, expected `y`");
+        assert_eq!(e.field.as_deref(), Some("x"));
     }
 }

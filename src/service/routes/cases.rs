@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 
 use axum::Json;
-use axum::extract::{Query, State};
+use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
@@ -16,7 +16,7 @@ use uuid::Uuid;
 use crate::service::cases::{Added, Case, CaseError, Source};
 use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
 use crate::service::error::{ApiError, ApiResult, Problem};
-use crate::service::extract::{ApiJson, ApiPath};
+use crate::service::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::service::jobs::JobKind;
 use crate::service::state::AppState;
 use afdi_core::design::criteria::{Criterion, Sense};
@@ -493,6 +493,7 @@ pub struct DeleteCaseQuery {
     params(("case" = String, Path, description = "Case id"), DeleteCaseQuery),
     responses(
         (status = 204, description = "Deleted"),
+        (status = 400, description = "A malformed query parameter (field names it)", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such case", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "A built-in case, or jobs or classifiers of the case exist (`with_dependents=true` deletes them too)", body = Problem, content_type = "application/problem+json"),
     )
@@ -500,7 +501,7 @@ pub struct DeleteCaseQuery {
 pub async fn delete_case(
     State(state): State<AppState>,
     ApiPath(case): ApiPath<String>,
-    Query(query): Query<DeleteCaseQuery>,
+    ApiQuery(query): ApiQuery<DeleteCaseQuery>,
 ) -> ApiResult<StatusCode> {
     let found = state
         .cases

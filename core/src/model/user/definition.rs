@@ -264,8 +264,10 @@ pub struct DiagnosisDefinition {
 #[serde(deny_unknown_fields)]
 pub struct ModelDefinition {
     /// Case id: 1 to 64 of `a-z 0-9 -`, starting with a letter; not a built-in case's.
+    #[cfg_attr(feature = "schema", schema(pattern = "^[a-z][a-z0-9-]{0,63}$"))]
     pub id: String,
-    /// Human-readable title.
+    /// Human-readable title (at most 200 characters).
+    #[cfg_attr(feature = "schema", schema(max_length = 200))]
     pub title: String,
     /// Design inputs, in design-vector order.
     pub inputs: Vec<InputDefinition>,
