@@ -499,7 +499,7 @@ fn main() {
                 if get(&client, &base, url).await["status"] == "running" {
                     running += 1;
                 }
-                let _ = client.delete(format!("{base}{url}")).send().await;
+                let _ = client.post(format!("{base}{url}/cancel")).send().await;
             }
             report(
                 &format!("POST /diagnose, open loop at {:.0} req/s, with {} trainings running ({running} still running at the end)", o.rate, jobs.len()),

@@ -852,7 +852,7 @@ function progressUi(prefix) {
       cancel.hidden = false; cancel.disabled = false;
       cancel.onclick = async () => {
         cancel.disabled = true;
-        try { await api(job.url, { method: "DELETE" }); } catch (err) { showError($(`${prefix}-error`), err, "Cannot cancel"); cancel.disabled = false; }
+        try { await api(`${job.url}/cancel`, { method: "POST" }); } catch (err) { showError($(`${prefix}-error`), err, "Cannot cancel"); cancel.disabled = false; }
       };
       lastStatus = null;
       this.what = what;
@@ -1197,7 +1197,7 @@ function renderJobs(jobs) {
       const b = h("button", { type: "button", class: "secondary small" }, "Cancel");
       b.addEventListener("click", async () => {
         b.disabled = true;
-        try { await api(j.url, { method: "DELETE" }); } catch (err) { showError($("global-error"), err, "Cannot cancel"); }
+        try { await api(`${j.url}/cancel`, { method: "POST" }); } catch (err) { showError($("global-error"), err, "Cannot cancel"); }
         refreshJobs();
       });
       actions.push(b);

@@ -53,6 +53,8 @@ fn changes() -> Vec<(Method, String, Option<Value>, u16)> {
         ),
         (Method::DELETE, format!("/designs/{NIL}"), None, 404),
         (Method::DELETE, format!("/trainings/{NIL}"), None, 404),
+        (Method::POST, format!("/designs/{NIL}/cancel"), None, 404),
+        (Method::POST, format!("/trainings/{NIL}/cancel"), None, 404),
         (Method::DELETE, format!("/classifiers/{NIL}"), None, 404),
     ]
 }
@@ -300,7 +302,9 @@ async fn the_document_declares_the_scheme_and_what_needs_it() {
         "DELETE /designs/{id}",
         "DELETE /trainings/{id}",
         "POST /designs",
+        "POST /designs/{id}/cancel",
         "POST /trainings",
+        "POST /trainings/{id}/cancel",
     ];
     let open_ops = ["GET /", "GET /health", "GET /openapi.json"];
     let app = spawn_configured(|a| a.security.token = Some(token())).await;

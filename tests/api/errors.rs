@@ -288,6 +288,11 @@ async fn unknown_and_malformed_ids_and_routes() {
         problem_at(app.get(&format!("{base}/{nil}")).await, 404, "id").await;
         problem_at(app.delete(&format!("{base}/{nil}")).await, 404, "id").await;
         problem_at(app.get(&format!("{base}/12345")).await, 400, "id").await;
+        problem_at(app.delete(&format!("{base}/12345")).await, 400, "id").await;
+    }
+    for base in ["/designs", "/trainings"] {
+        problem_at(app.cancel(&format!("{base}/{nil}")).await, 404, "id").await;
+        problem_at(app.cancel(&format!("{base}/12345")).await, 400, "id").await;
     }
     problem_at(app.get(&format!("/jobs/{nil}/events")).await, 404, "id").await;
     problem_at(app.get("/jobs/nope/events").await, 400, "id").await;

@@ -79,6 +79,20 @@ impl TestApp {
             .expect("request")
     }
 
+    /// POST without a body (`…/cancel`).
+    pub async fn post_empty(&self, path: &str) -> reqwest::Response {
+        self.client
+            .post(format!("{}{path}", self.url))
+            .send()
+            .await
+            .expect("request")
+    }
+
+    /// Cancels a job by its URL (`POST <url>/cancel`).
+    pub async fn cancel(&self, job_url: &str) -> reqwest::Response {
+        self.post_empty(&format!("{job_url}/cancel")).await
+    }
+
     pub async fn post(&self, path: &str, body: &Value) -> reqwest::Response {
         self.client
             .post(format!("{}{path}", self.url))
@@ -155,12 +169,13 @@ impl TestApp {
 
     /// Trains a three-tank classifier at `design` with `runs` runs per scenario and waits.
     pub async fn train(&self, design: Value, runs: u64) -> Value {
-        let r = self
-            .post(
-                "/trainings",
-                &json!({"case": "three-tank", "design": design, "runs_per_scenario": runs}),
-            )
-            .await;
+        self.train_with(json!({"case": "three-tank", "design": design, "runs_per_scenario": runs}))
+            .await
+    }
+
+    /// Submits the training `request` and waits for it to succeed; the finished job.
+    pub async fn train_with(&self, request: Value) -> Value {
+        let r = self.post("/trainings", &request).await;
         assert_eq!(r.status(), 202);
         let job: Value = r.json().await.expect("json");
         let url = job["url"].as_str().expect("url").to_string();

@@ -161,11 +161,11 @@ async fn a_request_over_its_time_limit_is_answered_503() {
         )
         .await;
     let job: Value = r.json().await.expect("job");
-    let job_url = format!("{}{}", app.url, job["url"].as_str().expect("url"));
+    let cancel_url = format!("{}{}/cancel", app.url, job["url"].as_str().expect("url"));
     let canceller = tokio::spawn(async move {
         tokio::time::sleep(Duration::from_millis(1500)).await;
         reqwest::Client::new()
-            .delete(&job_url)
+            .post(&cancel_url)
             .send()
             .await
             .expect("cancel")

@@ -24,7 +24,8 @@
 //!   `cancelled()` between Monte Carlo runs and optimiser evaluations, so a cancellation takes
 //!   effect within one unit of work. A queued job is cancelled at once. Subscribers follow a
 //!   job through a `watch` channel (the SSE route); the last value is the terminal state, kept
-//!   for late subscribers until the record is pruned.
+//!   for late subscribers until the record is pruned or removed ([`Jobs::remove`], which only
+//!   takes finished jobs).
 //!
 //! Nothing here knows HTTP: the routes map [`QueueError`] to problem+json.
 
@@ -36,7 +37,7 @@ pub mod runner;
 pub mod stored;
 pub mod work;
 
-pub use queue::{CancelOutcome, JobLimits, Jobs, QueueError};
+pub use queue::{CancelOutcome, JobLimits, Jobs, QueueError, RemoveOutcome};
 pub use record::{
     FailureReason, JobError, JobEvent, JobKind, JobOutput, JobRecord, JobSpec, JobStatus,
     TrainingOutput,

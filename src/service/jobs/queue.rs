@@ -93,13 +93,22 @@ pub struct JobLimits {
     pub job_timeout: Option<Duration>,
 }
 
-/// What DELETE did.
+/// What a cancellation did.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CancelOutcome {
     /// The job is (now) finished; its record.
     Finished(JobRecord),
     /// The running job was asked to stop and will end as cancelled shortly; its record.
     Cancelling(JobRecord),
+}
+
+/// What removing a job's record did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RemoveOutcome {
+    /// The record is gone, from memory and disk; what it was.
+    Removed(JobRecord),
+    /// The job is queued or running, so its record stays; what it is.
+    Unfinished(JobRecord),
 }
 
 /// The job registry.
@@ -531,6 +540,51 @@ impl Jobs {
         Ok(self.get(id).map(CancelOutcome::Finished))
     }
 
+    /// Removes the record of a finished job of `kind`, from memory and then from disk (so that
+    /// a write of its last state still in flight cannot bring the file back: it finds the record
+    /// gone and writes nothing, or it ends before the file is removed). Its event stream ends.
+    /// `None` if there is no job `id` of `kind`.
+    ///
+    /// # Errors
+    /// A storage error when the file cannot be removed; the record is kept then.
+    pub async fn remove(
+        self: &Arc<Self>,
+        id: Uuid,
+        kind: JobKind,
+    ) -> Result<Option<RemoveOutcome>, QueueError> {
+        let entry = {
+            let mut inner = self.lock();
+            match inner.jobs.get(&id) {
+                None => return Ok(None),
+                Some(e) if e.record.kind() != kind => return Ok(None),
+                Some(e) if !e.record.status.is_terminal() => {
+                    return Ok(Some(RemoveOutcome::Unfinished(e.snapshot())));
+                }
+                Some(_) => {}
+            }
+            inner.jobs.remove(&id)
+        };
+        let Some(entry) = entry else {
+            return Ok(None);
+        };
+        let this = self.clone();
+        let removed = tokio::task::spawn_blocking(move || {
+            this.store.remove(Collection::Jobs, &id.to_string())
+        })
+        .await;
+        let failure = match removed {
+            Ok(Ok(())) => None,
+            Ok(Err(e)) => Some(QueueError::Storage(e)),
+            Err(e) => Some(QueueError::Task(e)),
+        };
+        if let Some(e) = failure {
+            self.lock().jobs.entry(id).or_insert(entry);
+            return Err(e);
+        }
+        tracing::info!(target: LOG_TARGET, job = %id, kind = kind.as_str(), "job record removed");
+        Ok(Some(RemoveOutcome::Removed(entry.record)))
+    }
+
     /// Removes the oldest finished records beyond the history limit (memory and disk).
     fn prune(&self) {
         let doomed: Vec<Uuid> = {
@@ -795,6 +849,42 @@ mod tests {
         jobs.shutdown(Duration::from_secs(5)).await;
         let r = jobs.get(running.id).expect("kept");
         assert_eq!(r.error.map(|e| e.reason), Some(FailureReason::Interrupted));
+    }
+
+    #[tokio::test]
+    async fn only_finished_records_are_removed_and_their_files_with_them() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let jobs = scripted(dir.path(), limits(1, 4, 100));
+        let r = submit(&jobs, design(WAIT)).await;
+        let id = r.id;
+        while jobs.get(id).map(|r| r.status) != Some(JobStatus::Running) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let outcome = jobs.remove(id, JobKind::Design).await.expect("no error");
+        assert!(
+            matches!(&outcome, Some(RemoveOutcome::Unfinished(r)) if r.status == JobStatus::Running),
+            "{outcome:?}"
+        );
+        // a job is only found under its own kind
+        assert_eq!(jobs.remove(id, JobKind::Training).await.expect("ok"), None);
+        jobs.cancel(id).await.expect("cancel");
+        assert_eq!(wait_terminal(&jobs, id).await.status, JobStatus::Cancelled);
+        let path = dir.path().join("jobs").join(format!("{id}.json"));
+        assert!(path.exists());
+        let mut events = jobs.subscribe(id).expect("subscribed");
+        let outcome = jobs.remove(id, JobKind::Design).await.expect("no error");
+        assert!(
+            matches!(&outcome, Some(RemoveOutcome::Removed(r)) if r.status == JobStatus::Cancelled),
+            "{outcome:?}"
+        );
+        assert!(jobs.get(id).is_none() && jobs.subscribe(id).is_none());
+        assert!(!path.exists());
+        // a write of its last state coming late does not bring the file back
+        jobs.persist_blocking(id);
+        assert!(!path.exists());
+        // its event stream ends
+        assert!(events.changed().await.is_err());
+        assert_eq!(jobs.remove(id, JobKind::Design).await.expect("ok"), None);
     }
 
     #[tokio::test]

@@ -2,6 +2,7 @@
 
 use axum::Json;
 use axum::extract::State;
+use axum::http::StatusCode;
 use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -185,10 +186,11 @@ pub async fn get_design(
 }
 
 /// Cancels a design job. A queued job is cancelled at once (200); a running one is asked to
-/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200).
+/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200). The job's
+/// record stays (`DELETE` removes it once it has ended).
 #[utoipa::path(
-    delete,
-    path = "/designs/{id}",
+    post,
+    path = "/designs/{id}/cancel",
     tag = "designs",
     params(("id" = Uuid, Path, description = "Design job id")),
     responses(
@@ -203,6 +205,28 @@ pub async fn cancel_design(
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Response> {
     job_views::cancel::<DesignJob>(&state, id).await
+}
+
+/// Deletes a finished design job's record, from the data directory too: its `GET` and its event
+/// stream answer 404 afterwards. Trainings made at it keep their design (they copied it).
+/// A queued or running job cannot be deleted (409): cancel it first.
+#[utoipa::path(
+    delete,
+    path = "/designs/{id}",
+    tag = "designs",
+    params(("id" = Uuid, Path, description = "Design job id")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 400, description = "Malformed id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such design job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job is queued or running (`field`: `id`); cancel it first", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn delete_design(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<Uuid>,
+) -> ApiResult<StatusCode> {
+    job_views::remove::<DesignJob>(&state, id).await
 }
 
 #[cfg(test)]

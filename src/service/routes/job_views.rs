@@ -1,5 +1,5 @@
 //! What the design and training routes share: each shows one kind of job record through its
-//! own view type, and submits, lists, shows and cancels it the same way. The handlers in
+//! own view type, and submits, lists, shows, cancels and removes it the same way. The handlers in
 //! `designs.rs` and `trainings.rs` keep their OpenAPI attributes and call these.
 
 use axum::Json;
@@ -12,7 +12,9 @@ use uuid::Uuid;
 use crate::service::clock::rfc3339 as timestamp;
 use crate::service::dto::CaseId;
 use crate::service::error::{ApiError, ApiResult, ProblemKind};
-use crate::service::jobs::{CancelOutcome, JobError, JobKind, JobRecord, JobStatus, QueueError};
+use crate::service::jobs::{
+    CancelOutcome, JobError, JobKind, JobRecord, JobStatus, QueueError, RemoveOutcome,
+};
 use crate::service::state::AppState;
 
 /// The queue's refusals as problems: 429 with `Retry-After` when it is full, 503 while the
@@ -147,4 +149,20 @@ pub async fn cancel<V: JobView>(state: &AppState, id: Uuid) -> ApiResult<Respons
     };
     let view = V::from_record(&record).ok_or_else(|| not_found::<V>(id))?;
     Ok((status, Json(view)).into_response())
+}
+
+/// Removes the record of a finished job of this kind (its classifier, for a training, stays):
+/// 204; 409 naming `id` while it is queued or running.
+pub async fn remove<V: JobView>(state: &AppState, id: Uuid) -> ApiResult<StatusCode> {
+    match state.jobs.remove(id, V::KIND).await? {
+        None => Err(not_found::<V>(id)),
+        Some(RemoveOutcome::Removed(_)) => Ok(StatusCode::NO_CONTENT),
+        Some(RemoveOutcome::Unfinished(record)) => Err(ApiError::conflict(format!(
+            "{} {id} is {}; cancel it first (POST {}/{id}/cancel) and delete it once it has ended",
+            V::NOUN,
+            record.status.as_str(),
+            V::KIND.collection(),
+        ))
+        .with_field("id")),
+    }
 }

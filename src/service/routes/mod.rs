@@ -25,12 +25,14 @@ pub fn api(router: OpenApiRouter<AppState>) -> OpenApiRouter<AppState> {
         .routes(routes!(cases::list_cases))
         .routes(routes!(cases::get_case))
         .routes(routes!(designs::create_design, designs::list_designs))
-        .routes(routes!(designs::get_design, designs::cancel_design))
+        .routes(routes!(designs::get_design, designs::delete_design))
+        .routes(routes!(designs::cancel_design))
         .routes(routes!(
             trainings::create_training,
             trainings::list_trainings
         ))
-        .routes(routes!(trainings::get_training, trainings::cancel_training))
+        .routes(routes!(trainings::get_training, trainings::delete_training))
+        .routes(routes!(trainings::cancel_training))
         .routes(routes!(classifiers::list_classifiers))
         .routes(routes!(
             classifiers::get_classifier,

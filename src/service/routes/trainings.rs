@@ -10,6 +10,7 @@
 
 use axum::Json;
 use axum::extract::State;
+use axum::http::StatusCode;
 use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -264,10 +265,11 @@ pub async fn get_training(
 }
 
 /// Cancels a training job. A queued job is cancelled at once (200); a running one is asked to
-/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200).
+/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200). The job's
+/// record stays (`DELETE` removes it once it has ended).
 #[utoipa::path(
-    delete,
-    path = "/trainings/{id}",
+    post,
+    path = "/trainings/{id}/cancel",
     tag = "trainings",
     params(("id" = Uuid, Path, description = "Training job id")),
     responses(
@@ -282,4 +284,26 @@ pub async fn cancel_training(
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Response> {
     job_views::cancel::<TrainingJob>(&state, id).await
+}
+
+/// Deletes a finished training job's record, from the data directory too: its `GET` and its event
+/// stream answer 404 afterwards. Its classifier stays (it has its own `DELETE`).
+/// A queued or running job cannot be deleted (409): cancel it first.
+#[utoipa::path(
+    delete,
+    path = "/trainings/{id}",
+    tag = "trainings",
+    params(("id" = Uuid, Path, description = "Training job id")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 400, description = "Malformed id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such training job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job is queued or running (`field`: `id`); cancel it first", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn delete_training(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<Uuid>,
+) -> ApiResult<StatusCode> {
+    job_views::remove::<TrainingJob>(&state, id).await
 }
