@@ -5,8 +5,9 @@
 # classifier through the API (curl), opens /#classifier=<id> in headless Chromium and checks that
 # the DOM shows that classifier's confusion matrix with the counts and rates of
 # GET /classifiers/<id> as the page formats them, and its ROC curves with their AUCs. Then checks
-# that an unknown classifier id shows the API's error instead of a blank page, and saves a
-# screenshot for a human. Stops its server and removes its temporary files however it ends.
+# that an unknown classifier id shows the API's error instead of a blank page, trains a second
+# classifier of the case (which does not displace the first as the active one) and checks that
+# the page offers to make it active, and saves a screenshot for a human. Stops its server and removes its temporary files however it ends.
 #
 # Usage: .ci/browser-check.sh [AFDI_BINARY]      (default $AFDI_BIN, else target/release/afdi)
 # Needs: curl, python3 and Debian's chromium (apt-get install -y chromium).
@@ -62,7 +63,7 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 mkdir -p "$out"
-rm -f "$out/page.png" "$out/dom.html" "$out/missing.html" "$out/classifier.json" "$out/server.log"
+rm -f "$out/page.png" "$out/dom.html" "$out/missing.html" "$out/active.html" "$out/classifier.json" "$out/server.log"
 
 # --- the server: port 0, the kernel picks a free port; read it from the start-up log
 RUST_LOG=info "$bin" serve --addr 127.0.0.1:0 --data-dir "$work/data" >"$work/server.log" 2>&1 &
@@ -87,24 +88,28 @@ api() { # METHOD PATH OUTFILE [BODY] -> prints the HTTP status
 status=$(api GET "/cases/$case_id" "$work/case.json")
 [[ $status == 200 ]] || fail "GET /cases/$case_id answered $status: $(cat "$work/case.json" 2>/dev/null)"
 design=$(python3 -c 'import json,sys; print(json.dumps(json.load(open(sys.argv[1]))["nominal_design"]))' "$work/case.json")
-body="{\"case\":\"$case_id\",\"design\":$design,\"runs_per_scenario\":$runs,\"seed\":7}"
-status=$(api POST /trainings "$work/job.json" "$body")
-[[ $status == 202 ]] || fail "POST /trainings $body answered $status: $(cat "$work/job.json")"
-job=$(python3 "$checker" json "$work/job.json" id)
-log "training $job: $case_id at the nominal design $design, $runs runs per scenario"
-deadline=$(( $(date +%s) + train_timeout ))
-while :; do
-  status=$(api GET "/trainings/$job" "$work/job.json")
-  [[ $status == 200 ]] || fail "GET /trainings/$job answered $status: $(cat "$work/job.json")"
-  state=$(python3 "$checker" json "$work/job.json" status)
-  case $state in
-    succeeded) break ;;
-    failed | cancelled) fail "training $job $state: $(cat "$work/job.json")" ;;
-  esac
-  (( $(date +%s) < deadline )) || fail "training $job still $state after $train_timeout s"
-  sleep 0.2
-done
-id=$(python3 "$checker" json "$work/job.json" result.classifier_id)
+train() { # SEED -> prints the classifier id of a training at the nominal design with this seed
+  local body="{\"case\":\"$case_id\",\"design\":$design,\"runs_per_scenario\":$runs,\"seed\":$1}"
+  local status job state deadline
+  status=$(api POST /trainings "$work/job.json" "$body")
+  [[ $status == 202 ]] || fail "POST /trainings $body answered $status: $(cat "$work/job.json")"
+  job=$(python3 "$checker" json "$work/job.json" id)
+  log "training $job: $case_id at the nominal design $design, $runs runs per scenario, seed $1" >&2
+  deadline=$(( $(date +%s) + train_timeout ))
+  while :; do
+    status=$(api GET "/trainings/$job" "$work/job.json")
+    [[ $status == 200 ]] || fail "GET /trainings/$job answered $status: $(cat "$work/job.json")"
+    state=$(python3 "$checker" json "$work/job.json" status)
+    case $state in
+      succeeded) break ;;
+      failed | cancelled) fail "training $job $state: $(cat "$work/job.json")" ;;
+    esac
+    (( $(date +%s) < deadline )) || fail "training $job still $state after $train_timeout s"
+    sleep 0.2
+  done
+  python3 "$checker" json "$work/job.json" result.classifier_id
+}
+id=$(train 7)
 status=$(api GET "/classifiers/$id" "$out/classifier.json")
 [[ $status == 200 ]] || fail "GET /classifiers/$id answered $status"
 log "classifier $id, accuracy $(python3 "$checker" json "$out/classifier.json" accuracy)"
@@ -138,6 +143,12 @@ missing=00000000-0000-4000-8000-000000000000
 browse dom "$base/#classifier=$missing" "$out/missing.html"
 python3 "$checker" missing "$missing" "$out/missing.html" \
   || fail "the page does not show the error for an unknown classifier (DOM in $out/missing.html)"
+
+# a second classifier of the case is not made active by its training: the page offers to
+second=$(train 8)
+browse dom "$base/#classifier=$second" "$out/active.html"
+python3 "$checker" active "$id" "$second" "$out/active.html" \
+  || fail "the page does not offer to make classifier $second active (DOM in $out/active.html)"
 
 browse png "$url" "$out/page.png"
 [[ -s $out/page.png ]] || fail "chromium wrote no screenshot"

@@ -9,6 +9,9 @@ browser-check.sh; Python standard library only).
         the classifier's ROC charts with its AUC values
     browser_check.py missing ID DOM.html
         the page shows an error for an unknown classifier id, and no confusion matrix
+    browser_check.py active ACTIVE_ID OTHER_ID DOM.html
+        the list shows ACTIVE_ID as active and offers a "Make active" button on OTHER_ID (in
+        its row and in its detail), and none on the active one
 
 Exits 0 when the check holds; otherwise prints what is wrong and exits 1.
 """
@@ -230,6 +233,45 @@ def check_missing(cid, dom_path):
     return problems
 
 
+def check_active(active_id, other_id, dom_path):
+    """The list offers "Make active" (PUT /cases/{case}/active) on the classifier that is not
+    active, and shows the other as active, without a button."""
+    doc = parse(dom_path)
+    problems = []
+    if body_state(doc) != "ready":
+        problems.append(f"body[data-state] is {body_state(doc)!r}, expected \"ready\"")
+    rows = {n.attrs.get("data-classifier-id"): n for n in doc.find_all(lambda n: n.tag == "tr" and "data-classifier-id" in n.attrs)}
+    for cid in (active_id, other_id):
+        if cid not in rows:
+            problems.append(f"no row of classifier {cid} in the list")
+    if problems:
+        return problems
+
+    def buttons(row):
+        return [b for b in row.find_all(lambda n: n.tag == "button" and n.attrs.get("data-testid") == "make-active")]
+
+    def badge(row):
+        return any(n.tag == "span" and "badge" in n.classes() and "active" in n.classes() for n in row.iter())
+
+    other = buttons(rows[other_id])
+    if len(other) != 1 or other[0].hidden() or other[0].attrs.get("data-classifier-id") != other_id:
+        problems.append(f"the classifier that is not active ({other_id}) has no visible Make active button of its own")
+    elif norm(other[0].text()) != "Make active":
+        problems.append(f"its button reads {norm(other[0].text())!r}")
+    if badge(rows[other_id]):
+        problems.append(f"{other_id} is shown as active")
+    if buttons(rows[active_id]):
+        problems.append(f"the active classifier {active_id} has a Make active button")
+    if not badge(rows[active_id]):
+        problems.append(f"the active classifier {active_id} is not shown as active")
+    detail = doc.find_all(lambda n: n.attrs.get("id") == "detail-meta")
+    if not detail or not [b for b in detail[0].find_all(lambda n: n.tag == "button" and n.attrs.get("data-testid") == "make-active")]:
+        problems.append(f"the detail of {other_id} offers no Make active button")
+    if not problems:
+        print(f"browser-check: the list marks {active_id} active and offers Make active on {other_id} (row and detail)")
+    return problems
+
+
 def main(argv):
     if len(argv) == 4 and argv[1] == "json":
         value = load_json(argv[2])
@@ -241,6 +283,8 @@ def main(argv):
         problems = check_matrix(argv[2], argv[3])
     elif len(argv) == 4 and argv[1] == "missing":
         problems = check_missing(argv[2], argv[3])
+    elif len(argv) == 5 and argv[1] == "active":
+        problems = check_active(argv[2], argv[3], argv[4])
     else:
         print(__doc__, file=sys.stderr)
         return 2

@@ -300,10 +300,10 @@ function renderClassifierTable() {
       h("td", { class: "num" }, String(c.components)),
       h("td", { class: "num" }, fmtInt(c.runs_per_scenario)),
       h("td", {}, fmtWhen(c.created_at)),
-      h("td", {}, c.active ? h("span", { class: "badge active" }, "active") : ""));
+      h("td", {}, c.active ? h("span", { class: "badge active" }, "active") : makeActiveButton(c)));
     // a click anywhere on the row selects it too (the link is the keyboard way)
     tr.addEventListener("click", (ev) => {
-      if (ev.target.closest("a")) return;
+      if (ev.target.closest("a, button")) return;
       location.hash = `classifier=${c.id}`;
     });
     body.append(tr);
@@ -316,6 +316,41 @@ function renderClassifierTable() {
     const head = $("classifiers").tHead.getBoundingClientRect().height;
     if (r.top < b.top + head || r.bottom > b.bottom) box.scrollTop += r.top - b.top - head;
   }
+}
+
+/** A button that makes classifier `c` (not active) its case's active one: `PUT /cases/{case}/active`. */
+function makeActiveButton(c) {
+  const b = h("button", {
+    type: "button", class: "secondary small", "data-testid": "make-active", "data-classifier-id": c.id,
+    "aria-label": `Make classifier ${shortId(c.id)} the active classifier of ${c.case}`,
+    title: `POST /diagnose on ${c.case} will use this classifier`,
+  }, "Make active");
+  b.addEventListener("click", async (ev) => {
+    ev.stopPropagation();
+    b.disabled = true;
+    clearError($("global-error"));
+    try {
+      await api(`/cases/${encodeURIComponent(c.case)}/active`, { method: "PUT", body: { classifier_id: c.id } });
+    } catch (err) {
+      showError($("global-error"), err, `Cannot make classifier ${shortId(c.id)} active`);
+      b.disabled = false;
+      return;
+    }
+    await refreshActive();
+  });
+  return b;
+}
+
+/** Reloads what shows which classifier is active: the list, the cases and the selected detail. */
+async function refreshActive() {
+  try {
+    await Promise.all([loadClassifiers(), loadCases()]);
+  } catch (err) {
+    showError($("global-error"), err, "Cannot refresh the classifiers");
+    return;
+  }
+  const selected = state.selected && state.details.get(state.selected);
+  if (selected && $("detail-section").dataset.classifierId === selected.id) renderDetail(selected);
 }
 
 /* ------------------------------------------------------------------ classifier detail */
@@ -335,8 +370,8 @@ function renderDetail(c) {
   const totalRuns = a.counts.flat().reduce((x, y) => x + y, 0);
   metaRow(dl, "Id", h("code", { class: "wrap" }, c.id));
   const summary = state.classifiers.find((x) => x.id === c.id);
-  const active = summary ? summary.active : c.active; // the cached detail may predate a newer training
-  metaRow(dl, "Case", `${c.case}`, active ? [" ", h("span", { class: "badge active" }, "active")] : "");
+  const active = summary ? summary.active : c.active; // the cached detail may predate a newer choice
+  metaRow(dl, "Case", `${c.case}`, " ", active ? h("span", { class: "badge active" }, "active") : makeActiveButton(c));
   metaRow(dl, "Test design", designList(c.case, c.design));
   metaRow(dl, "Accuracy", h("strong", {}, fmtPct(a.accuracy)), ` of ${fmtInt(totalRuns)} test runs`);
   metaRow(dl, h("abbr", { title: "neighbours of the k-NN vote" }, "k"), String(a.k));
@@ -921,6 +956,7 @@ function trainingOptions() {
   if (!ok) { const bad = form.querySelector("[aria-invalid]"); if (bad) bad.focus(); return null; }
   const options = { runs_per_scenario: runs.value };
   if (seed.value !== undefined) options.seed = seed.value;
+  if ($("train-activate").checked) options.activate = true;
   return options;
 }
 
@@ -995,9 +1031,13 @@ async function startTraining(body) {
     let record;
     try { record = await api(job.url); } catch (err) { showError(errorBox, err, "The training finished but its result could not be read"); return; }
     const id = record.result.classifier_id;
-    ui.finish(`Training ${shortId(job.id)} succeeded: classifier `, h("a", { href: `#classifier=${id}` }, h("code", {}, shortId(id))),
-      `, accuracy ${fmtPct(record.result.assessment.accuracy)}. It is now the active classifier of ${job.case}.`);
     await refreshAfterTraining();
+    const summary = state.classifiers.find((x) => x.id === id);
+    const role = summary && summary.active
+      ? ` It is now the active classifier of ${job.case}.`
+      : ` The active classifier of ${job.case} is unchanged (“Make active” in the list chooses this one).`;
+    ui.finish(`Training ${shortId(job.id)} succeeded: classifier `, h("a", { href: `#classifier=${id}` }, h("code", {}, shortId(id))),
+      `, accuracy ${fmtPct(record.result.assessment.accuracy)}.${role}`);
     if (hashClassifier() === id) await selectClassifier(id, { focus: true });
     else location.hash = `classifier=${id}`; // the hashchange handler selects and shows it
   } else if (end.status === "failed") {

@@ -2,7 +2,8 @@
 //!
 //! With a token configured (`--token`, `--token-file` or `AFDI_TOKEN`), the routes that change
 //! state need `Authorization: Bearer <token>`: `POST /designs`, `POST /trainings`, their
-//! `DELETE`s and `DELETE /classifiers/{id}` ([`Access::Change`]). `POST /diagnose`
+//! `POST …/cancel`s and `DELETE`s, `DELETE /classifiers/{id}` and `PUT /cases/{case}/active`
+//! ([`Access::Change`]). `POST /diagnose`
 //! ([`Access::Diagnose`], with `--protect-diagnose`) and the API's reads ([`Access::Read`],
 //! with `--protect-reads`) may need it too. `/health`, `/openapi.json`, `/docs` and the page
 //! ([`Access::Open`]) never do: health checks and documentation must work without a secret.
@@ -112,7 +113,7 @@ impl Policy {
         if self.token.is_none() {
             return "no token configured: every route is open".into();
         }
-        let mut protected = vec!["designs, trainings and classifier deletion"];
+        let mut protected = vec!["designs, trainings, classifier deletion and activation"];
         if self.protect_diagnose {
             protected.push("POST /diagnose");
         }
@@ -242,6 +243,9 @@ mod tests {
         let a = |m: Method, r: &str| access(&m, Some(r));
         assert_eq!(a(Method::POST, "/designs"), Access::Change);
         assert_eq!(a(Method::DELETE, "/designs/{id}"), Access::Change);
+        assert_eq!(a(Method::POST, "/designs/{id}/cancel"), Access::Change);
+        assert_eq!(a(Method::POST, "/trainings/{id}/cancel"), Access::Change);
+        assert_eq!(a(Method::PUT, "/cases/{case}/active"), Access::Change);
         assert_eq!(a(Method::POST, "/trainings"), Access::Change);
         assert_eq!(a(Method::DELETE, "/trainings/{id}"), Access::Change);
         assert_eq!(a(Method::DELETE, "/classifiers/{id}"), Access::Change);

@@ -1,11 +1,13 @@
 //! The trained classifiers, in memory and in `classifiers/<id>.json`, and the active one of each
 //! case in `active.json`.
 //!
-//! Invariant: a case has an active classifier exactly when it has at least one classifier. A
-//! succeeded training makes its classifier active; deleting the active one hands the role to the
-//! newest remaining classifier of the case. `active.json` only chooses among several; when it is
-//! missing, corrupt or names a classifier that is gone, the newest classifier of the case is
-//! active.
+//! Invariant: a case has an active classifier exactly when it has at least one classifier.
+//! Which one is the operator's choice: a succeeded training makes its classifier active only
+//! when its case has none or when the training asked for it ([`Classifiers::add`]), and
+//! [`Classifiers::set_active`] promotes any classifier of the case. Deleting the active one hands
+//! the role to the newest remaining classifier of the case. `active.json` only chooses among
+//! several; when it is missing, corrupt or names a classifier that is gone, the newest classifier
+//! of the case is active.
 //!
 //! Readers (`/diagnose`) take the read lock only to clone an `Arc` out; no lock is held while
 //! computing or writing files.
@@ -140,6 +142,25 @@ pub enum Lookup {
     NoClassifier,
 }
 
+/// Why a classifier cannot be made its case's active one.
+#[derive(Debug, thiserror::Error)]
+pub enum ActivateError {
+    /// No classifier with this id.
+    #[error("no classifier {0}")]
+    UnknownId(Uuid),
+    /// The classifier is of another case.
+    #[error("classifier {id} is of case {case:?}")]
+    OtherCase {
+        /// The classifier.
+        id: Uuid,
+        /// Its case.
+        case: String,
+    },
+    /// `active.json` could not be written (nothing changed then).
+    #[error(transparent)]
+    Storage(#[from] StoreError),
+}
+
 /// The classifier registry.
 pub struct Classifiers {
     index: RwLock<Index>,
@@ -255,27 +276,74 @@ impl Classifiers {
             .write_latest("active", || Some(self.read().active_file()))
     }
 
-    /// Writes a new classifier and makes it its case's active one (blocking).
+    /// Writes a new classifier (blocking) and makes it its case's active one when `activate`
+    /// is set or the case has none; returns it and whether it became active.
     ///
     /// # Errors
     /// [`StoreError`] when the classifier file cannot be written (nothing changes then). A
-    /// failure to write `active.json` is logged only: the classifier is newest, so it is active
-    /// after a restart anyway.
-    pub fn add_and_activate(
+    /// failure to write `active.json` is logged only: the classifier is kept, and after a
+    /// restart the active one is what `active.json` last recorded (or, for a case it names no
+    /// classifier of, the newest).
+    pub fn add(
         &self,
         stored: StoredClassifier,
-    ) -> Result<Arc<StoredClassifier>, StoreError> {
+        activate: bool,
+    ) -> Result<(Arc<StoredClassifier>, bool), StoreError> {
         self.store.write(&stored.id.to_string(), &stored)?;
         let stored = Arc::new(stored);
-        {
+        let activated = {
             let mut index = self.write();
             index.by_id.insert(stored.id, stored.clone());
-            index.active.insert(stored.case.clone(), stored.id);
-        }
-        if let Err(e) = self.write_active() {
+            let activated = activate || !index.active.contains_key(&stored.case);
+            if activated {
+                index.active.insert(stored.case.clone(), stored.id);
+            }
+            activated
+        };
+        if activated && let Err(e) = self.write_active() {
             tracing::error!(error = %e, "cannot write the active-classifier file");
         }
-        Ok(stored)
+        Ok((stored, activated))
+    }
+
+    /// Makes classifier `id` the active one of `case` (blocking: `active.json` is written
+    /// before this returns); returns it.
+    ///
+    /// # Errors
+    /// [`ActivateError`]: no such classifier, one of another case, or `active.json` could not
+    /// be written (then the previous choice stands).
+    pub fn set_active(&self, case: &str, id: Uuid) -> Result<Arc<StoredClassifier>, ActivateError> {
+        let (chosen, previous) = {
+            let mut index = self.write();
+            let chosen = index
+                .by_id
+                .get(&id)
+                .cloned()
+                .ok_or(ActivateError::UnknownId(id))?;
+            if chosen.case != case {
+                return Err(ActivateError::OtherCase {
+                    id,
+                    case: chosen.case.clone(),
+                });
+            }
+            let previous = index.active.insert(case.to_string(), id);
+            if previous == Some(id) {
+                return Ok(chosen);
+            }
+            (chosen, previous)
+        };
+        if let Err(e) = self.write_active() {
+            // put the previous choice back, unless another change came in meanwhile
+            let mut index = self.write();
+            if index.active.get(case) == Some(&id)
+                && let Some(p) = previous.filter(|p| index.by_id.contains_key(p))
+            {
+                index.active.insert(case.to_string(), p);
+            }
+            return Err(e.into());
+        }
+        tracing::info!(case, classifier = %id, "active classifier chosen");
+        Ok(chosen)
     }
 
     /// Makes `id` the active classifier of its case (blocking; used when recovering a training

@@ -193,8 +193,9 @@ pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 /// Who may do what, where the server listens without a token, and CORS.
 #[derive(Debug, Clone, Default, Args)]
 pub struct Security {
-    /// Bearer token: when set, designs, trainings (POST and DELETE) and classifier deletion
-    /// need `Authorization: Bearer <token>` (at least 16 visible ASCII characters). Never
+    /// Bearer token: when set, everything that changes state (designs and trainings: start,
+    /// cancel, delete; classifiers: delete, activate) needs `Authorization: Bearer <token>`
+    /// (at least 16 visible ASCII characters). Never
     /// logged. Prefer `--token-file` or the environment over the command line, which other
     /// users of the machine can read.
     #[arg(

@@ -458,6 +458,18 @@ pub struct TrainingSettings {
     pub standardise: bool,
     /// Candidate k values.
     pub k_candidates: Vec<usize>,
+    /// Whether the classifier becomes its case's active one even when the case has one (a
+    /// case without an active classifier gets it whatever this says). Records of servers
+    /// before this setting, under which every succeeded training became active, read `true`.
+    #[serde(default = "activated_before_the_setting")]
+    #[schema(required = true)]
+    pub activate: bool,
+}
+
+/// What `activate` reads as in a record written before it existed: then, every succeeded
+/// training became its case's active classifier.
+fn activated_before_the_setting() -> bool {
+    true
 }
 
 impl TrainingSettings {
@@ -574,7 +586,8 @@ impl AssessmentView {
 /// The result of a training job.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct TrainingResultView {
-    /// The classifier it produced (now the case's active one).
+    /// The classifier it produced (active when its case had none or the training asked for
+    /// it; see `active` in `GET /classifiers/{id}`).
     pub classifier_id: Uuid,
     /// Its URL.
     pub classifier_url: String,

@@ -416,6 +416,7 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig) {
                         "items": {"type": "integer", "minimum": 1, "maximum": (max_runs / 2).max(1)},
                         "description": prop("k_candidates")["description"],
                     },
+                    "activate": prop("activate"),
                 },
                 "oneOf": [
                     {"required": ["design"], "properties": {"design": {"type": "object"}}},

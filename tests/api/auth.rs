@@ -56,6 +56,12 @@ fn changes() -> Vec<(Method, String, Option<Value>, u16)> {
         (Method::POST, format!("/designs/{NIL}/cancel"), None, 404),
         (Method::POST, format!("/trainings/{NIL}/cancel"), None, 404),
         (Method::DELETE, format!("/classifiers/{NIL}"), None, 404),
+        (
+            Method::PUT,
+            "/cases/three-tank/active".into(),
+            Some(json!({"classifier_id": NIL})),
+            404,
+        ),
     ]
 }
 
@@ -305,6 +311,7 @@ async fn the_document_declares_the_scheme_and_what_needs_it() {
         "POST /designs/{id}/cancel",
         "POST /trainings",
         "POST /trainings/{id}/cancel",
+        "PUT /cases/{case}/active",
     ];
     let open_ops = ["GET /", "GET /health", "GET /openapi.json"];
     let app = spawn_configured(|a| a.security.token = Some(token())).await;

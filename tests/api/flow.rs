@@ -209,7 +209,7 @@ async fn design_train_diagnose() {
 }
 
 #[tokio::test]
-async fn newest_training_becomes_active_and_deletion_hands_over() {
+async fn the_first_training_stays_active_and_deletion_hands_over() {
     let app = spawn_app().await;
     let first = app.train(json!({"u1": 8e-5, "u2": 0.0}), 50).await;
     let second = app.train(json!({"u1": 5e-5, "u2": 2e-5}), 50).await;
@@ -223,9 +223,10 @@ async fn newest_training_becomes_active_and_deletion_hands_over() {
             .expect("id")
             .to_string(),
     );
+    // a newer training does not displace the active classifier unless it asks to
     assert_eq!(
         app.get_json("/cases/three-tank").await["active_classifier_id"],
-        b.as_str()
+        a.as_str()
     );
     let trainings = app.get_json("/trainings").await;
     assert_eq!(trainings["items"].as_array().map(Vec::len), Some(2));
@@ -240,18 +241,18 @@ async fn newest_training_becomes_active_and_deletion_hands_over() {
     let d: Value = app
         .post(
             "/diagnose",
-            &json!({"classifier_id": a, "samples": samples}),
+            &json!({"classifier_id": b, "samples": samples}),
         )
         .await
         .json()
         .await
         .expect("json");
-    assert_eq!(d["classifier_id"], a.as_str());
+    assert_eq!(d["classifier_id"], b.as_str());
 
-    assert_eq!(app.delete(&format!("/classifiers/{b}")).await.status(), 204);
+    assert_eq!(app.delete(&format!("/classifiers/{a}")).await.status(), 204);
     assert_eq!(
         app.get_json("/cases/three-tank").await["active_classifier_id"],
-        a.as_str()
+        b.as_str()
     );
     let list = app.get_json("/classifiers").await;
     assert_eq!(list["items"].as_array().map(Vec::len), Some(1));

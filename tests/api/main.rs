@@ -1,6 +1,7 @@
 //! Integration tests of the HTTP service over real HTTP (each test binds its own server on
 //! 127.0.0.1:0 with a temporary data directory).
 
+mod active;
 mod auth;
 mod cli_parity;
 mod crash;

@@ -174,7 +174,9 @@ async fn cors_allows_exactly_the_configured_origins() {
         .expect("methods")
         .to_string();
     assert!(
-        methods.contains("POST") && methods.contains("DELETE"),
+        ["POST", "PUT", "DELETE"]
+            .iter()
+            .all(|m| methods.contains(m)),
         "{methods}"
     );
     let headers = r.headers()["access-control-allow-headers"]

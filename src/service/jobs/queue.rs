@@ -142,7 +142,8 @@ impl Jobs {
     /// Loads the job records of the store; jobs then run with `context`. Records of jobs that
     /// were queued or running become failed (`interrupted`), unless their output was stored
     /// ([`JobSpec::recover`]: then succeeded, and a recovered training's classifier becomes its
-    /// case's active one); the changed records are written back. Records of cases this build
+    /// case's active one if the training asked for it, [`JobSpec::activates`]); the changed
+    /// records are written back. Records of cases this build
     /// does not know are skipped (and left on disk).
     pub fn load(store: Arc<Store>, limits: JobLimits, context: Arc<JobContext>) -> Self {
         let runner: Arc<dyn Runner> = context.clone();
@@ -183,7 +184,7 @@ impl Jobs {
                         tracing::warn!(target: LOG_TARGET, job = %record.id, "recovered a job whose result was written before the server stopped");
                         record.status = JobStatus::Succeeded;
                         record.progress = 1.0;
-                        recovered.push(output.clone());
+                        recovered.extend(record.spec.activates(&output));
                         record.output = Some(output);
                     }
                     None => {
@@ -216,10 +217,8 @@ impl Jobs {
             stopping: AtomicBool::new(false),
         };
         jobs.prune();
-        for output in recovered {
-            if let JobOutput::Training(t) = output {
-                context.classifiers.activate(t.classifier_id);
-            }
+        for classifier_id in recovered {
+            context.classifiers.activate(classifier_id);
         }
         jobs
     }

@@ -43,7 +43,7 @@ impl JobContext {
 impl JobSpec {
     /// Computes the job `id` of case `plant` (blocking: on a job thread), reporting to and
     /// polling `progress`. A training stores its classifier, linked to `id`, and makes it the
-    /// case's active one.
+    /// case's active one when the case has none or its settings say `activate`.
     ///
     /// # Errors
     /// [`WorkError`]: cancelled, failed, or the classifier could not be written.
@@ -77,9 +77,9 @@ impl JobSpec {
                     job_id: Some(id),
                     classifier,
                 };
-                let stored = ctx
+                let (stored, _activated) = ctx
                     .classifiers
-                    .add_and_activate(stored)
+                    .add(stored, settings.activate)
                     .map_err(|e| WorkError::Storage(e.to_string()))?;
                 Ok(JobOutput::Training(TrainingOutput::of(&stored)))
             }
@@ -95,6 +95,18 @@ impl JobSpec {
                 let c = ctx.classifiers.by_job(id)?;
                 Some(JobOutput::Training(TrainingOutput::of(&c)))
             }
+        }
+    }
+
+    /// The classifier a recovered job's `output` should make active: a training's that asked
+    /// for it (a crash may have come before `active.json` was written; a case left without an
+    /// active classifier gets its newest one at load anyway).
+    pub fn activates(&self, output: &JobOutput) -> Option<Uuid> {
+        match (self, output) {
+            (Self::Training(settings), JobOutput::Training(t)) if settings.activate => {
+                Some(t.classifier_id)
+            }
+            _ => None,
         }
     }
 }

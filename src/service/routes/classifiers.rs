@@ -109,7 +109,8 @@ pub struct ClassifierList {
     pub items: Vec<ClassifierSummary>,
 }
 
-fn summary(state: &AppState, c: &StoredClassifier) -> ClassifierSummary {
+/// The summary of classifier `c` (whether it is active as of now).
+pub fn summary(state: &AppState, c: &StoredClassifier) -> ClassifierSummary {
     ClassifierSummary {
         id: c.id,
         url: format!("/classifiers/{}", c.id),

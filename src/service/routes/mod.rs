@@ -2,6 +2,7 @@
 //! resources (one `routes!` per path, as utoipa-axum requires); the document's own route and
 //! its static part are the OpenAPI module's, which sits on top of these.
 
+pub mod active;
 pub mod cases;
 pub mod classifiers;
 pub mod designs;
@@ -24,6 +25,7 @@ pub fn api(router: OpenApiRouter<AppState>) -> OpenApiRouter<AppState> {
         .routes(routes!(health::health))
         .routes(routes!(cases::list_cases))
         .routes(routes!(cases::get_case))
+        .routes(routes!(active::set_active))
         .routes(routes!(designs::create_design, designs::list_designs))
         .routes(routes!(designs::get_design, designs::delete_design))
         .routes(routes!(designs::cancel_design))

@@ -1,5 +1,6 @@
-//! `/trainings`: classifier training jobs. A succeeded training stores its classifier and makes
-//! it the case's active one.
+//! `/trainings`: classifier training jobs. A succeeded training stores its classifier, which
+//! becomes the case's active one when the case has none or the request says `activate`
+//! (otherwise `PUT /cases/{case}/active` promotes it later).
 //!
 //! Everything is validated before the job is queued: the case, the design (every input once,
 //! inside its bounds) or the design job it names (404 if unknown; 409 if not succeeded or of
@@ -55,6 +56,9 @@ pub struct TrainingRequest {
     /// Candidate k, each at most half the runs (default: odd 3..=21 up to that).
     #[schema(min_items = 1, max_items = 100)]
     pub k_candidates: Option<Vec<usize>>,
+    /// Make the classifier its case's active one when the training succeeds, even if the case
+    /// has one (default false: it becomes active only when the case has none).
+    pub activate: Option<bool>,
 }
 
 /// A training job.
@@ -200,6 +204,7 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSet
         components: options.components.into(),
         standardise: options.standardise,
         k_candidates: options.k_candidates.clone(),
+        activate: request.activate.unwrap_or(false),
     };
     Ok(settings)
 }
