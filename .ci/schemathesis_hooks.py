@@ -19,6 +19,11 @@ layout of that classifier's case, which depends on the server's state (the docum
 "one of the cases' layouts"). When the id names an existing classifier, the hook reshapes the
 generated samples to its layout (read from `GET /classifiers/{id}`), keeping the drawn values.
 
+And `PUT /cases/{case}/active`: a valid request names an existing classifier and its case, which
+a generated UUID never does. For three of four positive requests the hook picks one of the
+server's classifiers (chosen by the generated id, so the picks vary) and its case; the fourth
+stays as generated (404).
+
 Negative requests are left as generated.
 """
 
@@ -69,20 +74,53 @@ def keep_cross_member_rules(context, case):
     return case
 
 
-def _layout(classifier_id):
-    """(samples, outputs) of an existing classifier, or None."""
+def _get(path):
+    """GET a path of the fuzzed server as JSON, with its token; None when it fails."""
     base = os.environ.get("AFDI_FUZZ_URL")
-    if not base or not isinstance(classifier_id, str):
+    if not base:
         return None
     try:
         request = urllib.request.Request(
-            f"{base}/classifiers/{classifier_id}",
+            f"{base}{path}",
             headers={"Authorization": "Bearer " + os.environ.get("AFDI_FUZZ_TOKEN", "")},
         )
         with urllib.request.urlopen(request, timeout=10) as r:
-            layout = json.load(r)["layout"]
+            return json.load(r)
+    except Exception:
+        return None
+
+
+@schemathesis.hook("map_case").apply_to(name="PUT /cases/{case}/active")
+def an_existing_classifier_of_its_case(context, case):
+    meta = case.meta
+    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
+        return case
+    body = case.body
+    if not isinstance(body, dict) or not isinstance(body.get("classifier_id"), str):
+        return case
+    pick = sum(body["classifier_id"].encode())
+    if pick % 4 == 0:
+        return case
+    listing = _get("/classifiers")
+    items = (listing or {}).get("items") or []
+    if not items:
+        return case
+    chosen = items[pick % len(items)]
+    body["classifier_id"] = chosen["id"]
+    case.path_parameters = {**(case.path_parameters or {}), "case": chosen["case"]}
+    return case
+
+
+def _layout(classifier_id):
+    """(samples, outputs) of an existing classifier, or None."""
+    if not isinstance(classifier_id, str):
+        return None
+    # an unknown id (404) or a malformed one: None, and the request stays as generated
+    classifier = _get(f"/classifiers/{classifier_id}")
+    try:
+        layout = classifier["layout"]
         return int(layout["samples"]), len(layout["outputs"])
-    except Exception:  # unknown id (404), malformed id: the request stays as generated
+    except (KeyError, TypeError, ValueError):
         return None
 
 
