@@ -7,7 +7,9 @@
 # GET /classifiers/<id> as the page formats them, and its ROC curves with their AUCs. Then checks
 # that an unknown classifier id shows the API's error instead of a blank page, trains a second
 # classifier of the case (which does not displace the first as the active one) and checks that
-# the page offers to make it active, and saves a screenshot for a human. Stops its server and removes its temporary files however it ends.
+# the page offers to make it active, posts a user case (the three-tank example) and checks that
+# the page shows it as user-defined with its model report and fits a 1280-pixel window, and
+# saves a screenshot for a human. Stops its server and removes its temporary files however it ends.
 #
 # Usage: .ci/browser-check.sh [AFDI_BINARY]      (default $AFDI_BIN, else target/release/afdi)
 # Needs: curl, python3 and Debian's chromium (apt-get install -y chromium).
@@ -63,7 +65,8 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 mkdir -p "$out"
-rm -f "$out/page.png" "$out/dom.html" "$out/missing.html" "$out/active.html" "$out/classifier.json" "$out/server.log"
+rm -f "$out/page.png" "$out/dom.html" "$out/missing.html" "$out/active.html" "$out/classifier.json" "$out/server.log" \
+  "$out/user-case.json" "$out/user-case.html"
 
 # --- the server: port 0, the kernel picks a free port; read it from the start-up log
 RUST_LOG=info "$bin" serve --addr 127.0.0.1:0 --data-dir "$work/data" >"$work/server.log" 2>&1 &
@@ -115,15 +118,16 @@ status=$(api GET "/classifiers/$id" "$out/classifier.json")
 log "classifier $id, accuracy $(python3 "$checker" json "$out/classifier.json" accuracy)"
 
 # --- headless Chromium
-browse() { # MODE(dom|png) URL OUTFILE
+browse() { # MODE(dom|dom1280|png) URL OUTFILE
   local profile
   profile=$(mktemp -d "$work/profile.XXXXXX")
   local args=(--headless --no-sandbox --disable-gpu --disable-quic --no-first-run
     --disable-background-networking --disable-component-update --disable-sync --disable-extensions
     --disable-default-apps --no-default-browser-check --hide-scrollbars --mute-audio
     "--user-data-dir=$profile" --virtual-time-budget=15000)
-  if [[ $1 == dom ]]; then
-    args+=(--window-size=1366,900 --dump-dom "$2")
+  if [[ $1 == dom || $1 == dom1280 ]]; then
+    if [[ $1 == dom ]]; then args+=(--window-size=1366,900); else args+=(--window-size=1280,900); fi
+    args+=(--dump-dom "$2")
     timeout -k 5 120 "$chromium" "${args[@]}" >"$3" 2>"$work/chromium.log" \
       || fail "chromium --dump-dom $2 failed (exit $?): $(tail -n 5 "$work/chromium.log")"
   else
@@ -149,6 +153,19 @@ second=$(train 8)
 browse dom "$base/#classifier=$second" "$out/active.html"
 python3 "$checker" active "$id" "$second" "$out/active.html" \
   || fail "the page does not offer to make classifier $second active (DOM in $out/active.html)"
+
+# a user-defined case (the three-tank example under another id) shows its source and report,
+# and the page fits a 1280-pixel window
+user_case=tanks-user
+python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); d["id"]=sys.argv[2]; print(json.dumps(d))' \
+  "$root/examples/three-tank.json" "$user_case" >"$work/user-case.json"
+status=$(api POST /cases "$work/posted.json" "@$work/user-case.json")
+[[ $status == 201 ]] || fail "POST /cases answered $status: $(cat "$work/posted.json")"
+status=$(api GET "/cases/$user_case" "$out/user-case.json")
+[[ $status == 200 ]] || fail "GET /cases/$user_case answered $status"
+browse dom1280 "$base/" "$out/user-case.html"
+python3 "$checker" usercase "$out/user-case.json" "$out/user-case.html" \
+  || fail "the page does not show the user case's report, or does not fit 1280 px (DOM in $out/user-case.html)"
 
 browse png "$url" "$out/page.png"
 [[ -s $out/page.png ]] || fail "chromium wrote no screenshot"

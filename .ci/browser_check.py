@@ -12,6 +12,10 @@ browser-check.sh; Python standard library only).
     browser_check.py active ACTIVE_ID OTHER_ID DOM.html
         the list shows ACTIVE_ID as active and offers a "Make active" button on OTHER_ID (in
         its row and in its detail), and none on the active one
+    browser_check.py usercase CASE.json DOM.html
+        the user case of CASE.json (GET /cases/{id}) is shown as user-defined with its report:
+        the data rank and every confounded set's description; and the page fits its window
+        (no sideways scrolling)
 
 Exits 0 when the check holds; otherwise prints what is wrong and exits 1.
 """
@@ -272,6 +276,48 @@ def check_active(active_id, other_id, dom_path):
     return problems
 
 
+def check_usercase(case_path, dom_path):
+    """A user case shows its source and its report; the page is no wider than its window."""
+    case = load_json(case_path)
+    doc = parse(dom_path)
+    problems = []
+    if body_state(doc) != "ready":
+        problems.append(f"body[data-state] is {body_state(doc)!r}, expected \"ready\"")
+    cards = doc.find_all(lambda n: n.tag == "article" and n.attrs.get("data-case") == case["id"])
+    if len(cards) != 1:
+        return problems + [f"{len(cards)} case cards of {case['id']}, expected 1"]
+    card = cards[0]
+    if card.attrs.get("data-source") != "user" or "user-defined" not in norm(card.text()):
+        problems.append(f"the card of {case['id']} does not say it is user-defined")
+    reports = card.find_all(lambda n: n.attrs.get("data-testid") == "model-report")
+    if len(reports) != 1:
+        return problems + [f"the card of {case['id']} has {len(reports)} reports, expected 1"]
+    report, text = case["report"], norm(reports[0].text())
+    data = [i for i in report["information"] if not i["prior"]][0]
+    ranks = reports[0].find_all(lambda n: n.attrs.get("data-testid") == "rank-data")
+    if not ranks or norm(ranks[0].text()) != f"{data['rank']} of {data['size']}":
+        problems.append(f"the report does not show the data rank {data['rank']} of {data['size']}")
+    for d in report["confounded"]:
+        if norm(d["description"]) not in text:
+            problems.append(f"the report does not say {d['description']!r}")
+    for w in report["warnings"]:
+        if norm(w["message"]) not in text:
+            problems.append(f"the report does not show the warning {w['kind']}")
+    body = [n for n in doc.iter() if n.tag == "body"][0]
+    try:
+        page, window = int(body.attrs["data-page-width"]), int(body.attrs["data-viewport-width"])
+        if page > window:
+            problems.append(f"the page is {page} px wide in a {window} px window (sideways scrolling)")
+    except (KeyError, ValueError):
+        problems.append("body[data-page-width] / [data-viewport-width] missing")
+        page = window = None
+    if not problems:
+        print(f"browser-check: {case['id']} is shown as user-defined with its report "
+              f"(rank {data['rank']} of {data['size']}, {len(report['confounded'])} confounded set(s)); "
+              f"the page is {page} px wide in its {window} px window")
+    return problems
+
+
 def main(argv):
     if len(argv) == 4 and argv[1] == "json":
         value = load_json(argv[2])
@@ -283,6 +329,8 @@ def main(argv):
         problems = check_matrix(argv[2], argv[3])
     elif len(argv) == 4 and argv[1] == "missing":
         problems = check_missing(argv[2], argv[3])
+    elif len(argv) == 4 and argv[1] == "usercase":
+        problems = check_usercase(argv[2], argv[3])
     elif len(argv) == 5 and argv[1] == "active":
         problems = check_active(argv[2], argv[3], argv[4])
     else:

@@ -5,7 +5,9 @@
 // Deep link: `/#classifier=<id>` selects a classifier. Hooks for tests: the confusion matrix is
 // `table[data-testid="confusion-matrix"][data-classifier-id]`, its cells
 // `td[data-predicted][data-actual]` hold `.cm-rate` (the rate as `12.3%`, one decimal) and
-// `.cm-count` (the count); `body[data-state]` is `loading`, then `ready` (or `error`).
+// `.cm-count` (the count); `body[data-state]` is `loading`, then `ready` (or `error`), when
+// `body[data-page-width]` and `[data-viewport-width]` say whether the page fits its window; a user
+// case's report is `[data-testid="model-report"][data-case]`.
 "use strict";
 
 /* ------------------------------------------------------------------ DOM helpers */
@@ -199,6 +201,30 @@ function inputsOf(caseId) {
   return c ? c.inputs : [];
 }
 
+/** Every design the page knows of for a case (its classifiers' and design jobs'). */
+function knownDesigns(caseId) {
+  const designs = [];
+  for (const c of state.classifiers || []) if (c.case === caseId && c.design) designs.push(c.design);
+  for (const j of state.jobs || []) {
+    if (j.case !== caseId) continue;
+    if (j.result && j.result.design) designs.push(j.result.design);
+    if (j.request && j.request.design) designs.push(j.request.design);
+  }
+  return designs;
+}
+
+/**
+ * Significant digits for input `name` of a case: 4 at least, more until the case's distinct
+ * designs read differently (a 1514 rpm design must not read as 1510 rpm), at most 8.
+ */
+function designDigits(caseId, name) {
+  const values = [...new Set(knownDesigns(caseId).map((d) => d[name]).filter((v) => typeof v === "number"))];
+  for (let sig = 4; sig < 8; sig++) {
+    if (new Set(values.map((v) => fmtNum(v, sig))).size === values.length) return sig;
+  }
+  return 8;
+}
+
 /** The inputs of a design in the case's order: {name, value, text: `name = value unit`}. */
 function designEntries(caseId, design) {
   const inputs = inputsOf(caseId);
@@ -208,7 +234,9 @@ function designEntries(caseId, design) {
     .filter((n) => design && n in design)
     .map((n) => {
       const input = inputs.find((i) => i.name === n);
-      return { name: n, value: design[n], text: `${n} = ${fmtQty(design[n], input ? input.unit : "")}` };
+      const u = fmtUnit(input ? input.unit : "");
+      const v = fmtNum(design[n], designDigits(caseId, n));
+      return { name: n, value: design[n], text: `${n} = ${u ? `${v}${NBSP}${u}` : v}` };
     });
 }
 
@@ -231,6 +259,10 @@ async function loadCases() {
   const list = await api("/cases");
   state.cases = list.items;
   state.caseById = new Map(list.items.map((c) => [c.id, c]));
+  // a user case's report (GET /cases/{id}); one that cannot be read shows its error
+  state.reports = new Map(await Promise.all(list.items.filter((c) => c.source === "user").map(async (c) => {
+    try { return [c.id, (await api(`/cases/${encodeURIComponent(c.id)}`)).report]; } catch (err) { return [c.id, err]; }
+  })));
   renderCases();
   fillCaseSelects();
   renderClassifierFilter();
@@ -779,9 +811,14 @@ function renderCases() {
     const active = c.active_classifier_id
       ? h("a", { href: `#classifier=${c.active_classifier_id}` }, h("code", {}, shortId(c.active_classifier_id)))
       : "none yet";
-    box.append(h("article", { class: "case card", "data-case": c.id },
-      h("h3", {}, c.title, " ", h("code", { class: "case-id" }, c.id)),
+    const source = c.source === "user"
+      ? h("span", { class: "badge user", title: `defined as data (definition ${String(c.definition_hash || "").slice(0, 12)})` }, "user-defined")
+      : h("span", { class: "badge builtin" }, "built-in");
+    const report = c.source === "user" ? reportDetails(c) : null;
+    box.append(h("article", { class: "case card", "data-case": c.id, "data-source": c.source || "builtin" },
+      h("h3", {}, c.title, " ", h("code", { class: "case-id" }, c.id), " ", source),
       h("p", {}, test, " Active classifier: ", active, "."),
+      report,
       h("div", { class: "table-scroll" }, h("table", { class: "data compact" },
         h("caption", {}, "Design inputs"),
         h("thead", {}, h("tr", {}, ["Input", "What", "Lower", "Upper", "Nominal"].map((t, i) => h("th", { scope: "col", class: i > 1 ? "num" : null }, t)))),
@@ -807,6 +844,48 @@ function renderCases() {
             h("td", { class: "num" }, fmtQty(x.anticipated, x.unit))))))),
         h("ul", { class: "criteria" }, c.criteria.map((k) => h("li", {}, h("code", {}, k.id), `: ${k.description}`))))));
   }
+}
+
+/** The model report of a user case, read with the cases. */
+function reportDetails(c) {
+  const r = state.reports && state.reports.get(c.id);
+  const body = r instanceof Error
+    ? [h("p", { class: "error" }, `Cannot read the report: ${r.message}`)]
+    : renderReport(r);
+  return h("details", { class: "report-box" }, h("summary", {}, "Model report: what the nominal test can tell apart"),
+    h("div", { class: "report", "data-testid": "model-report", "data-case": c.id }, body));
+}
+
+function directionItem(d) {
+  return h("li", {}, d.description,
+    h("span", { class: "hint" }, ` (${d.weights.map((w) => `${w.name} ${fmtNum(w.weight, 2)}`).join(", ")}; relative eigenvalue ${fmtNum(d.relative_eigenvalue, 2)})`));
+}
+
+/** Rank, eigenvalues, confounded directions, correlated pairs and warnings of a model report. */
+function renderReport(r) {
+  if (!r) return [h("p", {}, "No report.")];
+  const parts = [];
+  const rows = r.information.map((i) => h("tr", {},
+    h("th", { scope: "row" }, i.prior ? "with the prior" : "data only"),
+    h("td", { class: "num", "data-testid": i.prior ? "rank-prior" : "rank-data" }, `${i.rank} of ${i.size}`),
+    h("td", {}, i.eigenvalues.map((v) => fmtNum(v)).join(", ")),
+    h("td", {}, i.correlated_pairs.length ? i.correlated_pairs.map((p) => `${p.a}–${p.b} ${fmtNum(p.correlation, 4)}`).join("; ") : "none above 0.99")));
+  parts.push(h("div", { class: "table-scroll" }, h("table", { class: "data compact" },
+    h("caption", {}, `Fisher information at the nominal design (rank threshold ${fmtNum(r.rank_tolerance, 2)} of the largest eigenvalue)`),
+    h("thead", {}, h("tr", {}, ["Information", "Rank", "Eigenvalues", "Correlated pairs"].map((t) => h("th", { scope: "col" }, t)))),
+    h("tbody", {}, rows))));
+  if (r.confounded.length) {
+    parts.push(h("p", {}, "What the test cannot tell apart:"), h("ul", { class: "confounded" }, r.confounded.map(directionItem)));
+  } else if (r.null_space.length) {
+    parts.push(h("p", {}, "Directions the test does not see:"), h("ul", { class: "confounded" }, r.null_space.map(directionItem)));
+  } else {
+    parts.push(h("p", {}, "The test informs every element of ξ."));
+  }
+  parts.push(h("p", {}, `Sensitivities: forward AD agrees with central differences to ${fmtNum(r.sensitivities.largest_relative_gap, 2)} (largest relative gap, in the column of ${r.sensitivities.worst_element}).`));
+  if (r.warnings.length) {
+    parts.push(h("p", {}, "Warnings:"), h("ul", { class: "warnings" }, r.warnings.map((w) => h("li", {}, h("code", {}, w.kind), " ", w.message))));
+  }
+  return parts;
 }
 
 /* ------------------------------------------------------------------ forms: shared */
@@ -1302,6 +1381,9 @@ async function main() {
     await loadClassifiers();
     await route();
     document.body.dataset.state = "ready";
+    // for the browser check: the page fits its window (no sideways scrolling)
+    document.body.dataset.pageWidth = String(document.documentElement.scrollWidth);
+    document.body.dataset.viewportWidth = String(document.documentElement.clientWidth);
   } catch (err) {
     const box = $("global-error");
     showError(box, err, "Cannot load the page's data");
