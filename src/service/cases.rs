@@ -365,6 +365,27 @@ mod tests {
     }
 
     #[test]
+    fn a_corrupt_case_file_is_skipped_and_the_others_load() {
+        let dir = tempfile::tempdir().expect("dir");
+        let store = Arc::new(Store::open(dir.path()).expect("store"));
+        let d = definition();
+        let plant = UserPlant::new(d.clone()).expect("compiles");
+        let stored = StoredCase {
+            hash: definition_hash(&d),
+            definition: d,
+            report: model_report(&plant).expect("report"),
+            created_ms: 1,
+        };
+        store.write("three-tank-user", &stored).expect("written");
+        let broken = store.path_of(Collection::Cases, "broken");
+        std::fs::write(&broken, b"{\"hash\": \"sha256:").expect("written");
+        let cases = Cases::load(store);
+        assert!(cases.get("three-tank-user").is_some());
+        assert!(cases.get("broken").is_none());
+        assert!(broken.exists(), "a skipped file is left for the operator");
+    }
+
+    #[test]
     fn the_hash_is_stable_and_follows_the_definition() {
         let a = definition_hash(&definition());
         assert_eq!(a, definition_hash(&definition()));
