@@ -22,7 +22,7 @@ generated samples to its layout (read from `GET /classifiers/{id}`), keeping the
 And `PUT /cases/{case}/active`: a valid request names an existing classifier and its case, which
 a generated UUID never does. For three of four positive requests the hook picks one of the
 server's classifiers (chosen by the generated id, so the picks vary) and its case; the fourth
-stays as generated (404).
+stays as generated (422: it names no classifier).
 
 And `POST /cases`: a definition is valid only when its expressions parse and name its own
 inputs, states and parameters, it has one equation per state, a distribution for every element

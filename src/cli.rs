@@ -157,6 +157,10 @@ struct ModelArgs {
     /// Diesel: discharge coefficient of the leak orifices.
     #[arg(long)]
     leak_cd: Option<f64>,
+    /// Dynamic three-tank: input levels after the switch (`Nstep`, equal durations); the design
+    /// then has 2 × steps values, u1[1], u2[1], u1[2], …
+    #[arg(long)]
+    steps: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -259,10 +263,11 @@ impl ModelArgs {
                     || self.drift_unit.is_some()
                     || self.no_fuel_saturation
                     || self.leak_cd.is_some()
+                    || self.steps.is_some()
                     || dynamic
                 {
                     return Err(
-                        "--nominal, --initial, --dynamic and the diesel options apply to built-in cases; a model file states its own"
+                        "--nominal, --initial, --steps, --dynamic and the diesel options apply to built-in cases; a model file states its own"
                             .into(),
                     );
                 }
@@ -312,6 +317,7 @@ impl ModelArgs {
                 },
             }),
             diesel,
+            steps: self.steps,
         };
         cases::builtin_with(&id, &overrides).map_err(|e| e.to_string())
     }

@@ -344,7 +344,8 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig, plants: &[Arc<dyn Plan
         .max_runs(spec);
         let design_name = format!("Design_{id}");
         let mut inputs = Map::new();
-        for i in &spec.inputs {
+        let design_inputs = spec.design_inputs();
+        for i in &design_inputs {
             inputs.insert(
                 i.name.clone(),
                 json!({
@@ -355,7 +356,7 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig, plants: &[Arc<dyn Plan
                 }),
             );
         }
-        let required: Vec<&str> = spec.inputs.iter().map(|i| i.name.as_str()).collect();
+        let required: Vec<&str> = design_inputs.iter().map(|i| i.name.as_str()).collect();
         schemas.insert(
             design_name.clone(),
             json!({

@@ -272,16 +272,20 @@ pub fn optimize<P: Plant + ?Sized>(
 ) -> Result<DesignResult, DesignError> {
     options.validate()?;
     let spec = plant.spec();
-    let d = spec.inputs.len();
+    let inputs = spec.design_inputs();
+    let d = inputs.len();
     let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
+    // a test of Nstep levels has Nstep times the design variables: the random starts and each
+    // local search get Nstep times their budgets (the grid keeps its total, per_axis below)
+    let options = &options.scaled_to_steps(spec.steps());
     let problem = Problem {
         plant,
         options,
         prior,
         points: parameter_points(spec, options.constraint),
         scales: margin_scales(spec),
-        lower: spec.inputs.iter().map(|i| i.lower).collect(),
-        upper: spec.inputs.iter().map(|i| i.upper).collect(),
+        lower: inputs.iter().map(|i| i.lower).collect(),
+        upper: inputs.iter().map(|i| i.upper).collect(),
     };
 
     // global stage: grid + seeded random starts

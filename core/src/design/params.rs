@@ -70,6 +70,18 @@ pub struct DesignOptions {
 }
 
 impl DesignOptions {
+    /// The budgets for a test of `steps` input levels (`Nstep`): the random starts and each
+    /// local search's evaluations grow with the design variables, `Nstep` times the one-level
+    /// budgets; the grid keeps its total (fewer points per axis). One level: unchanged.
+    pub fn scaled_to_steps(&self, steps: usize) -> Self {
+        let steps = steps.max(1);
+        Self {
+            random_starts: self.random_starts * steps,
+            max_local_evaluations: self.max_local_evaluations * steps,
+            ..self.clone()
+        }
+    }
+
     /// Defaults for a criterion.
     pub fn new(criterion: Criterion) -> Self {
         Self {

@@ -237,6 +237,40 @@ mod tests {
     }
 
     #[test]
+    fn sensitivities_through_the_switches_of_a_multi_step_test_are_exact() {
+        use crate::numerics::ode::OdeOptions;
+        let tight = OdeOptions::new(1e-11, 1e-13);
+        let plant = ThreeTank::dynamic()
+            .with_tolerances(tight.clone(), tight)
+            .with_steps(3)
+            .expect("three levels");
+        let xi = plant.spec().anticipated();
+        let u = [6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5];
+        let staggered = exact(&plant, &u, &xi).expect("staggered");
+        let dual = exact_by_dual_runs(&plant, &u, &xi).expect("dual");
+        assert_agree(&staggered, &dual, 1e-7);
+        let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
+        assert_agree(&staggered, &fd, 1e-6);
+    }
+
+    #[test]
+    fn equal_levels_are_the_one_step_test() {
+        use crate::numerics::ode::OdeOptions;
+        let tight = OdeOptions::new(1e-11, 1e-13);
+        let one = ThreeTank::dynamic().with_tolerances(tight.clone(), tight.clone());
+        let three = one.clone().with_steps(3).expect("three levels");
+        assert_eq!(three.spec().design_inputs().len(), 6);
+        assert_eq!(three.spec().design_inputs()[2].name, "u1[2]");
+        let xi = one.spec().anticipated();
+        let a = exact(&one, &[6e-5, 1e-5], &xi).expect("one level");
+        let b = exact(&three, &[6e-5, 1e-5, 6e-5, 1e-5, 6e-5, 1e-5], &xi).expect("three");
+        assert_agree(&a, &b, 1e-8);
+        for (x, y) in a.outputs.iter().zip(&b.outputs) {
+            assert!((x - y).abs() <= 1e-9, "{x} vs {y}");
+        }
+    }
+
+    #[test]
     fn leak_and_outflow_columns_are_collinear() {
         // rf and c2 enter only through c2 (Sp + π rf²): their normalised columns are parallel
         let plant = ThreeTank::steady();

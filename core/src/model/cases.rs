@@ -33,6 +33,8 @@ pub struct CaseOverrides {
     pub initial_state: Option<InitialState>,
     /// The diesel case's modelling options.
     pub diesel: Option<DieselOptions>,
+    /// Input levels of a dynamic test (`Nstep`).
+    pub steps: Option<usize>,
 }
 
 /// The built-in case with this id, with the given overrides.
@@ -54,6 +56,11 @@ pub fn builtin_with(id: &str, overrides: &CaseOverrides) -> Result<Arc<dyn Plant
     if overrides.diesel.is_some() && id != "diesel" {
         return invalid(format!("diesel options do not apply to {id}"));
     }
+    if overrides.steps.is_some_and(|n| n != 1) && id != "three-tank-dynamic" {
+        return invalid(format!(
+            "{id} has no input levels to set (it is not a dynamic test)"
+        ));
+    }
     if overrides.initial_state.is_some() && id != "three-tank-dynamic" {
         return invalid(format!(
             "{id} has no initial state to set (it is not a dynamic test)"
@@ -71,6 +78,9 @@ pub fn builtin_with(id: &str, overrides: &CaseOverrides) -> Result<Arc<dyn Plant
             }
             if let Some(initial) = &overrides.initial_state {
                 plant = plant.with_initial_state(initial.clone())?;
+            }
+            if let Some(steps) = overrides.steps {
+                plant = plant.with_steps(steps)?;
             }
             Ok(Arc::new(plant))
         }

@@ -275,12 +275,17 @@ pub enum InitialState {
     },
 }
 
-/// A dynamic test: a pre-test phase at the nominal design from t = 0, then the design's inputs
-/// (piecewise constant, one step) and samples at given times.
+/// A dynamic test: a pre-test phase at the nominal design from t = 0, then the design's inputs,
+/// piecewise constant in `steps` levels of equal duration from the switch to the last sample
+/// (`Nstep`, §2 of the method notes), and samples at given times.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DynamicTest {
     /// End of the pre-test phase, when the inputs switch to the design \[s\].
     pub switch_time_s: f64,
+    /// Input levels per input after the switch (`Nstep` ≥ 1); the design vector holds
+    /// `Nup × Nstep` values, step by step.
+    #[serde(default = "one_step", skip_serializing_if = "is_one_step")]
+    pub steps: usize,
     /// Sampling times, strictly increasing and after the switch \[s\].
     pub sample_times_s: Vec<f64>,
     /// The state at t = 0.
@@ -289,6 +294,38 @@ pub struct DynamicTest {
     pub ode: OdeOptions,
     /// Integrator settings for sensitivities and design.
     pub ode_design: OdeOptions,
+}
+
+fn one_step() -> usize {
+    1
+}
+
+// one step is left out when written: records of one-step tests read as before
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_one_step(n: &usize) -> bool {
+    *n == 1
+}
+
+impl DynamicTest {
+    /// The times at which the input levels change: the switch, then `steps - 1` equally spaced
+    /// times before the last sample, then the last sample \[s\] (`steps + 1` values).
+    pub fn step_times(&self) -> Vec<f64> {
+        let end = self
+            .sample_times_s
+            .last()
+            .copied()
+            .unwrap_or(self.switch_time_s);
+        let steps = self.steps.max(1);
+        (0..=steps)
+            .map(|j| {
+                if j == steps {
+                    end
+                } else {
+                    self.switch_time_s + (end - self.switch_time_s) * j as f64 / steps as f64
+                }
+            })
+            .collect()
+    }
 }
 
 /// The test whose measurements are used for diagnosis.
@@ -384,9 +421,47 @@ impl PlantSpec {
         self.xi.iter().map(|x| x.anticipated).collect()
     }
 
-    /// The nominal design.
-    pub fn nominal_design(&self) -> Vec<f64> {
+    /// Input levels per input in the test (`Nstep`: 1 for a steady test).
+    pub fn steps(&self) -> usize {
+        match &self.test {
+            TestSpec::Steady { .. } => 1,
+            TestSpec::Dynamic(d) => d.steps.max(1),
+        }
+    }
+
+    /// The design variables: every input once per step, step by step (`Nup × Nstep`). With one
+    /// step they are the inputs; with more, input `u1` at step 2 is named `u1[2]`.
+    pub fn design_inputs(&self) -> Vec<InputSpec> {
+        let steps = self.steps();
+        if steps == 1 {
+            return self.inputs.clone();
+        }
+        (1..=steps)
+            .flat_map(|j| {
+                self.inputs.iter().map(move |i| InputSpec {
+                    name: format!("{}[{j}]", i.name),
+                    description: format!("{} (level {j} of {steps})", i.description),
+                    ..i.clone()
+                })
+            })
+            .collect()
+    }
+
+    /// The input levels of step `j` (0-based) of design vector `u`.
+    pub fn step_inputs<'a>(&self, u: &'a [f64], j: usize) -> &'a [f64] {
+        let n = self.inputs.len();
+        let start = (j * n).min(u.len());
+        &u[start..(start + n).min(u.len())]
+    }
+
+    /// The nominal inputs (one value per input), at which a dynamic test's pre-test phase runs.
+    pub fn nominal_inputs(&self) -> Vec<f64> {
         self.inputs.iter().map(|i| i.nominal).collect()
+    }
+
+    /// The nominal design: the nominal inputs at every step.
+    pub fn nominal_design(&self) -> Vec<f64> {
+        self.design_inputs().iter().map(|i| i.nominal).collect()
     }
 
     /// Number of measured values per test (`Nsp × Ny`).
@@ -436,6 +511,9 @@ impl PlantSpec {
             {
                 return bad("initial state has the wrong length".into());
             }
+            if d.steps == 0 {
+                return bad("a dynamic test has at least one input level".into());
+            }
         }
         Ok(())
     }
@@ -445,13 +523,14 @@ impl PlantSpec {
     /// # Errors
     /// [`DesignVectorError`] naming the offending input.
     pub fn check_design(&self, u: &[f64]) -> Result<(), DesignVectorError> {
-        if u.len() != self.inputs.len() {
+        let inputs = self.design_inputs();
+        if u.len() != inputs.len() {
             return Err(DesignVectorError::Length {
-                expected: self.inputs.len(),
+                expected: inputs.len(),
                 got: u.len(),
             });
         }
-        for (&value, i) in u.iter().zip(&self.inputs) {
+        for (&value, i) in u.iter().zip(&inputs) {
             if !value.is_finite() {
                 return Err(DesignVectorError::NotFinite {
                     name: i.name.clone(),
@@ -485,7 +564,7 @@ pub struct NamedValue {
 impl PlantSpec {
     /// A design vector with names and units.
     pub fn named_design(&self, u: &[f64]) -> Vec<NamedValue> {
-        self.inputs
+        self.design_inputs()
             .iter()
             .zip(u)
             .map(|(i, &value)| NamedValue {
@@ -507,28 +586,26 @@ impl PlantSpec {
         &self,
         pairs: impl IntoIterator<Item = (&'a str, f64)>,
     ) -> Result<Vec<f64>, DesignVectorError> {
-        let mut u: Vec<Option<f64>> = vec![None; self.inputs.len()];
+        let inputs = self.design_inputs();
+        let mut u: Vec<Option<f64>> = vec![None; inputs.len()];
         for (name, value) in pairs {
-            let i = self
-                .inputs
-                .iter()
-                .position(|i| i.name == name)
-                .ok_or_else(|| DesignVectorError::Unknown {
+            let i = inputs.iter().position(|i| i.name == name).ok_or_else(|| {
+                DesignVectorError::Unknown {
                     name: name.into(),
-                    known: self
-                        .inputs
+                    known: inputs
                         .iter()
                         .map(|i| i.name.as_str())
                         .collect::<Vec<_>>()
                         .join(", "),
-                })?;
+                }
+            })?;
             if u[i].replace(value).is_some() {
                 return Err(DesignVectorError::Duplicate { name: name.into() });
             }
         }
         let u = u
             .into_iter()
-            .zip(&self.inputs)
+            .zip(&inputs)
             .map(|(v, i)| {
                 v.ok_or_else(|| DesignVectorError::Missing {
                     name: i.name.clone(),

@@ -4,7 +4,7 @@
 use num_dual::Dual64;
 
 use crate::Scalar;
-use crate::model::{InitialState, ModelError, Plant, PlantScalar, TestSpec};
+use crate::model::{DynamicTest, InitialState, ModelError, Plant, PlantScalar, TestSpec};
 use crate::numerics::Problem;
 use crate::numerics::ode::{OdeOptions, integrate, integrate_with_sensitivities};
 
@@ -63,7 +63,7 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
                 Fidelity::MonteCarlo => &test.ode,
                 Fidelity::Design => &test.ode_design,
             };
-            let nominal = spec.nominal_design();
+            let nominal = spec.nominal_inputs();
             // the extremes cover the test phase, which the design controls; the pre-test phase
             // runs at the nominal design whatever the design (and may start from empty tanks)
             let x_switch = match &test.initial {
@@ -82,27 +82,80 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
                     })?
                 }
             };
-            let run = integrate(
-                &Problem::new(plant, u, xi),
-                &x_switch,
-                test.switch_time_s,
-                &test.sample_times_s,
-                options,
-            )?;
+            let n = x_switch.len();
+            let mut x = x_switch;
             let mut samples = Vec::with_capacity(test.sample_times_s.len() * ny);
             let mut y = vec![D::constant(0.0); ny];
-            for x in &run.states {
-                D::outputs(plant, x, u, xi, &mut y);
-                samples.extend_from_slice(&y);
+            let mut state_min = vec![f64::INFINITY; n];
+            let mut state_max = vec![f64::NEG_INFINITY; n];
+            for (j, step) in step_plan(test).iter().enumerate() {
+                let uj = spec.step_inputs(u, j);
+                let run = integrate(
+                    &Problem::new(plant, uj, xi),
+                    &x,
+                    step.start,
+                    &step.times,
+                    options,
+                )?;
+                for (xt, &sampled) in run.states.iter().zip(&step.sampled) {
+                    if sampled {
+                        D::outputs(plant, xt, uj, xi, &mut y);
+                        samples.extend_from_slice(&y);
+                    }
+                }
+                for i in 0..n {
+                    state_min[i] = state_min[i].min(run.state_min[i]);
+                    state_max[i] = state_max[i].max(run.state_max[i]);
+                }
+                x =
+                    run.states.last().cloned().ok_or_else(|| {
+                        ModelError::InvalidArgument("empty test trajectory".into())
+                    })?;
             }
             check_finite(&samples)?;
             Ok(TestRun {
                 samples,
-                state_min: run.state_min,
-                state_max: run.state_max,
+                state_min,
+                state_max,
             })
         }
     }
+}
+
+/// One input level of a dynamic test: integrated from `start` through `times`, the last of
+/// which is the level's end; `sampled` marks the sampling times among them.
+#[derive(Debug, Clone, PartialEq)]
+struct Step {
+    start: f64,
+    times: Vec<f64>,
+    sampled: Vec<bool>,
+}
+
+/// The levels of a dynamic test (see [`DynamicTest::step_times`]). A sample at a level's end
+/// is taken before the inputs change. With one level, the integration is the one-step test's.
+fn step_plan(test: &DynamicTest) -> Vec<Step> {
+    let bounds = test.step_times();
+    let mut next = 0;
+    let mut plan = Vec::with_capacity(bounds.len().saturating_sub(1));
+    for w in bounds.windows(2) {
+        let (start, end) = (w[0], w[1]);
+        let mut step = Step {
+            start,
+            times: Vec::new(),
+            sampled: Vec::new(),
+        };
+        while next < test.sample_times_s.len() && test.sample_times_s[next] <= end {
+            step.times.push(test.sample_times_s[next]);
+            step.sampled.push(true);
+            next += 1;
+        }
+        if step.times.last() != Some(&end) {
+            step.times.push(end);
+            step.sampled.push(false);
+        }
+        plan.push(step);
+    }
+    plan
 }
 
 fn check_finite<D: Scalar>(y: &[D]) -> Result<(), ModelError> {
@@ -164,7 +217,7 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
         }
         TestSpec::Dynamic(test) => {
             let options = &test.ode_design;
-            let nominal = spec.nominal_design();
+            let nominal = spec.nominal_inputs();
             let n = spec.states.len();
             let (x_switch, s_switch) = match &test.initial {
                 InitialState::SteadyAtNominal => {
@@ -194,29 +247,47 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
                     })?
                 }
             };
-            let run = integrate_with_sensitivities(
-                &Problem::new(plant, u, xi),
-                &x_switch,
-                &s_switch,
-                test.switch_time_s,
-                &test.sample_times_s,
-                options,
-            )?;
             let ny = spec.outputs.len();
-            let mut samples = Vec::with_capacity(run.states.len() * ny);
-            let mut jacobian = vec![0.0; run.states.len() * ny * p];
+            let rows = test.sample_times_s.len() * ny;
+            let mut samples = Vec::with_capacity(rows);
+            let mut jacobian = Vec::with_capacity(rows * p);
             let mut y = vec![Dual64::from_re(0.0); ny];
-            for (t, (x, s)) in run.states.iter().zip(&run.sensitivities).enumerate() {
-                for k in 0..p {
-                    let xd: Vec<Dual64> = (0..n).map(|i| Dual64::new(x[i], s[i * p + k])).collect();
-                    plant.outputs_dual(&xd, u, &direction(k), &mut y);
-                    for (i, v) in y.iter().enumerate() {
-                        jacobian[(t * ny + i) * p + k] = v.eps;
-                        if k == 0 {
-                            samples.push(v.re);
+            let (mut x, mut sens) = (x_switch, s_switch);
+            // the states and their sensitivities are continuous through each switch (the
+            // levels are designed, not differentiated), so each level starts where the last ended
+            for (j, step) in step_plan(test).iter().enumerate() {
+                let uj = spec.step_inputs(u, j);
+                let run = integrate_with_sensitivities(
+                    &Problem::new(plant, uj, xi),
+                    &x,
+                    &sens,
+                    step.start,
+                    &step.times,
+                    options,
+                )?;
+                for ((xt, st), &sampled) in
+                    run.states.iter().zip(&run.sensitivities).zip(&step.sampled)
+                {
+                    if !sampled {
+                        continue;
+                    }
+                    let first = samples.len();
+                    samples.resize(first + ny, 0.0);
+                    jacobian.resize((first + ny) * p, 0.0);
+                    for k in 0..p {
+                        let xd: Vec<Dual64> =
+                            (0..n).map(|i| Dual64::new(xt[i], st[i * p + k])).collect();
+                        plant.outputs_dual(&xd, uj, &direction(k), &mut y);
+                        for (i, v) in y.iter().enumerate() {
+                            jacobian[(first + i) * p + k] = v.eps;
+                            samples[first + i] = v.re;
                         }
                     }
                 }
+                let (Some(xe), Some(se)) = (run.states.last(), run.sensitivities.last()) else {
+                    return Err(ModelError::InvalidArgument("empty test trajectory".into()));
+                };
+                (x, sens) = (xe.clone(), se.clone());
             }
             if samples.iter().chain(&jacobian).any(|v| !v.is_finite()) {
                 return Err(ModelError::NonFinite {
@@ -225,5 +296,53 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
             }
             Ok(TestSensitivities { samples, jacobian })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numerics::ode::OdeOptions;
+
+    fn test(steps: usize, samples: Vec<f64>) -> DynamicTest {
+        DynamicTest {
+            switch_time_s: 10.0,
+            steps,
+            sample_times_s: samples,
+            initial: InitialState::SteadyAtNominal,
+            ode: OdeOptions::new(1e-6, 1e-8),
+            ode_design: OdeOptions::new(1e-8, 1e-10),
+        }
+    }
+
+    #[test]
+    fn one_level_integrates_through_the_samples_as_before() {
+        let plan = step_plan(&test(1, vec![12.0, 15.0, 20.0]));
+        assert_eq!(plan.len(), 1);
+        assert_eq!(
+            (plan[0].start, plan[0].times.clone()),
+            (10.0, vec![12.0, 15.0, 20.0])
+        );
+        assert!(plan[0].sampled.iter().all(|&s| s));
+    }
+
+    #[test]
+    fn levels_split_the_test_equally_and_a_sample_at_a_switch_takes_the_level_before() {
+        let plan = step_plan(&test(2, vec![12.0, 15.0, 18.0, 20.0]));
+        assert_eq!(test(2, vec![20.0]).step_times(), vec![10.0, 15.0, 20.0]);
+        assert_eq!(plan.len(), 2);
+        assert_eq!(plan[0].times, vec![12.0, 15.0]);
+        assert_eq!(plan[0].sampled, vec![true, true]);
+        assert_eq!(
+            (plan[1].start, plan[1].times.clone()),
+            (15.0, vec![18.0, 20.0])
+        );
+        let plan = step_plan(&test(4, vec![20.0]));
+        let ends: Vec<f64> = plan.iter().map(|s| *s.times.last().expect("end")).collect();
+        assert_eq!(ends, vec![12.5, 15.0, 17.5, 20.0]);
+        assert_eq!(
+            plan.iter().map(|s| s.sampled.clone()).collect::<Vec<_>>(),
+            vec![vec![false], vec![false], vec![false], vec![true]]
+        );
     }
 }

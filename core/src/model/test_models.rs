@@ -23,6 +23,7 @@ impl Decay {
         let test = if dynamic {
             TestSpec::Dynamic(DynamicTest {
                 switch_time_s: 1.0,
+                steps: 1,
                 sample_times_s: vec![2.0, 3.0, 4.0],
                 initial: InitialState::Given { state: vec![0.0] },
                 ode: OdeOptions::new(1e-8, 1e-12),

@@ -67,6 +67,7 @@ impl ThreeTank {
             "three-tank-dynamic",
             TestSpec::Dynamic(DynamicTest {
                 switch_time_s: 3000.0,
+                steps: 1,
                 sample_times_s: (1..=10).map(|i| 3000.0 + 300.0 * i as f64).collect(),
                 initial: InitialState::SteadyAtNominal,
                 // Monte Carlo: errors below 3e-6 m, under 0.3 % of the sensor noise
@@ -108,6 +109,25 @@ impl ThreeTank {
             TestSpec::Steady { .. } => {
                 return Err(ModelError::InvalidArgument(
                     "a steady-state test has no initial state".into(),
+                ));
+            }
+        }
+        self.spec.validate()?;
+        Ok(self)
+    }
+
+    /// Sets the number of input levels of a dynamic test (`Nstep`, equal durations from the
+    /// switch to the last sample); the design then has `2 × steps` values.
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidArgument`] for a steady-state case or zero steps.
+    pub fn with_steps(mut self, steps: usize) -> Result<Self, ModelError> {
+        match &mut self.spec.test {
+            TestSpec::Dynamic(d) => d.steps = steps,
+            TestSpec::Steady { .. } if steps == 1 => {}
+            TestSpec::Steady { .. } => {
+                return Err(ModelError::InvalidArgument(
+                    "a steady-state test has one input level".into(),
                 ));
             }
         }

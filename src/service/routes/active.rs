@@ -35,7 +35,7 @@ pub struct ActiveRequest {
     request_body = ActiveRequest,
     responses(
         (status = 200, description = "The case's active classifier, now the one asked for", body = ClassifierSummary),
-        (status = 404, description = "No such case (`field`: `case`) or classifier (`field`: `classifier_id`)", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such case (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The classifier is of another case (`field`: `classifier_id`)", body = Problem, content_type = "application/problem+json"),
     )
 )]
@@ -57,7 +57,11 @@ pub async fn set_active(
     match chosen {
         Ok(c) => Ok(Json(summary(&state, &c))),
         Err(ActivateError::UnknownId(_)) => {
-            Err(ApiError::not_found(format!("no classifier {id}")).with_field("classifier_id"))
+            // the case (the resource) exists; the body names nothing to promote
+            Err(ApiError::validation(
+                "classifier_id",
+                format!("no classifier {id}"),
+            ))
         }
         Err(ActivateError::OtherCase { case: other, .. }) => Err(ApiError::conflict(format!(
             "classifier {id} is of case {other:?}, not {case:?}"

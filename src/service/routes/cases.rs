@@ -283,7 +283,7 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
             sample_times_s: sample_times_s.clone(),
         },
         inputs: spec
-            .inputs
+            .design_inputs()
             .iter()
             .map(|i| InputView {
                 name: i.name.clone(),
@@ -295,7 +295,7 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
             })
             .collect(),
         nominal_design: spec
-            .inputs
+            .design_inputs()
             .iter()
             .map(|i| (i.name.clone(), i.nominal))
             .collect(),

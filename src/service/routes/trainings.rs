@@ -193,7 +193,7 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSet
     .map_err(param_error)?;
     let settings = TrainingSettings {
         design: spec
-            .inputs
+            .design_inputs()
             .iter()
             .zip(&design)
             .map(|(i, &v)| (i.name.clone(), v))

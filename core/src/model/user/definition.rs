@@ -39,6 +39,10 @@ pub struct DefinitionLimits {
     pub max_samples: usize,
     /// Most characters in one expression.
     pub max_expression_chars: usize,
+    /// Most input levels of a dynamic test (`Nstep`).
+    pub max_steps: usize,
+    /// Most design variables (`Nup × Nstep`).
+    pub max_design_variables: usize,
     /// Most instructions over the compiled right-hand side and outputs.
     pub max_instructions: usize,
 }
@@ -54,6 +58,8 @@ pub const LIMITS: DefinitionLimits = DefinitionLimits {
     max_scenarios: 32,
     max_samples: 1000,
     max_expression_chars: 4096,
+    max_steps: 10,
+    max_design_variables: 24,
     max_instructions: 20_000,
 };
 
@@ -242,6 +248,10 @@ pub enum TestDefinition {
         /// Design integration (default rtol 1e-8, atol 1e-10).
         #[serde(default)]
         design_tolerances: Option<Tolerances>,
+        /// Input levels per input after the switch, of equal duration up to the last sample
+        /// (`Nstep`, default 1); the design then has `inputs × steps` values, named `u[j]`.
+        #[serde(default = "one", skip_serializing_if = "is_one")]
+        steps: usize,
     },
 }
 
@@ -321,6 +331,16 @@ pub struct Compiled {
     pub outputs: Tape,
     /// The states' start values.
     pub start: Vec<f64>,
+}
+
+fn one() -> usize {
+    1
+}
+
+// one step is left out when written, so that definitions (and their hashes) read as before
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 fn check_count(field: &str, n: usize, min: usize, max: usize) -> Result<(), DefinitionError> {
@@ -686,8 +706,20 @@ impl ModelDefinition {
                 initial,
                 tolerances,
                 design_tolerances,
+                steps,
             } => {
                 check_finite("test.switch_time_s", *switch_time_s)?;
+                check_count("test.steps", *steps, 1, LIMITS.max_steps)?;
+                if *steps * self.inputs.len() > LIMITS.max_design_variables {
+                    return error(
+                        "test.steps",
+                        format!(
+                            "{} inputs × {steps} steps is over {} design variables",
+                            self.inputs.len(),
+                            LIMITS.max_design_variables
+                        ),
+                    );
+                }
                 if *switch_time_s < 0.0 {
                     return error("test.switch_time_s", "must be ≥ 0");
                 }
@@ -716,6 +748,7 @@ impl ModelDefinition {
                 };
                 TestSpec::Dynamic(DynamicTest {
                     switch_time_s: *switch_time_s,
+                    steps: *steps,
                     sample_times_s: sample_times_s.clone(),
                     initial: match initial {
                         InitialDefinition::SteadyAtNominal => InitialState::SteadyAtNominal,
