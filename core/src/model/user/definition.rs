@@ -251,6 +251,7 @@ pub enum TestDefinition {
         /// Input levels per input after the switch, of equal duration up to the last sample
         /// (`Nstep`, default 1); the design then has `inputs × steps` values, named `u[j]`.
         #[serde(default = "one", skip_serializing_if = "is_one")]
+        #[cfg_attr(feature = "schema", schema(minimum = 1, maximum = 10))]
         steps: usize,
     },
 }
