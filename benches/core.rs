@@ -1,7 +1,7 @@
 //! Benchmarks of the numerical core (issue 2): `cargo bench --bench core`.
 //!
-//! Targets on a 2-core machine: one design optimisation < 50 ms, the steady reproduction
-//! < 100 ms, the dynamic one < 1 s, one `diagnose` < 20 µs.
+//! Targets on a 2-core machine: one design optimisation < 50 ms, one `diagnose` < 20 µs. The
+//! whole reproductions are `benches/reproduce.rs`.
 
 use std::hint::black_box;
 
@@ -15,7 +15,6 @@ use afdi_core::model::Plant;
 use afdi_core::model::three_tank::ThreeTank;
 use afdi_core::numerics::SteadySystem;
 use afdi_core::progress::Silent;
-use afdi_core::reproduce::reproduce;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn small(c: &mut Criterion) {
@@ -63,8 +62,6 @@ fn large(c: &mut Criterion) {
     let mut group = c.benchmark_group("reproduction");
     group.sample_size(10);
     let steady = ThreeTank::steady();
-    let dynamic = ThreeTank::dynamic();
-    let design = DesignOptions::new(DesignCriterion::D);
     let training = TrainingParams::default()
         .check(steady.spec())
         .expect("valid");
@@ -72,11 +69,13 @@ fn large(c: &mut Criterion) {
         "three-tank training (3 sets × 3 scenarios × 2000 runs)",
         |b| b.iter(|| train(&steady, &[8.18e-5, 0.0], &training, &Silent)),
     );
-    group.bench_function("three-tank steady reproduction (5 designs)", |b| {
-        b.iter(|| reproduce(&steady, &design, &training, &Silent))
-    });
-    group.bench_function("three-tank dynamic reproduction (5 designs)", |b| {
-        b.iter(|| reproduce(&dynamic, &design, &training, &Silent))
+    let dynamic = ThreeTank::dynamic();
+    group.bench_function(
+        "three-tank-dynamic training (3 sets × 3 scenarios × 2000 runs)",
+        |b| b.iter(|| train(&dynamic, &[7.32e-5, 1.9e-5], &training, &Silent)),
+    );
+    group.bench_function("three-tank-dynamic Ds design optimisation", |b| {
+        b.iter(|| optimize(&dynamic, &DesignOptions::new(DesignCriterion::Ds), &Silent))
     });
     group.finish();
 }

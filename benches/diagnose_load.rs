@@ -5,8 +5,8 @@
 //! cargo bench --bench diagnose_load -- --seconds 10 --connections 64 --background-trainings 2
 //! ```
 //!
-//! Starts the release `afdi serve` binary on a temporary data directory (a separate process,
-//! default settings, port 0), then:
+//! Starts the release `afdi serve` binary (or the one `AFDI_BENCH_BIN` names, to compare builds)
+//! on a temporary data directory (a separate process, default settings, port 0), then:
 //! 1. a Ds design of the three-tank through the API, and three trainings at it with 2000 runs
 //!    per scenario (the paper's size), timed from the POST to the end of the job's event stream;
 //! 2. `POST /diagnose` with a simulated measurement from `--connections` keep-alive HTTP/1.1
@@ -84,7 +84,10 @@ impl Drop for Server {
 
 fn start_server() -> Server {
     let dir = tempfile::tempdir().expect("temporary directory");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_afdi"))
+    // AFDI_BENCH_BIN: another build of the server (A/B against a saved binary)
+    let bin = std::env::var_os("AFDI_BENCH_BIN")
+        .unwrap_or_else(|| env!("CARGO_BIN_EXE_afdi").into());
+    let mut child = Command::new(bin)
         .args([
             "serve",
             "--addr",
