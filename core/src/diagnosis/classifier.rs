@@ -1,10 +1,12 @@
 //! The trained classifier: a plain serialisable value holding everything needed to diagnose a
 //! measurement of the designed test (Appendix B, Eqs. B.1-B.2, 20-22).
 
+use std::sync::OnceLock;
+
 use serde::{Deserialize, Serialize};
 
 use super::assessment::{Assessment, Decision, decide};
-use super::knn::{Neighbour, nearest, vote};
+use super::knn::{Index, Neighbour, Scratch, nearest, vote};
 use super::params::ValidTrainingParams;
 use super::pca::Pca;
 use crate::model::NamedValue;
@@ -65,6 +67,27 @@ pub struct Classifier {
     pub options: ValidTrainingParams,
     /// Monte Carlo runs that failed, per set and scenario.
     pub failures: FailureCounts,
+    /// The k-NN search index of `training_points`, built on the first diagnosis (derived data:
+    /// not serialised, ignored by `==`).
+    #[serde(skip)]
+    pub(crate) search: SearchIndex,
+}
+
+/// The lazily built [`Index`] of a classifier's training points.
+#[derive(Clone, Default)]
+pub(crate) struct SearchIndex(OnceLock<Index>);
+
+impl PartialEq for SearchIndex {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for SearchIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let built = self.0.get().is_some();
+        f.debug_struct("SearchIndex").field("built", &built).finish()
+    }
 }
 
 /// The validation score of one (N', k).
@@ -212,13 +235,18 @@ impl Classifier {
         let mut z = vec![0.0; self.pca.n_components];
         self.pca.project_into(row, &mut z);
         let mut neighbours: Vec<Neighbour> = Vec::with_capacity(self.k);
-        nearest(
-            &self.training_points,
-            self.pca.n_components,
-            &z,
-            self.k,
-            &mut neighbours,
-        );
+        let dim = self.pca.n_components;
+        let index = self
+            .search
+            .0
+            .get_or_init(|| Index::new(&self.training_points, dim));
+        if index.dim() == dim && index.len() * dim == self.training_points.len() {
+            let mut scratch = Scratch::with_capacity(self.k + 1);
+            index.nearest(&z, self.k, &mut scratch, &mut neighbours);
+        } else {
+            // the training points were replaced after the index was built
+            nearest(&self.training_points, dim, &z, self.k, &mut neighbours);
+        }
         let votes = vote(
             &neighbours,
             &self.training_labels,
@@ -351,6 +379,31 @@ mod tests {
                 .decision
                 .healthy
         );
+    }
+
+    #[test]
+    fn diagnoses_as_the_brute_force_does() {
+        // the cached tree index against the naive search, over measurements of every scenario
+        use crate::diagnosis::knn::{nearest_naive, vote};
+        let (plant, c) = classifier();
+        for j in 0..3 {
+            for run in 0..40 {
+                let m = measurement(&plant, j, run);
+                let d = c.diagnose(&m, 0.5).expect("diagnoses");
+                let row: Vec<f64> = m.concat();
+                let mut z = vec![0.0; c.pca.n_components];
+                c.pca.project_into(&row, &mut z);
+                let naive = nearest_naive(&c.training_points, c.pca.n_components, &z, c.k);
+                let v = vote(&naive, &c.training_labels, c.classes.len(), c.k);
+                assert_eq!(d.probabilities, v.probabilities);
+                assert_eq!(d.majority, v.majority);
+            }
+        }
+        // a clone keeps answering the same; equality ignores the index
+        let copy = c.clone();
+        assert_eq!(copy, c);
+        let m = measurement(&plant, 1, 7);
+        assert_eq!(copy.diagnose(&m, 0.5), c.diagnose(&m, 0.5));
     }
 
     #[test]

@@ -1,29 +1,39 @@
-//! Brute-force k-nearest neighbours in the PCA score space (Appendix B: Algorithm 1, Eq. B.2) and
-//! the majority vote (Eq. 20).
+//! Exact k-nearest neighbours in the PCA score space (Appendix B: Algorithm 1, Eq. B.2) and the
+//! majority vote (Eq. 20).
 //!
 //! Distances are Euclidean (the `d` of Appendix B), used squared throughout since the square root
 //! does not change the order. The neighbour order is total and deterministic: ascending by
 //! squared distance, ties broken by the lower training index; a NaN distance (only possible from
 //! non-finite inputs) ranks after every number.
 //!
-//! [`Columns`] is the hot path (tens of thousands of queries per training, and every
-//! `POST /diagnose`): the training points stored column by column, so that the distances of a
-//! block of [`BLOCK`] points are computed with contiguous vector loads, in a loop specialised on
-//! the dimension and compiled for AVX2 when the CPU has it (runtime dispatch). Every point is
-//! still compared with the query (brute force); what is saved is the bookkeeping:
+//! Every search here returns exactly what [`nearest_naive`] (every distance, a full sort)
+//! returns: the same neighbours, the same distances bit for bit (one definition of `d²`, summed
+//! in coordinate order), in the same order. Tests hold each to it on random and clustered sets
+//! with many exact ties.
 //!
-//! 1. blocks are visited in interleaved rounds, so the first ones sample every class of the
-//!    training set (its rows come grouped by class);
-//! 2. every point with `d² ≤ t` is kept, unsorted, where the bound `t` starts at `+∞`; a
-//!    vectorised compare over groups of `GROUP` points skips the rest; when the kept points pile
-//!    up, a linear-time selection keeps the `k` best and lowers `t` to the k-th best distance so
-//!    far (exact: `k` points already lie within `t`, so no point beyond it can be among the `k`
-//!    nearest);
-//! 3. the kept points are sorted by (distance², index) and the first `k` returned.
+//! [`Index`] is the hot path (tens of thousands of queries per training, and every
+//! `POST /diagnose`); it is one of two searches, chosen by the dimension `N'`:
 //!
-//! [`nearest`] does the same from row-major points; [`nearest_naive`] computes every distance
-//! the same way, sorts and truncates; it exists to test the fast path, which must return exactly
-//! the same neighbours (same distances, bit for bit, and same indices).
+//! - [`KdTree`], up to [`TREE_MAX_DIM`] dimensions: a median-split k-d tree with tight boxes,
+//!   descended nearer child first, pruning a node only when its box is strictly farther than the
+//!   k-th best so far (see its docs for why that is exact, ties included). A 21-NN query among
+//!   6000 three-dimensional training points computes a few hundred distances instead of 6000.
+//! - [`Columns`] above that dimension (a tree prunes little there) or with non-finite points:
+//!   the training points stored column by column, so that the distances of a block of [`BLOCK`]
+//!   points are computed with contiguous vector loads, in a loop specialised on the dimension and
+//!   compiled for AVX2 when the CPU has it (runtime dispatch). Every point is compared with the
+//!   query (brute force); what is saved is the bookkeeping:
+//!
+//!   1. blocks are visited in interleaved rounds, so the first ones sample every class of the
+//!      training set (its rows come grouped by class);
+//!   2. every point with `d² ≤ t` is kept, unsorted, where the bound `t` starts at `+∞`; a
+//!      vectorised compare over groups of `GROUP` points skips the rest; when the kept points
+//!      pile up, a linear-time selection keeps the `k` best and lowers `t` to the k-th best
+//!      distance so far (exact: `k` points already lie within `t`, so no point beyond it can be
+//!      among the `k` nearest);
+//!   3. the kept points are sorted by (distance², index) and the first `k` returned.
+//!
+//! [`nearest`] does the brute force from row-major points, for one-off queries.
 
 use std::cmp::Ordering;
 
@@ -94,6 +104,15 @@ pub struct Columns {
 pub struct Scratch {
     /// Candidates `(key << 32) | index`: ordering these integers is the neighbour order.
     candidates: Vec<u128>,
+}
+
+impl Scratch {
+    /// Buffers for searches of up to about `k` neighbours.
+    pub fn with_capacity(k: usize) -> Self {
+        Self {
+            candidates: Vec::with_capacity(k),
+        }
+    }
 }
 
 /// Packs a candidate so that integer order is (key, index) order.
@@ -488,6 +507,461 @@ fn search_dyn(
     finish(&|i| cols.dist_of(i, query), cols.n, k, candidates, out);
 }
 
+/// Most points in a leaf of a [`KdTree`].
+const LEAF: usize = 12;
+
+/// Highest dimension for which [`Index::new`] builds a [`KdTree`]; above it the brute-force
+/// [`Columns`] scan is faster (measured on training sets, see `benches/core.rs`).
+pub const TREE_MAX_DIM: usize = 8;
+
+/// One node of a [`KdTree`]: the points `start..end` of the tree order, and its children (none
+/// for a leaf).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Node {
+    start: u32,
+    end: u32,
+    /// Children `(left, right)`; `left == 0` for a leaf (the root is node 0, never a child).
+    left: u32,
+    right: u32,
+    /// The coordinate the node is split on (left: the lower half).
+    axis: u32,
+}
+
+/// An exact k-d tree over fixed, finite training points: the same neighbours as
+/// [`nearest_naive`], bit for bit (same distances, same order, ties to the lower training
+/// index).
+///
+/// Every node splits its points at the median of its widest coordinate and keeps their tight
+/// bounding box. A query descends nearer child first, keeps the `k` best `(d², index)` pairs
+/// seen, and skips a node only when the squared distance from the query to its box exceeds the
+/// k-th best distance so far. Both are exact: the box distance is computed with the same
+/// operations in the same order as [`dist_sq`], with each coordinate's gap no larger than that
+/// of any point in the box, and rounding is monotone, so it never exceeds the computed `d²` of a
+/// point inside; and a node whose box distance *equals* the k-th best is still visited, since it
+/// may hold a point at that same distance with a lower index.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct KdTree {
+    dim: usize,
+    /// Points in tree order, row-major.
+    points: Vec<f64>,
+    /// Training index of each point in tree order.
+    index: Vec<u32>,
+    nodes: Vec<Node>,
+    /// Bounding box of each node: `dim` lower then `dim` upper coordinates.
+    boxes: Vec<f64>,
+}
+
+impl KdTree {
+    /// Builds the tree over row-major `n × dim` points (a trailing partial row is ignored).
+    /// `None` when `dim == 0` or a coordinate is not finite (the brute force then applies: its
+    /// order of NaN and infinite distances is not a tree's).
+    pub fn new(points: &[f64], dim: usize) -> Option<Self> {
+        if dim == 0 {
+            return None;
+        }
+        let n = row_count(points, dim);
+        let points = &points[..n * dim];
+        if points.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        let mut tree = Self {
+            dim,
+            points: Vec::new(),
+            index: Vec::new(),
+            nodes: Vec::with_capacity(2 * n / LEAF + 1),
+            boxes: Vec::new(),
+        };
+        tree.nodes.push(Node {
+            start: 0,
+            end: n as u32,
+            left: 0,
+            right: 0,
+            axis: 0,
+        });
+        // breadth-first, with an explicit work list: node `id` covers `order[start..end]`
+        let mut next = 0;
+        while next < tree.nodes.len() {
+            let node = tree.nodes[next];
+            let (start, end) = (node.start as usize, node.end as usize);
+            let mut lo = vec![f64::INFINITY; dim];
+            let mut hi = vec![f64::NEG_INFINITY; dim];
+            for &i in &order[start..end] {
+                let row = &points[i as usize * dim..(i as usize + 1) * dim];
+                for j in 0..dim {
+                    lo[j] = lo[j].min(row[j]);
+                    hi[j] = hi[j].max(row[j]);
+                }
+            }
+            tree.boxes.extend_from_slice(&lo);
+            tree.boxes.extend_from_slice(&hi);
+            if end - start > LEAF {
+                // the widest coordinate (the lowest on a tie), split at the median by
+                // (coordinate, index): a total order, so the tree is deterministic
+                let mut axis = 0;
+                for j in 1..dim {
+                    if hi[j] - lo[j] > hi[axis] - lo[axis] {
+                        axis = j;
+                    }
+                }
+                let mid = (end - start) / 2;
+                let coord = |i: u32| points[i as usize * dim + axis];
+                order[start..end].select_nth_unstable_by(mid, |&a, &b| {
+                    coord(a).total_cmp(&coord(b)).then(a.cmp(&b))
+                });
+                let left = tree.nodes.len() as u32;
+                tree.nodes.push(Node {
+                    start: start as u32,
+                    end: (start + mid) as u32,
+                    left: 0,
+                    right: 0,
+                    axis: 0,
+                });
+                tree.nodes.push(Node {
+                    start: (start + mid) as u32,
+                    end: end as u32,
+                    left: 0,
+                    right: 0,
+                    axis: 0,
+                });
+                tree.nodes[next].left = left;
+                tree.nodes[next].right = left + 1;
+                tree.nodes[next].axis = axis as u32;
+            }
+            next += 1;
+        }
+        tree.points = order
+            .iter()
+            .flat_map(|&i| points[i as usize * dim..(i as usize + 1) * dim].iter().copied())
+            .collect();
+        tree.index = order;
+        Some(tree)
+    }
+
+    /// Dimension of the points.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    /// The `k` nearest points to `query`, exactly as [`nearest_naive`] (sorted ascending by
+    /// (distance², index), `min(k, n)` of them, into `out`, which is cleared first). A query with
+    /// a non-finite coordinate, or of the wrong length, gives the brute force's answer.
+    pub fn nearest(
+        &self,
+        query: &[f64],
+        k: usize,
+        scratch: &mut Scratch,
+        out: &mut Vec<Neighbour>,
+    ) {
+        out.clear();
+        let k = k.min(self.len());
+        if k == 0 || query.len() != self.dim {
+            return;
+        }
+        if query.iter().any(|v| !v.is_finite()) {
+            // NaN and ∞ distances: the brute force's order (rare; not worth a tree path)
+            let rows = self.rows_in_training_order();
+            nearest(&rows, self.dim, query, k, out);
+            return;
+        }
+        let keys = &mut scratch.candidates;
+        macro_rules! dims {
+            ($($d:literal)*) => {
+                match self.dim {
+                    $($d => {
+                        let Ok(q) = <[f64; $d]>::try_from(query) else {
+                            return;
+                        };
+                        self.descend::<$d>(&q, k, keys);
+                    })*
+                    _ => self.descend_dyn(0, query, &mut Best::new(keys, k)),
+                }
+            };
+        }
+        dims!(1 2 3 4 5 6 7 8);
+        out.extend(keys.iter().map(|&c| Neighbour {
+            distance_sq: f64::from_bits((c >> 32) as u64),
+            index: (c & u128::from(u32::MAX)) as u32,
+        }));
+    }
+
+    /// The points back in training order (row-major), for the brute-force fallback.
+    fn rows_in_training_order(&self) -> Vec<f64> {
+        let d = self.dim;
+        let mut rows = vec![0.0; self.points.len()];
+        for (t, &i) in self.index.iter().enumerate() {
+            rows[i as usize * d..(i as usize + 1) * d]
+                .copy_from_slice(&self.points[t * d..(t + 1) * d]);
+        }
+        rows
+    }
+
+    /// `d²` from `q` to the box of node `id` (see the type's docs for why it is a lower bound of
+    /// every computed `d²` inside).
+    #[inline(always)]
+    fn box_distance<const D: usize>(&self, id: usize, q: &[f64; D]) -> f64 {
+        let Some(b) = self.boxes.get(id * 2 * D..(id + 1) * 2 * D) else {
+            return 0.0;
+        };
+        let mut s = 0.0;
+        for j in 0..D {
+            let (lo, hi) = (b[j], b[D + j]);
+            let g = if q[j] < lo {
+                lo - q[j]
+            } else if q[j] > hi {
+                q[j] - hi
+            } else {
+                0.0
+            };
+            s = if j == 0 { g * g } else { s + g * g };
+        }
+        s
+    }
+
+    /// The search with the dimension known at compile time: depth first, nearer child first,
+    /// with an explicit stack of the farther children still to visit and their box distances.
+    fn descend<const D: usize>(&self, q: &[f64; D], k: usize, keys: &mut Vec<u128>) {
+        let mut best = Best::new(keys, k);
+        // a median split halves a node, so the depth is below 32 for any u32 count of points
+        let mut stack = [(0u32, 0.0f64); 64];
+        let mut top = 1;
+        while top > 0 {
+            top -= 1;
+            let (id, d_box) = stack[top];
+            if best.beyond(d_box) {
+                continue;
+            }
+            let mut id = id as usize;
+            // down to a leaf, leaving the farther child of every node on the stack
+            loop {
+                let node = self.nodes[id];
+                if node.left == 0 {
+                    break;
+                }
+                let (a, b) = (node.left as usize, node.right as usize);
+                // the nearer child along the split: the one whose side of the gap between the
+                // two boxes holds the query; the other's box distance is computed
+                let axis = node.axis as usize;
+                let (Some(&a_hi), Some(&b_lo)) = (
+                    self.boxes.get(a * 2 * D + D + axis),
+                    self.boxes.get(b * 2 * D + axis),
+                ) else {
+                    break;
+                };
+                let (near, far) = if q[axis] - a_hi < b_lo - q[axis] {
+                    (a, b)
+                } else {
+                    (b, a)
+                };
+                let d_far = self.box_distance::<D>(far, q);
+                if !best.beyond(d_far) && top < stack.len() {
+                    stack[top] = (far as u32, d_far);
+                    top += 1;
+                }
+                // the near child's box lies in its parent's, so the parent's box distance bounds
+                // it from below too (and was checked already)
+                id = near;
+            }
+            let Some(node) = self.nodes.get(id) else {
+                continue;
+            };
+            let (start, end) = (node.start as usize, node.end as usize);
+            let (Some(rows), Some(index)) = (
+                self.points.get(start * D..end * D),
+                self.index.get(start..end),
+            ) else {
+                continue;
+            };
+            for (row, &index) in rows.chunks_exact(D).zip(index) {
+                let t = row[0] - q[0];
+                let mut d = t * t;
+                for j in 1..D {
+                    let t = row[j] - q[j];
+                    d += t * t;
+                }
+                best.offer(d, index);
+            }
+        }
+    }
+
+    /// [`KdTree::descend`] for any dimension (recursive, not specialised).
+    fn descend_dyn(&self, id: usize, q: &[f64], best: &mut Best<'_>) {
+        let d = self.dim;
+        let node = self.nodes[id];
+        if node.left == 0 {
+            let (start, end) = (node.start as usize, node.end as usize);
+            let rows = &self.points[start * d..end * d];
+            for (row, &index) in rows.chunks_exact(d).zip(&self.index[start..end]) {
+                best.offer(dist_sq(row, q), index);
+            }
+            return;
+        }
+        let box_distance = |id: usize| {
+            let b = &self.boxes[id * 2 * d..(id + 1) * 2 * d];
+            let mut s = 0.0;
+            for (j, &qj) in q.iter().enumerate() {
+                let (lo, hi) = (b[j], b[d + j]);
+                let g = if qj < lo {
+                    lo - qj
+                } else if qj > hi {
+                    qj - hi
+                } else {
+                    0.0
+                };
+                s = if j == 0 { g * g } else { s + g * g };
+            }
+            s
+        };
+        let (a, b) = (node.left as usize, node.right as usize);
+        let (da, db) = (box_distance(a), box_distance(b));
+        let ((near, d_near), (far, d_far)) = if db < da {
+            ((b, db), (a, da))
+        } else {
+            ((a, da), (b, db))
+        };
+        if !best.beyond(d_near) {
+            self.descend_dyn(near, q, best);
+        }
+        if !best.beyond(d_far) {
+            self.descend_dyn(far, q, best);
+        }
+    }
+}
+
+/// The `k` best candidates of a tree search so far, sorted by (distance², index), and the bound
+/// that prunes.
+struct Best<'a> {
+    /// Packed `(key << 32) | index`, ascending.
+    keys: &'a mut Vec<u128>,
+    k: usize,
+    /// `+∞` until `k` are kept, then the k-th best distance.
+    bound: f64,
+}
+
+impl<'a> Best<'a> {
+    fn new(keys: &'a mut Vec<u128>, k: usize) -> Self {
+        keys.clear();
+        Self {
+            keys,
+            k,
+            bound: f64::INFINITY,
+        }
+    }
+
+    /// Whether a node at box distance `d` can hold none of the `k` nearest: strictly beyond the
+    /// k-th best (at an equal distance a lower index could still win).
+    #[inline(always)]
+    fn beyond(&self, d: f64) -> bool {
+        d > self.bound
+    }
+
+    /// Offers a point: kept when among the `k` best (by distance², then index).
+    #[inline(always)]
+    fn offer(&mut self, d: f64, index: u32) {
+        if d > self.bound {
+            return;
+        }
+        let c = pack(d, index as usize);
+        let keys = &mut *self.keys;
+        if keys.len() >= self.k {
+            match keys.last() {
+                Some(&w) if c < w => {
+                    keys.pop();
+                }
+                _ => return,
+            }
+        }
+        // insertion into the sorted list (k is small)
+        keys.push(c);
+        let mut i = keys.len() - 1;
+        while i > 0 && keys[i - 1] > c {
+            keys[i] = keys[i - 1];
+            i -= 1;
+        }
+        keys[i] = c;
+        if keys.len() >= self.k
+            && let Some(&w) = keys.last()
+        {
+            self.bound = f64::from_bits((w >> 32) as u64);
+        }
+    }
+}
+
+/// A k-NN search structure over fixed training points, exact in every case: a [`KdTree`] up to
+/// [`TREE_MAX_DIM`] dimensions (when every coordinate is finite), else the brute-force
+/// [`Columns`] scan. Both return what [`nearest_naive`] returns, bit for bit.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Index {
+    /// The k-d tree.
+    Tree(KdTree),
+    /// The brute-force scan.
+    Scan(Columns),
+}
+
+impl Default for Index {
+    fn default() -> Self {
+        Self::Scan(Columns::default())
+    }
+}
+
+impl Index {
+    /// The index of row-major `n × dim` points (a trailing partial row is ignored).
+    pub fn new(points: &[f64], dim: usize) -> Self {
+        if dim <= TREE_MAX_DIM
+            && let Some(tree) = KdTree::new(points, dim)
+        {
+            return Self::Tree(tree);
+        }
+        Self::Scan(Columns::from_rows(points, dim))
+    }
+
+    /// Dimension of the points.
+    pub fn dim(&self) -> usize {
+        match self {
+            Self::Tree(t) => t.dim(),
+            Self::Scan(c) => c.dim(),
+        }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        match self {
+            Self::Tree(t) => t.len(),
+            Self::Scan(c) => c.len(),
+        }
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The `k` nearest points to `query`, exactly as [`nearest_naive`] (sorted ascending by
+    /// (distance², index), `min(k, n)` of them, into `out`, which is cleared first).
+    pub fn nearest(
+        &self,
+        query: &[f64],
+        k: usize,
+        scratch: &mut Scratch,
+        out: &mut Vec<Neighbour>,
+    ) {
+        match self {
+            Self::Tree(t) => t.nearest(query, k, scratch, out),
+            Self::Scan(c) => c.nearest(query, k, scratch, out),
+        }
+    }
+}
+
 /// Reference k-NN: every distance (computed exactly as in [`nearest`]), a full sort by
 /// (distance², index) and truncation to `min(k, n)`. Same input rules as [`nearest`].
 pub fn nearest_naive(points: &[f64], dim: usize, query: &[f64], k: usize) -> Vec<Neighbour> {
@@ -656,6 +1130,41 @@ mod tests {
     }
 
     #[test]
+    fn tree_hand_examples_and_non_finite_inputs() {
+        // the 1-D ties of `hand_example_with_ties`, through the tree
+        let pts = [2.0, -1.0, 1.0, 0.0, 3.0, 1.0];
+        let tree = KdTree::new(&pts, 1).expect("finite");
+        let (mut scratch, mut out) = (Scratch::default(), Vec::new());
+        tree.nearest(&[0.0], 4, &mut scratch, &mut out);
+        assert_eq!(out, vec![nb(0.0, 3), nb(1.0, 1), nb(1.0, 2), nb(1.0, 5)]);
+        tree.nearest(&[0.0], 25, &mut scratch, &mut out);
+        assert_eq!(out, nearest_naive(&pts, 1, &[0.0], 25));
+        // a non-finite query: the brute force's order
+        for q in [f64::NAN, f64::INFINITY] {
+            tree.nearest(&[q], 3, &mut scratch, &mut out);
+            let naive = nearest_naive(&pts, 1, &[q], 3);
+            assert_eq!(out.len(), naive.len());
+            for (a, b) in out.iter().zip(&naive) {
+                assert_eq!(a.index, b.index);
+                assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+            }
+        }
+        // wrong query length, k = 0, no points: nothing
+        tree.nearest(&[0.0, 1.0], 3, &mut scratch, &mut out);
+        assert!(out.is_empty());
+        tree.nearest(&[0.0], 0, &mut scratch, &mut out);
+        assert!(out.is_empty());
+        let empty = KdTree::new(&[], 2).expect("no points");
+        empty.nearest(&[0.0, 0.0], 3, &mut scratch, &mut out);
+        assert!(out.is_empty() && empty.is_empty());
+        // non-finite points: no tree; the index scans
+        assert!(KdTree::new(&[0.0, f64::NAN], 1).is_none());
+        assert!(KdTree::new(&pts, 0).is_none());
+        assert!(matches!(Index::new(&[0.0, f64::NAN], 1), Index::Scan(_)));
+        assert!(matches!(Index::new(&pts, 1), Index::Tree(_)));
+    }
+
+    #[test]
     fn vote_hand_examples() {
         let labels = [0u16, 1, 2, 1, 0, 2];
         // Neighbours 3 (c1), 0 (c0), 4 (c0), 1 (c1), 5 (c2): k = 5 → p = (2, 2, 1)/5.
@@ -752,6 +1261,62 @@ mod tests {
             for (a, b) in out.iter().zip(&naive) {
                 prop_assert_eq!(a.index, b.index);
                 prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+            }
+        }
+
+        #[test]
+        fn tree_equals_naive((pts, dim, q) in cloud(), k in 1usize..25) {
+            let naive = nearest_naive(&pts, dim, &q, k);
+            let tree = KdTree::new(&pts, dim).expect("finite points");
+            let index = Index::new(&pts, dim);
+            prop_assert_eq!(matches!(index, Index::Tree(_)), dim <= TREE_MAX_DIM);
+            let mut scratch = Scratch::default();
+            for search in [&Index::Tree(tree), &index] {
+                let mut out = vec![nb(7.0, 7)];
+                search.nearest(&q, k, &mut scratch, &mut out);
+                prop_assert_eq!(out.len(), naive.len());
+                for (a, b) in out.iter().zip(&naive) {
+                    prop_assert_eq!(a.index, b.index);
+                    prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+                }
+            }
+        }
+
+        #[test]
+        fn tree_equals_naive_on_large_clustered_sets(
+            dim in 1usize..10,
+            n in 0usize..3000,
+            k in 1usize..40,
+            grid in any::<bool>(),
+            seed in any::<u64>(),
+        ) {
+            let mut state = seed | 1;
+            let mut next = move || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let pts: Vec<f64> = (0..n * dim)
+                .map(|i| {
+                    let v = next() + 3.0 * ((i / dim) * 3 / n.max(1)) as f64;
+                    if grid { (v * 4.0).round() } else { v }
+                })
+                .collect();
+            let tree = KdTree::new(&pts, dim).expect("finite points");
+            let mut scratch = Scratch::default();
+            let mut out = Vec::new();
+            // several queries per set: inside the clusters, between them, far outside
+            for _ in 0..8 {
+                let q: Vec<f64> = (0..dim).map(|_| 12.0 * next() - 3.0).collect();
+                let q: Vec<f64> = if grid { q.iter().map(|v| v.round()).collect() } else { q };
+                tree.nearest(&q, k, &mut scratch, &mut out);
+                let naive = nearest_naive(&pts, dim, &q, k);
+                prop_assert_eq!(out.len(), naive.len());
+                for (a, b) in out.iter().zip(&naive) {
+                    prop_assert_eq!(a.index, b.index);
+                    prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+                }
             }
         }
 

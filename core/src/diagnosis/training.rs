@@ -8,9 +8,9 @@ use rayon::prelude::*;
 use super::assessment::{Assessment, AssessmentError, assess};
 use super::classifier::{
     CLASSIFIER_FORMAT_VERSION, ClassInfo, Classifier, FailureCounts, MeasurementLayout,
-    ValidationScore,
+    SearchIndex, ValidationScore,
 };
-use super::knn::{Columns, Neighbour, Scratch, vote};
+use super::knn::{Index, Neighbour, Scratch, vote};
 use super::monte_carlo::{McData, McSet, simulate_set};
 use super::params::ValidTrainingParams;
 use super::pca::{Pca, PcaError};
@@ -54,14 +54,15 @@ pub enum TrainingError {
     Cancelled,
 }
 
-/// The k nearest training points of every row of `queries` (parallel, in order).
+/// The k nearest training points of every row of `queries` (parallel, in order), by the exact
+/// [`Index`] (a k-d tree for few components).
 fn neighbour_lists(points: &[f64], dim: usize, queries: &[f64], k: usize) -> Vec<Vec<Neighbour>> {
-    let columns = Columns::from_rows(points, dim);
+    let index = Index::new(points, dim);
     queries
         .par_chunks(dim)
         .map_init(Scratch::default, |scratch, q| {
             let mut out = Vec::with_capacity(k);
-            columns.nearest(q, k, scratch, &mut out);
+            index.nearest(q, k, scratch, &mut out);
             out
         })
         .collect()
@@ -263,6 +264,7 @@ pub fn train<P: Plant + ?Sized>(
             validation: validation.failed,
             test: test.failed,
         },
+        search: SearchIndex::default(),
     })
 }
 
@@ -403,6 +405,40 @@ mod tests {
                 .sum();
             assert_eq!(ccr_sum, want, "k = {k}");
             assert_eq!(accuracy, correct.iter().sum::<usize>() as f64 / 300.0);
+        }
+    }
+
+    #[test]
+    fn neighbour_lists_equal_the_brute_force_on_training_sets() {
+        // every validation query, at every number of components up to 10: the tree (N' ≤
+        // TREE_MAX_DIM) and the scan (above) against the naive full sort
+        use crate::diagnosis::knn::nearest_naive;
+        use crate::diagnosis::monte_carlo::{McSet, simulate_set};
+        use crate::model::cases::builtin;
+        for (case, runs, standardise) in [("three-tank", 400, false), ("diesel", 150, true)] {
+            let plant = builtin(case).expect("built-in case");
+            let u = plant.spec().nominal_design();
+            let set = |s| simulate_set(plant.as_ref(), &u, runs, 2019, s, &Silent).expect("runs");
+            let (training, validation) = (set(McSet::Training), set(McSet::Validation));
+            let full = Pca::fit(&training.scenario_rows(0), training.dim, 10, standardise)
+                .expect("fits");
+            for n in 1..=10 {
+                let pca = full.truncated(n).expect("truncates");
+                let (tp, vp) = (
+                    pca.project_rows(&training.rows),
+                    pca.project_rows(&validation.rows),
+                );
+                let lists = neighbour_lists(&tp, n, &vp, 21);
+                assert_eq!(lists.len(), validation.len());
+                for (list, q) in lists.iter().zip(vp.chunks_exact(n)) {
+                    let naive = nearest_naive(&tp, n, q, 21);
+                    assert_eq!(list.len(), naive.len());
+                    for (a, b) in list.iter().zip(&naive) {
+                        assert_eq!(a.index, b.index, "{case} N' = {n}");
+                        assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+                    }
+                }
+            }
         }
     }
 
