@@ -1,11 +1,13 @@
 //! The trained classifiers, in memory and in `classifiers/<id>.json`, and the active one of each
 //! case in `active.json`.
 //!
-//! Invariant: a case has an active classifier exactly when it has at least one classifier. A
-//! succeeded training makes its classifier active; deleting the active one hands the role to the
-//! newest remaining classifier of the case. `active.json` only chooses among several; when it is
-//! missing, corrupt or names a classifier that is gone, the newest classifier of the case is
-//! active.
+//! Invariant: a case has an active classifier exactly when it has at least one classifier.
+//! Which one is the operator's choice: a succeeded training makes its classifier active only
+//! when its case has none or when the training asked for it ([`Classifiers::add`]), and
+//! [`Classifiers::set_active`] promotes any classifier of the case. Deleting the active one hands
+//! the role to the newest remaining classifier of the case. `active.json` only chooses among
+//! several; when it is missing, corrupt or names a classifier that is gone, the newest classifier
+//! of the case is active.
 //!
 //! Readers (`/diagnose`) take the read lock only to clone an `Arc` out; no lock is held while
 //! computing or writing files.
@@ -16,9 +18,9 @@ use std::sync::{Arc, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
+use super::cases::{Case, Cases};
 use super::store::{Collection, Store, StoreError, Stored};
 use afdi_core::diagnosis::classifier::Classifier;
-use afdi_core::model::Plant;
 
 /// A classifier with its identity, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +33,10 @@ pub struct StoredClassifier {
     pub created_ms: u64,
     /// The training job that produced it.
     pub job_id: Option<Uuid>,
+    /// For a user case: the hash of the definition it was trained on (a classifier whose hash
+    /// differs from its case's is not loaded). Absent for built-in cases.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub definition_hash: Option<String>,
     /// The classifier.
     pub classifier: Classifier,
 }
@@ -45,7 +51,7 @@ impl StoredClassifier {
             .collect()
     }
 
-    fn check(&self, stem: &str, plant: Option<&Arc<dyn Plant>>) -> Result<(), String> {
+    fn check(&self, stem: &str, case: Option<&Case>) -> Result<(), String> {
         if self.id.to_string() != stem {
             return Err(format!("id {} does not match its file name", self.id));
         }
@@ -56,10 +62,18 @@ impl StoredClassifier {
             ));
         }
         self.classifier.validate().map_err(|e| e.to_string())?;
-        let Some(plant) = plant else {
+        let Some(case) = case else {
             return Err(format!("unknown case {:?}", self.case));
         };
-        let spec = plant.spec();
+        if case.hash() != self.definition_hash.as_deref() {
+            return Err(format!(
+                "trained on another definition of case {:?} (hash {:?}, the case's {:?})",
+                self.case,
+                self.definition_hash,
+                case.hash()
+            ));
+        }
+        let spec = case.plant.spec();
         let outputs: Vec<&str> = spec.outputs.iter().map(|o| o.name.as_str()).collect();
         let layout = &self.classifier.layout;
         if layout.samples != spec.test.samples()
@@ -140,6 +154,25 @@ pub enum Lookup {
     NoClassifier,
 }
 
+/// Why a classifier cannot be made its case's active one.
+#[derive(Debug, thiserror::Error)]
+pub enum ActivateError {
+    /// No classifier with this id.
+    #[error("no classifier {0}")]
+    UnknownId(Uuid),
+    /// The classifier is of another case.
+    #[error("classifier {id} is of case {case:?}")]
+    OtherCase {
+        /// The classifier.
+        id: Uuid,
+        /// Its case.
+        case: String,
+    },
+    /// `active.json` could not be written (nothing changed then).
+    #[error(transparent)]
+    Storage(#[from] StoreError),
+}
+
 /// The classifier registry.
 pub struct Classifiers {
     index: RwLock<Index>,
@@ -154,10 +187,10 @@ impl std::fmt::Debug for Classifiers {
 
 impl Classifiers {
     /// Loads every valid classifier of the store; bad files are logged and skipped.
-    pub fn load(store: Arc<Store>, cases: &HashMap<String, Arc<dyn Plant>>) -> Self {
+    pub fn load(store: Arc<Store>, cases: &Cases) -> Self {
         let mut index = Index::default();
         for (stem, stored) in store.load_all::<StoredClassifier>().items {
-            match stored.check(&stem, cases.get(&stored.case)) {
+            match stored.check(&stem, cases.get(&stored.case).as_deref()) {
                 Ok(()) => {
                     index.by_id.insert(stored.id, Arc::new(stored));
                 }
@@ -255,27 +288,74 @@ impl Classifiers {
             .write_latest("active", || Some(self.read().active_file()))
     }
 
-    /// Writes a new classifier and makes it its case's active one (blocking).
+    /// Writes a new classifier (blocking) and makes it its case's active one when `activate`
+    /// is set or the case has none; returns it and whether it became active.
     ///
     /// # Errors
     /// [`StoreError`] when the classifier file cannot be written (nothing changes then). A
-    /// failure to write `active.json` is logged only: the classifier is newest, so it is active
-    /// after a restart anyway.
-    pub fn add_and_activate(
+    /// failure to write `active.json` is logged only: the classifier is kept, and after a
+    /// restart the active one is what `active.json` last recorded (or, for a case it names no
+    /// classifier of, the newest).
+    pub fn add(
         &self,
         stored: StoredClassifier,
-    ) -> Result<Arc<StoredClassifier>, StoreError> {
+        activate: bool,
+    ) -> Result<(Arc<StoredClassifier>, bool), StoreError> {
         self.store.write(&stored.id.to_string(), &stored)?;
         let stored = Arc::new(stored);
-        {
+        let activated = {
             let mut index = self.write();
             index.by_id.insert(stored.id, stored.clone());
-            index.active.insert(stored.case.clone(), stored.id);
-        }
-        if let Err(e) = self.write_active() {
+            let activated = activate || !index.active.contains_key(&stored.case);
+            if activated {
+                index.active.insert(stored.case.clone(), stored.id);
+            }
+            activated
+        };
+        if activated && let Err(e) = self.write_active() {
             tracing::error!(error = %e, "cannot write the active-classifier file");
         }
-        Ok(stored)
+        Ok((stored, activated))
+    }
+
+    /// Makes classifier `id` the active one of `case` (blocking: `active.json` is written
+    /// before this returns); returns it.
+    ///
+    /// # Errors
+    /// [`ActivateError`]: no such classifier, one of another case, or `active.json` could not
+    /// be written (then the previous choice stands).
+    pub fn set_active(&self, case: &str, id: Uuid) -> Result<Arc<StoredClassifier>, ActivateError> {
+        let (chosen, previous) = {
+            let mut index = self.write();
+            let chosen = index
+                .by_id
+                .get(&id)
+                .cloned()
+                .ok_or(ActivateError::UnknownId(id))?;
+            if chosen.case != case {
+                return Err(ActivateError::OtherCase {
+                    id,
+                    case: chosen.case.clone(),
+                });
+            }
+            let previous = index.active.insert(case.to_string(), id);
+            if previous == Some(id) {
+                return Ok(chosen);
+            }
+            (chosen, previous)
+        };
+        if let Err(e) = self.write_active() {
+            // put the previous choice back, unless another change came in meanwhile
+            let mut index = self.write();
+            if index.active.get(case) == Some(&id)
+                && let Some(p) = previous.filter(|p| index.by_id.contains_key(p))
+            {
+                index.active.insert(case.to_string(), p);
+            }
+            return Err(e.into());
+        }
+        tracing::info!(case, classifier = %id, "active classifier chosen");
+        Ok(chosen)
     }
 
     /// Makes `id` the active classifier of its case (blocking; used when recovering a training

@@ -2,6 +2,7 @@
 //! resources (one `routes!` per path, as utoipa-axum requires); the document's own route and
 //! its static part are the OpenAPI module's, which sits on top of these.
 
+pub mod active;
 pub mod cases;
 pub mod classifiers;
 pub mod designs;
@@ -22,15 +23,18 @@ use super::state::AppState;
 pub fn api(router: OpenApiRouter<AppState>) -> OpenApiRouter<AppState> {
     router
         .routes(routes!(health::health))
-        .routes(routes!(cases::list_cases))
-        .routes(routes!(cases::get_case))
+        .routes(routes!(cases::list_cases, cases::create_case))
+        .routes(routes!(cases::get_case, cases::delete_case))
+        .routes(routes!(active::set_active))
         .routes(routes!(designs::create_design, designs::list_designs))
-        .routes(routes!(designs::get_design, designs::cancel_design))
+        .routes(routes!(designs::get_design, designs::delete_design))
+        .routes(routes!(designs::cancel_design))
         .routes(routes!(
             trainings::create_training,
             trainings::list_trainings
         ))
-        .routes(routes!(trainings::get_training, trainings::cancel_training))
+        .routes(routes!(trainings::get_training, trainings::delete_training))
+        .routes(routes!(trainings::cancel_training))
         .routes(routes!(classifiers::list_classifiers))
         .routes(routes!(
             classifiers::get_classifier,

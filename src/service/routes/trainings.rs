@@ -1,5 +1,6 @@
-//! `/trainings`: classifier training jobs. A succeeded training stores its classifier and makes
-//! it the case's active one.
+//! `/trainings`: classifier training jobs. A succeeded training stores its classifier, which
+//! becomes the case's active one when the case has none or the request says `activate`
+//! (otherwise `PUT /cases/{case}/active` promotes it later).
 //!
 //! Everything is validated before the job is queued: the case, the design (every input once,
 //! inside its bounds) or the design job it names (404 if unknown; 409 if not succeeded or of
@@ -10,6 +11,7 @@
 
 use axum::Json;
 use axum::extract::State;
+use axum::http::StatusCode;
 use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -54,6 +56,9 @@ pub struct TrainingRequest {
     /// Candidate k, each at most half the runs (default: odd 3..=21 up to that).
     #[schema(min_items = 1, max_items = 100)]
     pub k_candidates: Option<Vec<usize>>,
+    /// Make the classifier its case's active one when the training succeeds, even if the case
+    /// has one (default false: it becomes active only when the case has none).
+    pub activate: Option<bool>,
 }
 
 /// A training job.
@@ -199,6 +204,7 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSet
         components: options.components.into(),
         standardise: options.standardise,
         k_candidates: options.k_candidates.clone(),
+        activate: request.activate.unwrap_or(false),
     };
     Ok(settings)
 }
@@ -264,10 +270,11 @@ pub async fn get_training(
 }
 
 /// Cancels a training job. A queued job is cancelled at once (200); a running one is asked to
-/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200).
+/// stop and ends as `cancelled` shortly (202); a finished one is left as it is (200). The job's
+/// record stays (`DELETE` removes it once it has ended).
 #[utoipa::path(
-    delete,
-    path = "/trainings/{id}",
+    post,
+    path = "/trainings/{id}/cancel",
     tag = "trainings",
     params(("id" = Uuid, Path, description = "Training job id")),
     responses(
@@ -282,4 +289,26 @@ pub async fn cancel_training(
     ApiPath(id): ApiPath<Uuid>,
 ) -> ApiResult<Response> {
     job_views::cancel::<TrainingJob>(&state, id).await
+}
+
+/// Deletes a finished training job's record, from the data directory too: its `GET` and its event
+/// stream answer 404 afterwards. Its classifier stays (it has its own `DELETE`).
+/// A queued or running job cannot be deleted (409): cancel it first.
+#[utoipa::path(
+    delete,
+    path = "/trainings/{id}",
+    tag = "trainings",
+    params(("id" = Uuid, Path, description = "Training job id")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 400, description = "Malformed id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such training job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job is queued or running (`field`: `id`); cancel it first", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn delete_training(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<Uuid>,
+) -> ApiResult<StatusCode> {
+    job_views::remove::<TrainingJob>(&state, id).await
 }
