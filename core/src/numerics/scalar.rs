@@ -4,13 +4,27 @@
 //! Every model is written once, generic over [`Scalar`]: `f64` gives values, and [`Dual64`] (a value
 //! plus one directional derivative) gives exact first derivatives through the same code, including
 //! through the steady-state solve and the ODE integrator (forward-mode automatic differentiation).
+//! [`DualMulti`] carries [`DIRECTIONS`] derivatives at once, so that a whole Jacobian of a small
+//! system costs one evaluation of `f` instead of one per column; its arithmetic is `Dual64`'s,
+//! direction by direction.
 
-use num_dual::{Dual64, DualNum};
+use nalgebra::SVector;
+use num_dual::{Derivative, Dual64, DualNum, DualSVec64};
+
+/// Directional derivatives a [`DualMulti`] carries.
+pub const DIRECTIONS: usize = 8;
+
+/// A value with [`DIRECTIONS`] directional derivatives: each is computed by the same operations
+/// in the same order as a [`Dual64`] evaluation with that direction would compute it (num-dual's
+/// rules are the same per direction), so a pass in `DualMulti` gives every `Dual64` pass's
+/// derivative at once, equal to it (a zero may differ in sign where one side skips a term that
+/// is exactly zero).
+pub type DualMulti = DualSVec64<DIRECTIONS>;
 
 /// A system `dx/dt = f(x, u, ξ)` (Eq. 1) with constant inputs `u` and parameters ξ, in `f64` and
 /// in [`Dual64`]: all that the integrator, the Jacobians and Newton evaluate.
 ///
-/// Write `f` once, generic over [`Scalar`], as a method `rhs_generic`, and forward both scalar
+/// Write `f` once, generic over [`Scalar`], as a method `rhs_generic`, and forward the scalar
 /// types to it with [`forward_rhs!`](crate::forward_rhs).
 pub trait OdeSystem {
     /// `dx = f(x, u, ξ)`, values.
@@ -18,6 +32,56 @@ pub trait OdeSystem {
 
     /// `dx = f(x, u, ξ)` with one directional derivative.
     fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]);
+
+    /// `dx = f(x, u, ξ)` with [`DIRECTIONS`] directional derivatives. The default evaluates
+    /// [`OdeSystem::rhs_dual`] once per direction; [`forward_rhs!`](crate::forward_rhs) evaluates
+    /// `rhs_generic` once in [`DualMulti`], which gives the same derivatives.
+    fn rhs_multi(&self, x: &[DualMulti], u: &[f64], xi: &[DualMulti], dx: &mut [DualMulti]) {
+        rhs_multi_by_directions(self, x, u, xi, dx);
+    }
+}
+
+/// Derivative `d` of a [`DualMulti`] (0 when it carries none).
+#[inline]
+pub fn multi_derivative(v: &DualMulti, d: usize) -> f64 {
+    v.eps.0.as_ref().map_or(0.0, |e| e[d])
+}
+
+/// A [`DualMulti`] from its value and its derivatives.
+#[inline]
+pub fn multi(value: f64, derivatives: [f64; DIRECTIONS]) -> DualMulti {
+    DualMulti::new(value, Derivative::some(SVector::from(derivatives)))
+}
+
+/// [`OdeSystem::rhs_multi`] by one [`OdeSystem::rhs_dual`] evaluation per direction.
+pub fn rhs_multi_by_directions<S: OdeSystem + ?Sized>(
+    system: &S,
+    x: &[DualMulti],
+    u: &[f64],
+    xi: &[DualMulti],
+    dx: &mut [DualMulti],
+) {
+    let mut xd: Vec<Dual64> = x.iter().map(|v| Dual64::from_re(v.re)).collect();
+    let mut xid: Vec<Dual64> = xi.iter().map(|v| Dual64::from_re(v.re)).collect();
+    let mut fd = vec![Dual64::from_re(0.0); dx.len()];
+    let mut eps = vec![[0.0; DIRECTIONS]; dx.len()];
+    let mut re = vec![0.0; dx.len()];
+    for d in 0..DIRECTIONS {
+        for (a, v) in xd.iter_mut().zip(x) {
+            a.eps = multi_derivative(v, d);
+        }
+        for (a, v) in xid.iter_mut().zip(xi) {
+            a.eps = multi_derivative(v, d);
+        }
+        system.rhs_dual(&xd, u, &xid, &mut fd);
+        for (i, f) in fd.iter().enumerate() {
+            eps[i][d] = f.eps;
+            re[i] = f.re;
+        }
+    }
+    for ((out, &r), &e) in dx.iter_mut().zip(&re).zip(&eps) {
+        *out = multi(r, e);
+    }
 }
 
 /// A real number with, optionally, one directional derivative carried alongside it.
@@ -80,6 +144,37 @@ impl Scalar for Dual64 {
         dx: &mut [Dual64],
     ) {
         system.rhs_dual(x, u, xi, dx);
+    }
+}
+
+impl Scalar for DualMulti {
+    const CARRIES_DERIVATIVE: bool = true;
+
+    fn value(self) -> f64 {
+        self.re
+    }
+    /// The first direction's derivative.
+    fn derivative(self) -> f64 {
+        multi_derivative(&self, 0)
+    }
+    /// A number whose first direction has the given derivative (the others none).
+    fn from_parts(value: f64, derivative: f64) -> Self {
+        if derivative == 0.0 {
+            DualMulti::from_re(value)
+        } else {
+            let mut e = [0.0; DIRECTIONS];
+            e[0] = derivative;
+            multi(value, e)
+        }
+    }
+    fn rhs<S: OdeSystem + ?Sized>(
+        system: &S,
+        x: &[DualMulti],
+        u: &[f64],
+        xi: &[DualMulti],
+        dx: &mut [DualMulti],
+    ) {
+        system.rhs_multi(x, u, xi, dx);
     }
 }
 

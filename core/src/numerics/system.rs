@@ -51,8 +51,9 @@ impl<S: OdeSystem + ?Sized, D: Scalar> Problem<'_, S, D> {
     }
 }
 
-/// Implements both methods of [`OdeSystem`] by forwarding to the type's generic `rhs_generic`
-/// method.
+/// Implements the methods of [`OdeSystem`] (values, one derivative, and
+/// [`DualMulti`](crate::numerics::scalar::DualMulti)'s several at once) by forwarding to the
+/// type's generic `rhs_generic` method.
 #[macro_export]
 macro_rules! forward_rhs {
     () => {
@@ -65,6 +66,15 @@ macro_rules! forward_rhs {
             u: &[f64],
             xi: &[::num_dual::Dual64],
             dx: &mut [::num_dual::Dual64],
+        ) {
+            self.rhs_generic(x, u, xi, dx)
+        }
+        fn rhs_multi(
+            &self,
+            x: &[$crate::numerics::scalar::DualMulti],
+            u: &[f64],
+            xi: &[$crate::numerics::scalar::DualMulti],
+            dx: &mut [$crate::numerics::scalar::DualMulti],
         ) {
             self.rhs_generic(x, u, xi, dx)
         }

@@ -42,3 +42,57 @@ impl Orifice {
 impl OdeSystem for Orifice {
     crate::forward_rhs!();
 }
+
+/// Three tanks in a row draining through orifices, fed by two inputs, with five parameters:
+/// `dx0 = u0 − a √x0`, `dx1 = a √x0 − b √x1 + u1 − c x1²`, `dx2 = b √x1 − d x2 / (1 + e x2)`,
+/// ξ = (a, b, c, d, e): `n + p = 8`, one multi-direction pass.
+#[derive(Debug, Clone, Copy)]
+pub struct Cascade;
+
+impl Cascade {
+    fn rhs_generic<D: Scalar>(&self, x: &[D], u: &[f64], xi: &[D], dx: &mut [D]) {
+        let q0 = xi[0] * x[0].sqrt();
+        let q1 = xi[1] * x[1].sqrt();
+        dx[0] = -q0 + u[0];
+        dx[1] = q0 - q1 + u[1] - xi[2] * x[1] * x[1];
+        dx[2] = q1 - xi[3] * x[2] / (xi[4] * x[2] + 1.0);
+    }
+}
+
+impl OdeSystem for Cascade {
+    crate::forward_rhs!();
+}
+
+/// [`Cascade`] with `n` tanks and `n + 2` parameters, its multi-direction derivatives by the
+/// trait's default (one dual pass per direction), for systems wider than one pass.
+#[derive(Debug, Clone, Copy)]
+pub struct Chain(pub usize);
+
+impl Chain {
+    fn rhs_generic<D: Scalar>(&self, x: &[D], u: &[f64], xi: &[D], dx: &mut [D]) {
+        let n = self.0;
+        for i in 0..n {
+            let inflow = if i == 0 {
+                D::from(u[0])
+            } else {
+                xi[i - 1] * x[i - 1].sqrt()
+            };
+            dx[i] = inflow - xi[i] * x[i].sqrt() - xi[n] * x[i] * x[i] + xi[n + 1] * x[i];
+        }
+    }
+}
+
+impl OdeSystem for Chain {
+    fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
+        self.rhs_generic(x, u, xi, dx);
+    }
+    fn rhs_dual(
+        &self,
+        x: &[num_dual::Dual64],
+        u: &[f64],
+        xi: &[num_dual::Dual64],
+        dx: &mut [num_dual::Dual64],
+    ) {
+        self.rhs_generic(x, u, xi, dx);
+    }
+}
