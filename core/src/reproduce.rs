@@ -3,12 +3,11 @@
 
 use std::collections::BTreeMap;
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::design::criteria::Criterion;
 use crate::design::optimize::{
-    DesignError, DesignOptions, DesignResult, evaluate_design, optimize,
+    DesignError, DesignOptions, DesignResult, evaluate_design, optimize_all,
 };
 use crate::diagnosis::params::ValidTrainingParams;
 use crate::diagnosis::training::{TrainingError, train};
@@ -129,40 +128,60 @@ pub fn reproduce<P: Plant + ?Sized>(
 ) -> Result<Reproduction, ReproduceError> {
     let spec = plant.spec();
     let n = REPRODUCED.len() as f64;
-    // the designs are independent: optimise them in parallel (each is deterministic), then
-    // train at each in turn (each training is parallel inside)
-    let designs: Vec<Result<DesignResult, ReproduceError>> = REPRODUCED
-        .par_iter()
-        .enumerate()
-        .map(|(i, name)| {
-            let fail_design = |source| ReproduceError::Design {
-                criterion: (*name).into(),
-                source,
-            };
-            if *name == "nominal" {
-                let options = DesignOptions {
-                    criterion: Criterion::D,
-                    ..design.clone()
-                };
-                return evaluate_design(plant, &spec.nominal_design(), &options)
-                    .map_err(fail_design);
-            }
-            let criterion = Criterion::parse(name).ok_or_else(|| {
-                fail_design(DesignError::InvalidOption {
+    // the optimised designs share their global stage (the same starts, margins and information
+    // whatever the criterion): optimise them together, beside the nominal design's evaluation;
+    // then train at each in turn (each training is parallel inside)
+    let fail_design = |name: &str, source| ReproduceError::Design {
+        criterion: name.into(),
+        source,
+    };
+    let optimised: Vec<&str> = REPRODUCED
+        .iter()
+        .copied()
+        .filter(|name| *name != "nominal")
+        .collect();
+    let mut parsed = Vec::with_capacity(optimised.len());
+    for name in &optimised {
+        let criterion = Criterion::parse(name).ok_or_else(|| {
+            fail_design(
+                name,
+                DesignError::InvalidOption {
                     field: "criterion",
                     message: (*name).into(),
-                })
-            })?;
+                },
+            )
+        })?;
+        parsed.push(DesignOptions {
+            criterion,
+            ..design.clone()
+        });
+    }
+    let slot = Scaled {
+        parent: progress,
+        start: 0.25 / n,
+        width: 0.25 * (n - 1.0) / n,
+    };
+    let (nominal, mut optimised_results) = rayon::join(
+        || {
             let options = DesignOptions {
-                criterion,
+                criterion: Criterion::D,
                 ..design.clone()
             };
-            let slot = Scaled {
-                parent: progress,
-                start: 0.25 * i as f64 / n,
-                width: 0.25 / n,
+            evaluate_design(plant, &spec.nominal_design(), &options)
+        },
+        || optimize_all(plant, &parsed, &slot).into_iter(),
+    );
+    let designs: Vec<Result<DesignResult, ReproduceError>> = REPRODUCED
+        .iter()
+        .map(|name| {
+            let r = if *name == "nominal" {
+                nominal.clone()
+            } else {
+                optimised_results
+                    .next()
+                    .unwrap_or(Err(DesignError::Cancelled))
             };
-            optimize(plant, &options, &slot).map_err(fail_design)
+            r.map_err(|source| fail_design(name, source))
         })
         .collect();
     let mut results = Vec::new();

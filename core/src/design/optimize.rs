@@ -133,7 +133,20 @@ struct Problem<'a, P: ?Sized> {
     upper: Vec<f64>,
 }
 
-impl<P: Plant + ?Sized> Problem<'_, P> {
+impl<'a, P: Plant + ?Sized> Problem<'a, P> {
+    fn new(plant: &'a P, options: &'a DesignOptions, prior: Option<DVector<f64>>) -> Self {
+        let spec = plant.spec();
+        Self {
+            plant,
+            options,
+            prior,
+            points: parameter_points(spec, options.constraint),
+            scales: margin_scales(spec),
+            lower: spec.inputs.iter().map(|i| i.lower).collect(),
+            upper: spec.inputs.iter().map(|i| i.upper).collect(),
+        }
+    }
+
     fn design(&self, z: &[f64]) -> Vec<f64> {
         z.iter()
             .zip(self.lower.iter().zip(&self.upper))
@@ -152,18 +165,36 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
         )?)
     }
 
-    fn evaluate(&self, z: &[f64]) -> Point {
+    /// Everything an evaluation at `z` computes before a criterion is applied: the margins and
+    /// the information (not formed when the model fails for the margins).
+    fn measure(&self, z: &[f64]) -> Measured {
         let u = self.design(z);
-        let failed = |reason: String| Point {
+        let outcome = margins(self.plant, &u, &self.points)
+            .map(|m| {
+                let information = self.information(&u).map_err(|e| e.to_string());
+                (m, information)
+            })
+            .map_err(|e| e.to_string());
+        Measured {
             z: z.to_vec(),
-            feasible: false,
-            score: f64::NEG_INFINITY,
-            scaled_margins: vec![-1.0; self.scales.len()],
-            singular: Some(reason),
-        };
-        let m = match margins(self.plant, &u, &self.points) {
-            Ok(m) => m,
-            Err(e) => return failed(e.to_string()),
+            outcome,
+        }
+    }
+
+    /// The point a measurement gives under this problem's criterion.
+    fn score(&self, measured: &Measured) -> Point {
+        let z = &measured.z;
+        let (m, information) = match &measured.outcome {
+            Ok(pair) => pair,
+            Err(reason) => {
+                return Point {
+                    z: z.clone(),
+                    feasible: false,
+                    score: f64::NEG_INFINITY,
+                    scaled_margins: vec![-1.0; self.scales.len()],
+                    singular: Some(reason.clone()),
+                };
+            }
         };
         let scaled: Vec<f64> = m
             .iter()
@@ -171,24 +202,36 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
             .map(|(m, s)| m.margin / s)
             .collect();
         let feasible = m.iter().all(Margin::satisfied);
-        let (score, singular) = match self.information(&u) {
-            Ok(info) => match evaluate(self.options.criterion, &info, self.options.pac_pairs) {
+        let (score, singular) = match information {
+            Ok(info) => match evaluate(self.options.criterion, info, self.options.pac_pairs) {
                 CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
                 CriterionValue::Finite { .. } => {
                     (f64::NEG_INFINITY, Some("criterion is not finite".into()))
                 }
                 CriterionValue::Singular { reason, .. } => (f64::NEG_INFINITY, Some(reason)),
             },
-            Err(e) => (f64::NEG_INFINITY, Some(e.to_string())),
+            Err(e) => (f64::NEG_INFINITY, Some(e.clone())),
         };
         Point {
-            z: z.to_vec(),
+            z: z.clone(),
             feasible,
             score,
             scaled_margins: scaled,
             singular,
         }
     }
+
+    fn evaluate(&self, z: &[f64]) -> Point {
+        self.score(&self.measure(z))
+    }
+}
+
+/// The criterion-free part of an evaluation (see [`Problem::measure`]): what the global stage
+/// computes once for every criterion that shares it.
+struct Measured {
+    z: Vec<f64>,
+    /// The margins and the information (or why it could not be formed), or why the model failed.
+    outcome: Result<(Vec<Margin>, Result<Information, String>), String>,
 }
 
 /// Decides whether the prior is used, and returns its diagonal when it is.
@@ -270,22 +313,92 @@ pub fn optimize<P: Plant + ?Sized>(
     options: &DesignOptions,
     progress: &dyn Progress,
 ) -> Result<DesignResult, DesignError> {
-    options.validate()?;
+    optimize_all(plant, std::slice::from_ref(options), progress)
+        .pop()
+        .unwrap_or(Err(DesignError::Cancelled))
+}
+
+/// Whether two option sets evaluate the same global stage: the same starts (grid, random starts,
+/// seed) and the same margins and information at each (constraint, prior, sensitivity method);
+/// only the criterion (and PAC's pairs) and the local stage may differ.
+fn share_global_stage(a: &DesignOptions, b: &DesignOptions) -> bool {
+    a.constraint == b.constraint
+        && a.prior == b.prior
+        && a.sensitivity == b.sensitivity
+        && a.seed == b.seed
+        && a.random_starts == b.random_starts
+        && a.grid_points == b.grid_points
+}
+
+/// [`optimize`] for several option sets at once, one result per set, each exactly what
+/// [`optimize`] gives for it alone.
+///
+/// The global stage (the grid and the random starts) does not depend on the criterion: sets that
+/// share it ([`share_global_stage`], e.g. the D, Ds, E and PAC designs of a reproduction) have
+/// its margins and information computed once, then each applies its own criterion to them and
+/// runs its own local searches (in parallel). Its `evaluations` count the shared points as its
+/// own, as [`optimize`] would.
+pub fn optimize_all<P: Plant + ?Sized>(
+    plant: &P,
+    options: &[DesignOptions],
+    progress: &dyn Progress,
+) -> Vec<Result<DesignResult, DesignError>> {
+    let mut results: Vec<Option<Result<DesignResult, DesignError>>> =
+        (0..options.len()).map(|_| None).collect();
+    // groups of valid sets sharing their global stage, in order of first appearance
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for (i, o) in options.iter().enumerate() {
+        if let Err(e) = o.validate() {
+            results[i] = Some(Err(e.into()));
+            continue;
+        }
+        match groups
+            .iter_mut()
+            .find(|g| share_global_stage(&options[g[0]], o))
+        {
+            Some(g) => g.push(i),
+            None => groups.push(vec![i]),
+        }
+    }
+    let total = groups.len().max(1) as f64;
+    for (g, group) in groups.iter().enumerate() {
+        let slot = Scaled {
+            parent: progress,
+            start: g as f64 / total,
+            width: 1.0 / total,
+        };
+        for (i, r) in group.iter().zip(optimize_group(plant, options, group, &slot)) {
+            results[*i] = Some(r);
+        }
+    }
+    results
+        .into_iter()
+        .map(|r| r.unwrap_or(Err(DesignError::Cancelled)))
+        .collect()
+}
+
+/// The sets `group` of `options` (valid, sharing their global stage), in the order of `group`.
+fn optimize_group<P: Plant + ?Sized>(
+    plant: &P,
+    options: &[DesignOptions],
+    group: &[usize],
+    progress: &dyn Progress,
+) -> Vec<Result<DesignResult, DesignError>> {
+    let all = |e: DesignError| group.iter().map(|_| Err(e.clone())).collect();
+    let Some(lead) = group.first().and_then(|&i| options.get(i)) else {
+        return Vec::new();
+    };
     let spec = plant.spec();
     let d = spec.inputs.len();
-    let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
-    let problem = Problem {
-        plant,
-        options,
-        prior,
-        points: parameter_points(spec, options.constraint),
-        scales: margin_scales(spec),
-        lower: spec.inputs.iter().map(|i| i.lower).collect(),
-        upper: spec.inputs.iter().map(|i| i.upper).collect(),
+    let prior = match resolve_prior(plant, lead.prior, lead.sensitivity) {
+        Ok(prior) => prior,
+        Err(e) => return all(e),
     };
+    let problem_for = |options| Problem::new(plant, options, prior.clone());
+    let problem = problem_for(lead);
 
     // global stage: grid + seeded random starts
-    let per_axis = ((options.grid_points as f64).powf(1.0 / d as f64) + 1e-9).floor() as usize;
+    let per_axis = ((lead.grid_points as f64).powf(1.0 / d as f64) + 1e-9).floor() as usize;
     let per_axis = per_axis.max(2);
     let mut starts: Vec<Vec<f64>> = Vec::new();
     let total = per_axis.pow(d as u32);
@@ -300,28 +413,55 @@ pub fn optimize<P: Plant + ?Sized>(
             .collect();
         starts.push(z);
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    for _ in 0..options.random_starts {
+    let mut rng = ChaCha8Rng::seed_from_u64(lead.seed);
+    for _ in 0..lead.random_starts {
         starts.push((0..d).map(|_| rng.random::<f64>()).collect());
     }
     let done = std::sync::atomic::AtomicUsize::new(0);
     let n_starts = starts.len();
-    let global: Vec<Option<Point>> = starts
+    let measured: Vec<Option<Measured>> = starts
         .par_iter()
         .map(|z| {
             if progress.cancelled() {
                 return None;
             }
-            let p = problem.evaluate(z);
+            let m = problem.measure(z);
             let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress.report(0.5 * k as f64 / n_starts as f64);
-            Some(p)
+            Some(m)
         })
         .collect();
     if progress.cancelled() {
-        return Err(DesignError::Cancelled);
+        return all(DesignError::Cancelled);
     }
-    let global: Vec<Point> = global.into_iter().flatten().collect();
+    let measured: Vec<Measured> = measured.into_iter().flatten().collect();
+    let members = group.len() as f64;
+    group
+        .par_iter()
+        .enumerate()
+        .map(|(j, &i)| {
+            let problem = problem_for(&options[i]);
+            let global: Vec<Point> = measured.iter().map(|m| problem.score(m)).collect();
+            let slot = Scaled {
+                parent: progress,
+                start: 0.5 + 0.5 * j as f64 / members,
+                width: 0.5 / members,
+            };
+            local_stage(&problem, global, per_axis, &slot)
+        })
+        .collect()
+}
+
+/// The local stage of one set from its scored global stage, and its result (`progress` covers
+/// the local stage only).
+fn local_stage<P: Plant + ?Sized>(
+    problem: &Problem<'_, P>,
+    global: Vec<Point>,
+    per_axis: usize,
+    progress: &dyn Progress,
+) -> Result<DesignResult, DesignError> {
+    let plant = problem.plant;
+    let options = problem.options;
     let mut evaluations = global.len();
 
     let better = |a: &Point, b: &Point| a.score > b.score;
@@ -375,10 +515,10 @@ pub fn optimize<P: Plant + ?Sized>(
         .map(|(n, &i)| {
             let sub = Scaled {
                 parent: progress,
-                start: 0.5 + 0.5 * n as f64 / chosen.len() as f64,
-                width: 0.5 / chosen.len() as f64,
+                start: n as f64 / chosen.len() as f64,
+                width: 1.0 / chosen.len() as f64,
             };
-            local_search(&problem, &global[i].z, spacing, &sub)
+            local_search(problem, &global[i].z, spacing, &sub)
         })
         .collect();
     if progress.cancelled() {
@@ -551,6 +691,39 @@ mod tests {
                 .expect("design")
         };
         assert_eq!(run(1), run(3));
+    }
+
+    #[test]
+    fn optimising_together_equals_optimising_each_alone() {
+        // D, Ds, E and PAC share their global stage; an invalid set and one of another seed
+        // (its own group) among them change nothing for the others
+        let plant = ThreeTank::steady();
+        let mut sets: Vec<DesignOptions> = [Criterion::D, Criterion::Ds, Criterion::E]
+            .into_iter()
+            .map(DesignOptions::new)
+            .collect();
+        let mut invalid = DesignOptions::new(Criterion::D);
+        invalid.local_starts = crate::design::params::MAX_LOCAL_STARTS + 1;
+        sets.push(invalid);
+        let mut other_seed = DesignOptions::new(Criterion::Ds);
+        other_seed.seed = 7;
+        other_seed.random_starts = 3;
+        sets.push(other_seed);
+        sets.push(DesignOptions::new(Criterion::Pac));
+        let together = optimize_all(&plant, &sets, &Silent);
+        assert_eq!(together.len(), sets.len());
+        for (options, result) in sets.iter().zip(&together) {
+            assert_eq!(*result, optimize(&plant, options, &Silent), "{options:?}");
+        }
+        assert!(matches!(together[3], Err(DesignError::InvalidOption { .. })));
+        let cancelled = Tracker::default();
+        cancelled.cancel();
+        assert!(
+            optimize_all(&plant, &sets, &cancelled)
+                .iter()
+                .enumerate()
+                .all(|(i, r)| i == 3 || *r == Err(DesignError::Cancelled))
+        );
     }
 
     #[test]
