@@ -85,8 +85,8 @@ impl Drop for Server {
 fn start_server() -> Server {
     let dir = tempfile::tempdir().expect("temporary directory");
     // AFDI_BENCH_BIN: another build of the server (A/B against a saved binary)
-    let bin = std::env::var_os("AFDI_BENCH_BIN")
-        .unwrap_or_else(|| env!("CARGO_BIN_EXE_afdi").into());
+    let bin =
+        std::env::var_os("AFDI_BENCH_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_afdi").into());
     let mut child = Command::new(bin)
         .args([
             "serve",

@@ -367,7 +367,10 @@ pub fn optimize_all<P: Plant + ?Sized>(
             start: g as f64 / total,
             width: 1.0 / total,
         };
-        for (i, r) in group.iter().zip(optimize_group(plant, options, group, &slot)) {
+        for (i, r) in group
+            .iter()
+            .zip(optimize_group(plant, options, group, &slot))
+        {
             results[*i] = Some(r);
         }
     }
@@ -715,7 +718,10 @@ mod tests {
         for (options, result) in sets.iter().zip(&together) {
             assert_eq!(*result, optimize(&plant, options, &Silent), "{options:?}");
         }
-        assert!(matches!(together[3], Err(DesignError::InvalidOption { .. })));
+        assert!(matches!(
+            together[3],
+            Err(DesignError::InvalidOption { .. })
+        ));
         let cancelled = Tracker::default();
         cancelled.cancel();
         assert!(

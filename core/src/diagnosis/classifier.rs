@@ -86,7 +86,9 @@ impl PartialEq for SearchIndex {
 impl std::fmt::Debug for SearchIndex {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let built = self.0.get().is_some();
-        f.debug_struct("SearchIndex").field("built", &built).finish()
+        f.debug_struct("SearchIndex")
+            .field("built", &built)
+            .finish()
     }
 }
 

@@ -632,7 +632,11 @@ impl KdTree {
         }
         tree.points = order
             .iter()
-            .flat_map(|&i| points[i as usize * dim..(i as usize + 1) * dim].iter().copied())
+            .flat_map(|&i| {
+                points[i as usize * dim..(i as usize + 1) * dim]
+                    .iter()
+                    .copied()
+            })
             .collect();
         tree.index = order;
         Some(tree)

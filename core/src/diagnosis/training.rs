@@ -420,8 +420,8 @@ mod tests {
             let u = plant.spec().nominal_design();
             let set = |s| simulate_set(plant.as_ref(), &u, runs, 2019, s, &Silent).expect("runs");
             let (training, validation) = (set(McSet::Training), set(McSet::Validation));
-            let full = Pca::fit(&training.scenario_rows(0), training.dim, 10, standardise)
-                .expect("fits");
+            let full =
+                Pca::fit(&training.scenario_rows(0), training.dim, 10, standardise).expect("fits");
             for n in 1..=10 {
                 let pca = full.truncated(n).expect("truncates");
                 let (tp, vp) = (
