@@ -4,7 +4,14 @@
 //! evaluated, the D, Ds, E and PAC designs optimised with the default options, and a classifier
 //! trained and assessed at each of the five with 2000 runs per scenario and set (seed 2019).
 //! Targets on a 2-core machine: steady < 100 ms, dynamic < 1 s.
+//!
+//! A second group runs the command itself, `afdi reproduce three-tank [--dynamic] --json`, as a
+//! child process (the release binary, or the one `AFDI_BENCH_BIN` names, to compare builds), and
+//! measures the CPU time (user + system, all threads) the child used: on a shared machine, where
+//! wall time depends on what else runs, the work done is what a change can be judged by. (From
+//! `/proc/self/stat`'s children times: 10 ms resolution.)
 
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use afdi_core::design::criteria::Criterion as DesignCriterion;
@@ -14,7 +21,8 @@ use afdi_core::model::Plant;
 use afdi_core::model::three_tank::ThreeTank;
 use afdi_core::progress::Silent;
 use afdi_core::reproduce::reproduce;
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::measurement::{Measurement, ValueFormatter};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 fn reproductions(c: &mut Criterion) {
     let mut group = c.benchmark_group("reproduce");
@@ -37,5 +45,109 @@ fn reproductions(c: &mut Criterion) {
     group.finish();
 }
 
+/// CPU time [s] (user + system) of the children this process has waited for, from
+/// `/proc/self/stat` (Linux; 0 elsewhere).
+fn children_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // fields after the parenthesised command name; cutime and cstime are fields 16 and 17
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (ticks(13) + ticks(14)) / 100.0
+}
+
+/// Criterion measurement: the waited-for children's CPU time.
+struct ChildCpu;
+
+impl Measurement for ChildCpu {
+    type Intermediate = f64;
+    type Value = f64;
+
+    fn start(&self) -> f64 {
+        children_cpu_seconds()
+    }
+    fn end(&self, start: f64) -> f64 {
+        children_cpu_seconds() - start
+    }
+    fn add(&self, a: &f64, b: &f64) -> f64 {
+        a + b
+    }
+    fn zero(&self) -> f64 {
+        0.0
+    }
+    fn to_f64(&self, value: &f64) -> f64 {
+        *value
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &CpuFormatter
+    }
+}
+
+/// Seconds of CPU, shown in ms.
+struct CpuFormatter;
+
+impl ValueFormatter for CpuFormatter {
+    fn scale_values(&self, _typical: f64, values: &mut [f64]) -> &'static str {
+        for v in values {
+            *v *= 1e3;
+        }
+        "ms CPU"
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        _throughput: &Throughput,
+        _values: &mut [f64],
+    ) -> &'static str {
+        "-"
+    }
+    fn scale_for_machines(&self, values: &mut [f64]) -> &'static str {
+        for v in values {
+            *v *= 1e3;
+        }
+        "ms CPU"
+    }
+}
+
+fn command_cpu(c: &mut Criterion<ChildCpu>) {
+    let bin =
+        std::env::var_os("AFDI_BENCH_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_afdi").into());
+    let mut group = c.benchmark_group("afdi reproduce (CPU time of the command)");
+    group.sample_size(10);
+    group.warm_up_time(Duration::from_secs(1));
+    for (name, args) in [
+        ("three-tank", &["reproduce", "three-tank", "--json"][..]),
+        (
+            "three-tank --dynamic",
+            &["reproduce", "three-tank", "--dynamic", "--json"][..],
+        ),
+    ] {
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let status = Command::new(&bin)
+                    .args(args)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null())
+                    .status()
+                    .expect("runs the command");
+                assert!(status.success(), "afdi {args:?}: {status}");
+            })
+        });
+    }
+    group.finish();
+}
+
 criterion_group!(benches, reproductions);
-criterion_main!(benches);
+criterion_group! {
+    name = command;
+    config = Criterion::default().with_measurement(ChildCpu);
+    targets = command_cpu
+}
+criterion_main!(benches, command);
