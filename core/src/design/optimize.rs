@@ -733,6 +733,25 @@ mod tests {
     }
 
     #[test]
+    fn optimising_together_is_the_same_whatever_the_threads() {
+        let plant = ThreeTank::steady();
+        let sets: Vec<DesignOptions> = [Criterion::D, Criterion::Ds, Criterion::E, Criterion::Pac]
+            .into_iter()
+            .map(DesignOptions::new)
+            .collect();
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| optimize_all(&plant, &sets, &Silent))
+        };
+        let one = run(1);
+        assert!(one.iter().all(Result::is_ok), "{one:?}");
+        assert_eq!(one, run(3));
+    }
+
+    #[test]
     fn reports_no_feasible_design() {
         // the steady level u / (k + c) ≥ 0.1 / 1.5 always exceeds a bound of 0.01
         let plant = Decay::new(false, 0.01);
