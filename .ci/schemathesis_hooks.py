@@ -20,9 +20,9 @@ layout of that classifier's case, which depends on the server's state (the docum
 generated samples to its layout (read from `GET /classifiers/{id}`), keeping the drawn values.
 
 And `PUT /cases/{case}/active`: a valid request names an existing classifier and its case, which
-a generated UUID never does. For three of four positive requests the hook picks one of the
-server's classifiers (chosen by the generated id, so the picks vary) and its case; the fourth
-stays as generated (422: it names no classifier).
+a generated UUID never does (the server answers 409 for a classifier_id naming none of the case's). The
+hook picks one of the server's classifiers (chosen by the generated id, so the picks vary) and
+its case for every positive request.
 
 And `POST /cases`: a definition is valid only when its expressions parse and name its own
 inputs, states and parameters, it has one equation per state, a distribution for every element
@@ -109,8 +109,6 @@ def an_existing_classifier_of_its_case(context, case):
     if not isinstance(body, dict) or not isinstance(body.get("classifier_id"), str):
         return case
     pick = sum(body["classifier_id"].encode())
-    if pick % 4 == 0:
-        return case
     listing = _get("/classifiers")
     items = (listing or {}).get("items") or []
     if not items:

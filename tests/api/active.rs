@@ -131,7 +131,7 @@ async fn put_active_refuses_unknown_foreign_and_malformed() {
         .to_string();
     let nil = uuid::Uuid::nil().to_string();
 
-    // 404: an unknown case; 422: a body naming no classifier (the case, the resource, exists)
+    // 404: an unknown case; 409: a body naming none of the case's classifiers
     let p = problem_at(
         put_active(&app, "four-tank", &json!({"classifier_id": mine})).await,
         404,
@@ -141,7 +141,7 @@ async fn put_active_refuses_unknown_foreign_and_malformed() {
     assert_eq!(p["type"], "/problems/not-found");
     problem_at(
         put_active(&app, "three-tank", &json!({"classifier_id": nil})).await,
-        422,
+        409,
         "classifier_id",
     )
     .await;

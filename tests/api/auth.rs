@@ -60,7 +60,7 @@ fn changes() -> Vec<(Method, String, Option<Value>, u16)> {
             Method::PUT,
             "/cases/three-tank/active".into(),
             Some(json!({"classifier_id": NIL})),
-            422,
+            409,
         ),
     ]
 }

@@ -36,7 +36,7 @@ pub struct ActiveRequest {
     responses(
         (status = 200, description = "The case's active classifier, now the one asked for", body = ClassifierSummary),
         (status = 404, description = "No such case (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The classifier is of another case (`field`: `classifier_id`)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The classifier is of another case, or there is none with that id (`field`: `classifier_id`)", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn set_active(
