@@ -57,11 +57,11 @@ pub async fn set_active(
     match chosen {
         Ok(c) => Ok(Json(summary(&state, &c))),
         Err(ActivateError::UnknownId(_)) => {
-            // the case (the resource) exists; the body names nothing to promote
-            Err(ApiError::validation(
-                "classifier_id",
-                format!("no classifier {id}"),
-            ))
+            // the case (the resource) exists; the body names none of its classifiers
+            Err(
+                ApiError::conflict(format!("no classifier {id} (of {case:?} or any case)"))
+                    .with_field("classifier_id"),
+            )
         }
         Err(ActivateError::OtherCase { case: other, .. }) => Err(ApiError::conflict(format!(
             "classifier {id} is of case {other:?}, not {case:?}"
