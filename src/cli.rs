@@ -11,7 +11,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use afdi_core::design::constraints::ConstraintMode;
 use afdi_core::design::criteria::Criterion;
-use afdi_core::design::information::PriorMode;
+use afdi_core::design::information::{PriorKind, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, optimize};
 use afdi_core::design::params::DesignParams;
 use afdi_core::diagnosis::params::TrainingParams;
@@ -40,9 +40,32 @@ enum ConstraintArg {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum PriorArg {
+    Uncertain,
+    All,
     Auto,
     On,
     Off,
+}
+
+impl PriorArg {
+    fn mode(self) -> PriorMode {
+        match self {
+            Self::Uncertain => PriorMode::Uncertain,
+            Self::All => PriorMode::All,
+            Self::Auto => PriorMode::Auto,
+            Self::On => PriorMode::On,
+            Self::Off => PriorMode::Off,
+        }
+    }
+}
+
+/// The prior's name as the API and `--json` spell it.
+fn prior_kind_name(kind: PriorKind) -> &'static str {
+    match kind {
+        PriorKind::None => "none",
+        PriorKind::Uncertain => "uncertain",
+        PriorKind::All => "all",
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -67,8 +90,11 @@ enum Command {
         /// State bounds over the ±3σ box (robust) or at ξ̃ (anticipated).
         #[arg(long, value_enum, default_value = "robust")]
         constraint: ConstraintArg,
-        /// Prior information: auto (when the FIM is singular), on, off.
-        #[arg(long, value_enum, default_value = "auto")]
+        /// Prior information, added when the data FIM is singular at the nominal design:
+        /// uncertain (the uncertain parameters' and inputs' only; the default), all (every
+        /// element of xi, faults included; the earlier default, also called auto); on (every
+        /// element, always), off.
+        #[arg(long, value_enum, default_value = "uncertain")]
         prior: PriorArg,
         /// Seed of the random starts (default 2019).
         #[arg(long)]
@@ -112,6 +138,9 @@ enum Command {
         /// The dynamic test (three-tank).
         #[arg(long)]
         dynamic: bool,
+        /// Prior information of every design (as for `afdi design`; default uncertain).
+        #[arg(long, value_enum, default_value = "uncertain")]
+        prior: PriorArg,
         #[command(flatten)]
         model: ModelArgs,
         #[command(flatten)]
@@ -490,11 +519,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     ConstraintArg::Robust => ConstraintMode::Robust,
                     ConstraintArg::Anticipated => ConstraintMode::Anticipated,
                 }),
-                prior: Some(match prior {
-                    PriorArg::Auto => PriorMode::Auto,
-                    PriorArg::On => PriorMode::On,
-                    PriorArg::Off => PriorMode::Off,
-                }),
+                prior: Some(prior.mode()),
                 seed,
                 ..DesignParams::new(criterion)
             }
@@ -518,7 +543,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     result.information.rank,
                     result.information.size,
                     result.information.data_rank,
-                    if result.prior_used { "on" } else { "off" }
+                    prior_kind_name(result.prior_kind())
                 );
                 for m in &result.margins {
                     println!(
@@ -577,6 +602,7 @@ fn run(cli: Cli) -> Result<(), String> {
             case,
             model_file,
             dynamic,
+            prior,
             model,
             training,
             json,
@@ -586,7 +612,10 @@ fn run(cli: Cli) -> Result<(), String> {
                 .params()?
                 .check(plant.spec())
                 .map_err(|e| e.to_string())?;
-            let design = DesignOptions::new(Criterion::D);
+            let design = DesignOptions {
+                prior: prior.mode(),
+                ..DesignOptions::new(Criterion::D)
+            };
             let r = reproduce(
                 plant.as_ref(),
                 &design,

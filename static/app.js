@@ -1162,7 +1162,7 @@ function renderDesignResult(record) {
       h("dt", {}, "Design"), h("dd", {}, designList(record.case, r.design)),
       h("dt", {}, "Criterion value"), h("dd", {}, criterionValueText(r.value)),
       h("dt", {}, "Feasible"), h("dd", {}, r.feasible ? "yes" : "no", ` (bounds ${r.constraint})`),
-      h("dt", {}, "Prior used"), h("dd", {}, r.prior_used ? "yes" : "no"),
+      h("dt", {}, "Prior used"), h("dd", {}, r.prior === "uncertain" ? "uncertain parameters only" : r.prior === "all" ? "every element of ξ" : "none"),
       h("dt", {}, "Information rank"), h("dd", {}, `${r.information.rank} of ${r.information.size} (data alone: ${r.information.data_rank})`),
       h("dt", {}, "Evaluations"), h("dd", {}, fmtInt(r.evaluations))),
     margins,

@@ -432,7 +432,7 @@ fn diesel_case_is_the_documented_one() {
 fn design_defaults_are_the_documented_ones() {
     let o = DesignOptions::new(Criterion::D);
     assert_eq!(o.constraint, ConstraintMode::Robust);
-    assert_eq!(o.prior, PriorMode::Auto);
+    assert_eq!(o.prior, PriorMode::Uncertain);
     assert_eq!(o.pac_pairs, PacPairs::FaultFaultAndFaultUncertain);
     assert_eq!(o.sensitivity, SensitivityMethod::Exact);
     assert_eq!(

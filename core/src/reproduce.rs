@@ -7,6 +7,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::design::criteria::Criterion;
+use crate::design::information::PriorMode;
 use crate::design::optimize::{
     DesignError, DesignOptions, DesignResult, evaluate_design, optimize,
 };
@@ -102,6 +103,9 @@ pub struct Reproduction {
     pub case: String,
     /// `"steady"` or `"dynamic"`.
     pub mode: String,
+    /// The prior mode every design was computed with (what each design's
+    /// `design_details.prior` resolved it to is beside it).
+    pub prior: PriorMode,
     /// Monte Carlo runs per scenario in each set.
     pub runs_per_scenario: usize,
     /// Master seed.
@@ -208,6 +212,7 @@ pub fn reproduce<P: Plant + ?Sized>(
             TestSpec::Steady { .. } => "steady".into(),
             TestSpec::Dynamic(_) => "dynamic".into(),
         },
+        prior: design.prior,
         runs_per_scenario: training.runs_per_scenario,
         seed: training.seed,
         scenarios: spec.scenarios.iter().map(|s| s.id.clone()).collect(),
@@ -219,8 +224,15 @@ pub fn reproduce<P: Plant + ?Sized>(
 /// The reproduction as a text table beside the paper's numbers.
 pub fn format_table(r: &Reproduction) -> String {
     let mut out = format!(
-        "{} ({} test), {} runs per scenario per set, seed {}\n",
-        r.case, r.mode, r.runs_per_scenario, r.seed
+        "{} ({} test), prior {}, {} runs per scenario per set, seed {}\n",
+        r.case,
+        r.mode,
+        serde_json::to_value(r.prior)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
+        r.runs_per_scenario,
+        r.seed
     );
     out += &format!(
         "{:<8} {:>8} {:>8} {:>4} {:>3}  {:<40} {}\n",

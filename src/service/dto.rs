@@ -18,7 +18,7 @@ use uuid::Uuid;
 
 use afdi_core::design::constraints::{BoundSide, ConstraintMode, Margin};
 use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
-use afdi_core::design::information::{InformationSummary, PriorMode};
+use afdi_core::design::information::{InformationSummary, PriorKind, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
 use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
 use afdi_core::diagnosis::params::ValidTrainingParams;
@@ -121,22 +121,53 @@ impl From<ConstraintMode> for Constraint {
     }
 }
 
-/// Whether the prior information Σ0⁻¹ is added to the Fisher information.
+/// Whether the prior information Σ0⁻¹ is added to the Fisher information, and on which elements
+/// of ξ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Prior {
-    /// When the data information is singular at the nominal design (the default).
+    /// The prior of the uncertain parameters and inputs only (none on the faults), when the data
+    /// information is singular at the nominal design (the default).
     #[default]
+    Uncertain,
+    /// The prior of every element of ξ, faults included, when the data information is singular
+    /// at the nominal design (the default before `uncertain` existed).
+    All,
+    /// The earlier name of `all`, still accepted; means exactly `all`.
     Auto,
-    /// Always.
+    /// The prior of every element, always.
     On,
     /// Never (criteria of a singular information are then reported as singular).
     Off,
 }
 
+/// Which prior a design's information carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorUsed {
+    /// None: the data information alone.
+    None,
+    /// The uncertain parameters' and inputs' only.
+    Uncertain,
+    /// Every element of ξ's, faults included.
+    All,
+}
+
+impl From<PriorKind> for PriorUsed {
+    fn from(k: PriorKind) -> Self {
+        match k {
+            PriorKind::None => Self::None,
+            PriorKind::Uncertain => Self::Uncertain,
+            PriorKind::All => Self::All,
+        }
+    }
+}
+
 impl From<Prior> for PriorMode {
     fn from(p: Prior) -> Self {
         match p {
+            Prior::Uncertain => Self::Uncertain,
+            Prior::All => Self::All,
             Prior::Auto => Self::Auto,
             Prior::On => Self::On,
             Prior::Off => Self::Off,
@@ -147,6 +178,8 @@ impl From<Prior> for PriorMode {
 impl From<PriorMode> for Prior {
     fn from(p: PriorMode) -> Self {
         match p {
+            PriorMode::Uncertain => Self::Uncertain,
+            PriorMode::All => Self::All,
             PriorMode::Auto => Self::Auto,
             PriorMode::On => Self::On,
             PriorMode::Off => Self::Off,
@@ -379,6 +412,9 @@ pub struct DesignResultView {
     pub constraint: Constraint,
     /// Whether the prior was added.
     pub prior_used: bool,
+    /// Which prior was added: `none`, `uncertain` (the uncertain parameters' and inputs' only)
+    /// or `all` (every element of ξ's).
+    pub prior: PriorUsed,
     /// Designs evaluated.
     pub evaluations: usize,
     /// The seed.
@@ -396,6 +432,7 @@ impl From<&DesignResult> for DesignResultView {
             feasible: r.feasible,
             constraint: r.constraint.into(),
             prior_used: r.prior_used,
+            prior: r.prior_kind().into(),
             evaluations: r.evaluations,
             seed: r.seed,
         }

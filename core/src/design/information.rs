@@ -100,36 +100,91 @@ pub struct Information {
     pub prior_used: bool,
 }
 
-/// Whether to add the prior information `Σ0⁻¹` to the data FIM (docs/method.md §4, "Singular
-/// information").
+/// Whether to add the prior information `Σ0⁻¹` to the data FIM, and on which elements of ξ
+/// (docs/method.md §4, "Singular information").
+///
+/// The faults are what the test is meant to learn: their spread over the scenarios is not prior
+/// knowledge about the plant, so the default adds the prior of the uncertain parameters and
+/// inputs θu, uu only ([`PriorMode::Uncertain`]). [`PriorMode::All`] is the behaviour of earlier
+/// versions (every element, faults included); `auto`, its earlier name, is still accepted and
+/// means the same.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PriorMode {
-    /// Add the prior exactly when the data FIM is numerically singular; the caller resolves it
-    /// with [`PriorMode::adds_prior`] (for an optimisation, resolve it once, e.g. at the nominal
-    /// design, so that every candidate design is scored on the same footing).
+    /// Add the prior of the **uncertain** elements of ξ (θu, uu; the faults get none) exactly when
+    /// the data FIM is numerically singular; resolved once, at the nominal design, so that every
+    /// candidate design is scored on the same footing. The default.
     #[default]
+    Uncertain,
+    /// Add the prior of **every** element of ξ, faults included, exactly when the data FIM is
+    /// numerically singular at the nominal design (the default of earlier versions).
+    All,
+    /// The earlier name of [`PriorMode::All`], kept so that requests and stored job records that
+    /// say `auto` mean what they meant: resolves exactly as `All`.
     Auto,
-    /// Always add the prior.
+    /// Always add the prior of every element.
     On,
     /// Never add the prior (criteria of a singular FIM are then reported as singular).
     Off,
 }
 
+/// Which prior a design's information actually carries (the resolution of a [`PriorMode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorKind {
+    /// No prior: the data FIM alone.
+    None,
+    /// The prior of the uncertain elements only (zero on the faults).
+    Uncertain,
+    /// The prior of every element of ξ.
+    All,
+}
+
 impl PriorMode {
-    /// Resolves the mode against a data FIM `Hξ`: `On` → true, `Off` → false, `Auto` → whether
-    /// `Hξ` is numerically singular ([`numerical_rank`] with [`RANK_TOLERANCE`] below its size;
-    /// a non-square or non-finite matrix counts as singular).
+    /// Which elements the prior covers when it is added: `Uncertain` → [`PriorKind::Uncertain`],
+    /// `All`/`Auto`/`On` → [`PriorKind::All`], `Off` → [`PriorKind::None`].
+    pub fn elements(self) -> PriorKind {
+        match self {
+            Self::Uncertain => PriorKind::Uncertain,
+            Self::All | Self::Auto | Self::On => PriorKind::All,
+            Self::Off => PriorKind::None,
+        }
+    }
+
+    /// Resolves the mode against a data FIM `Hξ`: `On` → true, `Off` → false, `Uncertain`, `All`
+    /// and `Auto` → whether `Hξ` is numerically singular ([`numerical_rank`] with
+    /// [`RANK_TOLERANCE`] below its size; a non-square or non-finite matrix counts as singular).
     pub fn adds_prior(self, data_matrix: &DMatrix<f64>) -> bool {
         match self {
             Self::On => true,
             Self::Off => false,
-            Self::Auto => {
+            Self::Uncertain | Self::All | Self::Auto => {
                 !data_matrix.is_square()
                     || numerical_rank(data_matrix, RANK_TOLERANCE) < data_matrix.nrows()
             }
         }
     }
+
+    /// The prior diagonal this mode adds when it adds one: `full` ([`prior_information`]) for
+    /// [`PriorKind::All`], `full` with the first `n_faults` entries zeroed for
+    /// [`PriorKind::Uncertain`] ([`uncertain_prior`]), `None` for [`PriorKind::None`].
+    pub fn diagonal(self, full: &DVector<f64>, n_faults: usize) -> Option<DVector<f64>> {
+        match self.elements() {
+            PriorKind::None => None,
+            PriorKind::All => Some(full.clone()),
+            PriorKind::Uncertain => Some(uncertain_prior(full, n_faults)),
+        }
+    }
+}
+
+/// The prior diagonal restricted to the uncertain elements: `full` with its first `n_faults`
+/// entries (the faults θf, Eq. 7) set to 0.
+pub fn uncertain_prior(full: &DVector<f64>, n_faults: usize) -> DVector<f64> {
+    let mut p = full.clone();
+    for v in p.iter_mut().take(n_faults) {
+        *v = 0.0;
+    }
+    p
 }
 
 /// Checks `Q` and `row_sd` and returns the weighted sensitivity `W` (row r of `Q` divided by σ_r).
@@ -296,8 +351,8 @@ impl Information {
     }
 
     /// [`Information::new`] with the prior chosen by `mode` ([`PriorMode::adds_prior`] applied to
-    /// the data FIM of `q`); `prior` is the diagonal to add when it is selected (usually
-    /// [`prior_information`]).
+    /// the data FIM of `q`, on the elements [`PriorMode::elements`] names); `prior` is the full
+    /// diagonal (usually [`prior_information`]), restricted by [`PriorMode::diagonal`].
     ///
     /// # Errors
     /// As [`Information::new`].
@@ -311,9 +366,14 @@ impl Information {
         let use_prior = match mode {
             PriorMode::On => true,
             PriorMode::Off => false,
-            PriorMode::Auto => mode.adds_prior(&fisher_information(q, row_sd)?),
+            _ => mode.adds_prior(&fisher_information(q, row_sd)?),
         };
-        Self::new(q, row_sd, n_faults, use_prior.then_some(prior))
+        let diagonal = if use_prior {
+            mode.diagonal(prior, n_faults)
+        } else {
+            None
+        };
+        Self::new(q, row_sd, n_faults, diagonal.as_ref())
     }
 
     /// `Nξ`.
@@ -590,7 +650,11 @@ mod tests {
         assert!(PriorMode::On.adds_prior(&regular));
         assert!(!PriorMode::Off.adds_prior(&singular));
         assert!(PriorMode::Auto.adds_prior(&DMatrix::zeros(2, 3)));
-        assert_eq!(PriorMode::default(), PriorMode::Auto);
+        assert!(PriorMode::Uncertain.adds_prior(&singular));
+        assert!(!PriorMode::Uncertain.adds_prior(&regular));
+        assert!(PriorMode::All.adds_prior(&singular));
+        assert!(!PriorMode::All.adds_prior(&regular));
+        assert_eq!(PriorMode::default(), PriorMode::Uncertain);
 
         let q = DMatrix::from_row_slice(1, 2, &[1.0, 1.0]);
         let prior = DVector::from_vec(vec![1.0, 1.0]);
@@ -604,6 +668,23 @@ mod tests {
         let on = Information::with_mode(&q2, &[1.0, 1.0], 1, PriorMode::On, &prior).unwrap();
         assert!(on.prior_used);
         assert_eq!(on.matrix, DMatrix::from_diagonal_element(2, 2, 2.0));
+
+        // uncertain: the fault (element 0) gets no prior, the uncertain element its own
+        let prior = DVector::from_vec(vec![5.0, 7.0]);
+        let u = Information::with_mode(&q, &[1.0], 1, PriorMode::Uncertain, &prior).unwrap();
+        assert!(u.prior_used);
+        assert_eq!(u.matrix, DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 8.0]));
+        let all = Information::with_mode(&q, &[1.0], 1, PriorMode::All, &prior).unwrap();
+        assert_eq!(all.matrix, DMatrix::from_row_slice(2, 2, &[6.0, 1.0, 1.0, 8.0]));
+        let auto = Information::with_mode(&q, &[1.0], 1, PriorMode::Auto, &prior).unwrap();
+        assert_eq!(auto, all);
+        assert_eq!(PriorMode::Uncertain.elements(), PriorKind::Uncertain);
+        assert_eq!(PriorMode::Auto.elements(), PriorKind::All);
+        assert_eq!(PriorMode::Off.elements(), PriorKind::None);
+        assert_eq!(
+            uncertain_prior(&DVector::from_vec(vec![1.0, 2.0, 3.0]), 2),
+            DVector::from_vec(vec![0.0, 0.0, 3.0])
+        );
     }
 
     #[test]
@@ -611,6 +692,15 @@ mod tests {
         assert_eq!(serde_json::to_string(&PriorMode::Auto).unwrap(), "\"auto\"");
         assert_eq!(serde_json::to_string(&PriorMode::On).unwrap(), "\"on\"");
         assert_eq!(serde_json::to_string(&PriorMode::Off).unwrap(), "\"off\"");
+        assert_eq!(
+            serde_json::to_string(&PriorMode::Uncertain).unwrap(),
+            "\"uncertain\""
+        );
+        assert_eq!(serde_json::to_string(&PriorMode::All).unwrap(), "\"all\"");
+        assert_eq!(
+            serde_json::to_string(&PriorKind::Uncertain).unwrap(),
+            "\"uncertain\""
+        );
         assert_eq!(
             serde_json::from_str::<PriorMode>("\"off\"").unwrap(),
             PriorMode::Off

@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
 use super::criteria::{Criterion, CriterionValue, PacPairs, evaluate};
 use super::information::{
-    Information, InformationError, InformationSummary, PriorMode, RANK_TOLERANCE, numerical_rank,
-    prior_information, summarise,
+    Information, InformationError, InformationSummary, PriorKind, PriorMode, RANK_TOLERANCE,
+    numerical_rank, prior_information, summarise,
 };
 pub use super::params::DesignOptions;
 use super::params::ParamError;
@@ -92,6 +92,11 @@ pub struct DesignResult {
     pub constraint: ConstraintMode,
     /// Whether the prior information was added.
     pub prior_used: bool,
+    /// Which prior was added: none, the uncertain elements' only, or every element's
+    /// ([`PriorMode`] resolved at the nominal design). `None` in results written before this
+    /// field existed, when the only prior was every element's: see [`DesignResult::prior_kind`].
+    #[serde(default)]
+    pub prior: Option<PriorKind>,
     /// PAC's correlation pairs (when relevant).
     pub pac_pairs: PacPairs,
     /// The sensitivity method.
@@ -100,6 +105,19 @@ pub struct DesignResult {
     pub evaluations: usize,
     /// The seed used.
     pub seed: u64,
+}
+
+impl DesignResult {
+    /// The prior the result's information carries; for results written before
+    /// [`DesignResult::prior`] existed, [`PriorKind::All`] when `prior_used`, else
+    /// [`PriorKind::None`].
+    pub fn prior_kind(&self) -> PriorKind {
+        self.prior.unwrap_or(if self.prior_used {
+            PriorKind::All
+        } else {
+            PriorKind::None
+        })
+    }
 }
 
 /// One evaluated design point.
@@ -191,7 +209,9 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
     }
 }
 
-/// Decides whether the prior is used, and returns its diagonal when it is.
+/// Decides whether the prior is used, and returns its diagonal when it is: the mode's
+/// elements ([`PriorMode::elements`]) of [`prior_information`], added for `Uncertain`, `All` and
+/// `Auto` exactly when the data FIM is numerically singular at the nominal design.
 ///
 /// # Errors
 /// [`DesignError`] when the model fails at the nominal design.
@@ -201,14 +221,15 @@ pub fn resolve_prior<P: Plant + ?Sized>(
     method: SensitivityMethod,
 ) -> Result<Option<DVector<f64>>, DesignError> {
     let spec = plant.spec();
+    let full = prior_information(spec);
     match mode {
         PriorMode::Off => Ok(None),
-        PriorMode::On => Ok(Some(prior_information(spec))),
-        PriorMode::Auto => {
+        PriorMode::On => Ok(mode.diagonal(&full, spec.n_faults())),
+        PriorMode::Uncertain | PriorMode::All | PriorMode::Auto => {
             let s = sensitivities(plant, &spec.nominal_design(), method)?;
             let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), None)?;
             if numerical_rank(&info.data_matrix, RANK_TOLERANCE) < spec.xi.len() {
-                Ok(Some(prior_information(spec)))
+                Ok(mode.diagonal(&full, spec.n_faults()))
             } else {
                 Ok(None)
             }
@@ -253,6 +274,11 @@ fn report<P: Plant + ?Sized>(
         margins,
         constraint: options.constraint,
         prior_used: info.prior_used,
+        prior: Some(if info.prior_used {
+            options.prior.elements()
+        } else {
+            PriorKind::None
+        }),
         pac_pairs: options.pac_pairs,
         sensitivity: options.sensitivity,
         evaluations,

@@ -50,7 +50,8 @@ pub struct DesignOptions {
     pub criterion: Criterion,
     /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
     pub constraint: ConstraintMode,
-    /// Whether the prior information Σ0⁻¹ is added (auto: when the data FIM is singular at the
+    /// Whether the prior information Σ0⁻¹ is added and on which elements (default
+    /// [`PriorMode::Uncertain`]: the uncertain elements' only, when the data FIM is singular at the
     /// nominal design).
     pub prior: PriorMode,
     /// PAC's correlation pairs.
@@ -130,7 +131,7 @@ pub struct DesignParams {
     pub criterion: Criterion,
     /// Robust (±3σ box of every scenario, the default) or anticipated state bounds.
     pub constraint: Option<ConstraintMode>,
-    /// Whether the prior information is added (default: auto).
+    /// Whether the prior information is added, and on which elements (default: uncertain).
     pub prior: Option<PriorMode>,
     /// PAC's correlation pairs (default: fault–fault and fault–uncertain).
     pub pac_pairs: Option<PacPairs>,

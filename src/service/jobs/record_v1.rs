@@ -266,6 +266,8 @@ impl DesignV1 {
                 ConstraintV1::Anticipated => ConstraintMode::Anticipated,
             },
             prior_used: self.prior_used,
+            // version-1 records predate the uncertain-only prior: theirs covered every element
+            prior: None,
             pac_pairs,
             sensitivity,
             evaluations: self.evaluations,
