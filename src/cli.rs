@@ -545,6 +545,17 @@ fn run(cli: Cli) -> Result<(), String> {
                     result.information.data_rank,
                     prior_kind_name(result.prior_kind())
                 );
+                if let Some(share) = result.fault_data_share {
+                    println!("  data information of the faults / their prior: {share:.4e}");
+                }
+                if let Some(r) = &result.rejected {
+                    println!(
+                        "  {} candidate designs rejected as uninformative (data share < {}); first: {:?}",
+                        r.count,
+                        r.min_fault_data_share,
+                        r.designs.first()
+                    );
+                }
                 for m in &result.margins {
                     println!(
                         "  {} {:?} bound {:.4}: worst {:.4}, margin {:.3e}",

@@ -398,6 +398,31 @@ function renderDetail(c) {
     h("td", { class: "num" }, v.ccr_sum.toFixed(3)), h("td", { class: "num" }, fmtPct(v.accuracy))))));
   show($("detail-validation"), (c.validation || []).length > 0);
 
+  // per-class T²/Q control limits that POST /diagnose applies (absent for older classifiers)
+  const limits = a.limits;
+  const lt = $("detail-limits").querySelector("table");
+  if (limits) {
+    $("detail-limits-note").textContent =
+      `Each limit is the ${fmtPct(limits.confidence)} empirical quantile of the statistic over the class's own training runs. ` +
+      `A measurement beyond the T² or Q limit of every class is diagnosed unknown (out of distribution). ` +
+      `The last columns: how often each scenario's test runs fall outside its own limits, and outside every class's.`;
+    const num = (x) => (Number.isFinite(x) ? x.toPrecision(4) : "–");
+    lt.replaceChildren(
+      h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "Class"), h("th", { scope: "col", class: "num" }, "N′"),
+        h("th", { scope: "col", class: "num" }, "T² limit"), h("th", { scope: "col", class: "num" }, "Q limit"),
+        h("th", { scope: "col", class: "num" }, "Test runs outside (T² / Q / either)"),
+        h("th", { scope: "col", class: "num" }, "Test runs unknown"))),
+      h("tbody", {}, limits.classes.map((k) => h("tr", { "data-scenario": k.class },
+        h("td", {}, k.class), h("td", { class: "num" }, String(k.components)),
+        h("td", { class: "num", "data-t2-limit": String(k.t2_limit) }, num(k.t2_limit)),
+        h("td", { class: "num", "data-q-limit": String(k.q_limit) }, num(k.q_limit)),
+        h("td", { class: "num" }, `${fmtPct(k.test_outside_t2)} / ${fmtPct(k.test_outside_q)} / ${fmtPct(k.test_outside_either)}`),
+        h("td", { class: "num" }, fmtPct(k.test_unknown))))));
+  } else {
+    $("detail-limits-note").textContent = "This classifier was trained before the limits existed: POST /diagnose reports none for it and never answers unknown.";
+    lt.replaceChildren();
+  }
+
   $("confusion-matrix-caption").textContent =
     `Confusion matrix of ${shortId(c.id)} on the independent test set: rows are the predicted scenario, ` +
     `columns the actual one; each column sums to 100%. The small number is the count of runs.`;

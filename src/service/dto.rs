@@ -419,6 +419,25 @@ pub struct DesignResultView {
     pub evaluations: usize,
     /// The seed.
     pub seed: u64,
+    /// How much the data alone inform the faults at the design: the least eigenvalue of the
+    /// fault block of the data information scaled by the faults' prior information; null for
+    /// results computed before it was reported.
+    pub fault_data_share: Option<f64>,
+    /// For PAC (built from correlations): the candidate designs rejected because the data would
+    /// not inform the faults (`fault_data_share` below `min_fault_data_share`); null for other
+    /// criteria.
+    pub rejected: Option<RejectedView>,
+}
+
+/// Candidate designs rejected as uninformative.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct RejectedView {
+    /// The least `fault_data_share` a design needs.
+    pub min_fault_data_share: f64,
+    /// How many evaluated designs were rejected.
+    pub count: usize,
+    /// The first few rejected designs of the global search, each in the case's input order (SI).
+    pub designs: Vec<Vec<f64>>,
 }
 
 impl From<&DesignResult> for DesignResultView {
@@ -435,6 +454,12 @@ impl From<&DesignResult> for DesignResultView {
             prior: r.prior_kind().into(),
             evaluations: r.evaluations,
             seed: r.seed,
+            fault_data_share: r.fault_data_share.filter(|v| v.is_finite()),
+            rejected: r.rejected.as_ref().map(|x| RejectedView {
+                min_fault_data_share: x.min_fault_data_share,
+                count: x.count,
+                designs: x.designs.clone(),
+            }),
         }
     }
 }
@@ -588,6 +613,41 @@ pub struct AssessmentView {
     pub accuracy: f64,
     /// One ROC curve per fault.
     pub roc: Vec<RocCurveView>,
+    /// The per-class T²/Q control limits `/diagnose` applies and how often each scenario's test
+    /// runs fall outside them; null for a classifier trained before the limits existed.
+    pub limits: Option<LimitsView>,
+}
+
+/// The per-class control limits of Hotelling's T² (retained components) and Q (SPE of the
+/// residual), each the empirical quantile at `confidence` of the statistic over the class's own
+/// training runs (the ⌈(n+1)·confidence⌉-th smallest of its n runs).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct LimitsView {
+    /// The confidence of every limit.
+    pub confidence: f64,
+    /// One entry per class, in `classes` order.
+    pub classes: Vec<ClassLimitsView>,
+}
+
+/// The limits of one class, and its test runs outside them.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ClassLimitsView {
+    /// The scenario id.
+    pub class: String,
+    /// Principal components of the class's own PCA that T² uses.
+    pub components: usize,
+    /// Control limit of T².
+    pub t2_limit: f64,
+    /// Control limit of Q.
+    pub q_limit: f64,
+    /// Share of this scenario's test runs with T² above the limit.
+    pub test_outside_t2: f64,
+    /// Share with Q above the limit.
+    pub test_outside_q: f64,
+    /// Share with either above its limit.
+    pub test_outside_either: f64,
+    /// Share outside every class's limits (diagnosed `unknown`).
+    pub test_unknown: f64,
 }
 
 impl AssessmentView {
@@ -616,6 +676,24 @@ impl AssessmentView {
                     auc_ccr: c.auc_ccr,
                 })
                 .collect(),
+            limits: a.monitoring.as_ref().map(|m| LimitsView {
+                confidence: m.confidence,
+                classes: m
+                    .test_outside
+                    .iter()
+                    .enumerate()
+                    .map(|(j, r)| ClassLimitsView {
+                        class: name(j),
+                        components: m.components.get(j).copied().unwrap_or(0),
+                        t2_limit: m.t2_limits.get(j).copied().unwrap_or(f64::MAX),
+                        q_limit: m.q_limits.get(j).copied().unwrap_or(f64::MAX),
+                        test_outside_t2: r.t2,
+                        test_outside_q: r.q,
+                        test_outside_either: r.either,
+                        test_unknown: r.unknown,
+                    })
+                    .collect(),
+            }),
         }
     }
 }

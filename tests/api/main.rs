@@ -12,6 +12,7 @@ mod helpers;
 mod jobs;
 mod limits;
 mod meta;
+mod ood;
 mod openapi;
 mod paths;
 mod persistence;

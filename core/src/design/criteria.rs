@@ -417,6 +417,79 @@ pub fn evaluate(criterion: Criterion, info: &Information, pac_pairs: PacPairs) -
     }
 }
 
+/// The least share of the faults' scenario-spread information that the **data alone** must give
+/// every fault direction before a correlation-based criterion (PAC, Eqs. 18-19) is defined at a
+/// design: `λ_min(D^{-1/2} Hξ,ff D^{-1/2}) ≥ MIN_FAULT_DATA_SHARE`, `Hξ,ff` the fault block of the
+/// data FIM (Eq. 9, no prior) and `D` the faults' entries of the normalised prior information
+/// ([`prior_information`](super::information::prior_information)). With 1, the test must tell at
+/// least as much about each fault (and each combination of faults) as the scenario spread does,
+/// i.e. at least halve its variance. Below it the correlations are those of the prior, not of a
+/// measurement, and a test that measures nothing would score best.
+pub const MIN_FAULT_DATA_SHARE: f64 = 1.0;
+
+impl Criterion {
+    /// Whether the criterion is built from correlations (Eq. 18) and so is defined only where the
+    /// data inform the faults ([`fault_data_share`] ≥ [`MIN_FAULT_DATA_SHARE`]): PAC.
+    pub fn needs_informative_data(self) -> bool {
+        matches!(self, Self::Pac)
+    }
+}
+
+/// How much the data alone inform the faults, relative to the faults' prior information:
+/// `λ_min(D^{-1/2} Hξ,ff D^{-1/2})` with `Hξ,ff` the fault block of `info.data_matrix` and `D` the
+/// diagonal `fault_prior` (one entry per fault). Where a fault has no prior (an entry ≤ 0 or not
+/// finite, e.g. a fault fixed in every scenario) the block is not normalised and the share is
+/// `1` when `Hξ,ff` has full numerical rank ([`RANK_TOLERANCE`]) and `0` otherwise. `0` for an
+/// inconsistent `info` or `fault_prior` of the wrong length.
+pub fn fault_data_share(info: &Information, fault_prior: &[f64]) -> f64 {
+    let nf = info.n_faults;
+    let h = &info.data_matrix;
+    if nf == 0 || !h.is_square() || h.nrows() < nf || fault_prior.len() != nf {
+        return 0.0;
+    }
+    let block = symmetrise(&h.view((0, 0), (nf, nf)).into_owned());
+    if fault_prior.iter().all(|p| p.is_finite() && *p > 0.0) {
+        let scaled = DMatrix::from_fn(nf, nf, |i, j| {
+            block[(i, j)] / (fault_prior[i].sqrt() * fault_prior[j].sqrt())
+        });
+        eigenvalues_descending(&scaled)
+            .and_then(|e| e.last().copied())
+            .map_or(0.0, |v| v.max(0.0))
+    } else if numerical_rank(&block, RANK_TOLERANCE) == nf {
+        1.0
+    } else {
+        0.0
+    }
+}
+
+/// [`evaluate`], except that a criterion that [needs informative
+/// data](Criterion::needs_informative_data) is [`CriterionValue::Singular`] (reason starting
+/// with [`UNINFORMATIVE`]) where [`fault_data_share`] is below [`MIN_FAULT_DATA_SHARE`].
+pub fn evaluate_informed(
+    criterion: Criterion,
+    info: &Information,
+    pac_pairs: PacPairs,
+    fault_prior: &[f64],
+) -> CriterionValue {
+    if criterion.needs_informative_data() {
+        let share = fault_data_share(info, fault_prior);
+        if !(share >= MIN_FAULT_DATA_SHARE) {
+            return CriterionValue::Singular {
+                rank: numerical_rank(&info.data_matrix, RANK_TOLERANCE),
+                size: info.matrix.nrows(),
+                reason: format!(
+                    "{UNINFORMATIVE}: the data alone give the faults {share:.3e} of their prior \
+                     information in the least informed direction, below {MIN_FAULT_DATA_SHARE}"
+                ),
+            };
+        }
+    }
+    evaluate(criterion, info, pac_pairs)
+}
+
+/// The start of the reason of a design rejected by [`evaluate_informed`].
+pub const UNINFORMATIVE: &str = "uninformative test";
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -483,6 +556,48 @@ mod tests {
                 }
             );
         }
+    }
+
+    #[test]
+    fn fault_data_share_closed_forms() {
+        // data block diag(8, 2) over a prior of (2, 2): shares 4 and 1, λ_min = 1
+        let h = DMatrix::from_row_slice(3, 3, &[8.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 5.0]);
+        let info = info_from(h, 2);
+        assert!(close(fault_data_share(&info, &[2.0, 2.0]), 1.0, 1e-14));
+        // correlated block [[4, 2], [2, 4]] / prior 1: eigenvalues 6, 2
+        let h = DMatrix::from_row_slice(2, 2, &[4.0, 2.0, 2.0, 4.0]);
+        let info = info_from(h, 2);
+        assert!(close(fault_data_share(&info, &[1.0, 1.0]), 2.0, 1e-14));
+        // a fault without prior: full rank → 1, wrong length → 0
+        assert_eq!(fault_data_share(&info, &[1.0, 0.0]), 1.0);
+        assert_eq!(fault_data_share(&info, &[1.0]), 0.0);
+        // singular data block with a zero prior → 0
+        let mut singular = info.clone();
+        singular.data_matrix = DMatrix::from_element(2, 2, 1.0);
+        assert_eq!(fault_data_share(&singular, &[0.0, 0.0]), 0.0);
+        assert!(fault_data_share(&singular, &[1.0, 1.0]) < 1e-12);
+    }
+
+    #[test]
+    fn pac_is_undefined_where_the_data_do_not_inform_the_faults() {
+        // the data give the faults 1e-6 of their prior: PAC rejected, D unaffected
+        let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-6, 1e-6, 3.0]));
+        let info = info_from(h, 2);
+        match evaluate_informed(Criterion::Pac, &info, PacPairs::default(), &[1.0, 1.0]) {
+            CriterionValue::Singular { reason, .. } => assert!(reason.starts_with(UNINFORMATIVE)),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            evaluate_informed(Criterion::D, &info, PacPairs::default(), &[1.0, 1.0]),
+            evaluate(Criterion::D, &info, PacPairs::default())
+        );
+        // informed enough: the same as evaluate
+        assert_eq!(
+            evaluate_informed(Criterion::Pac, &info, PacPairs::default(), &[1e-6, 1e-6]),
+            evaluate(Criterion::Pac, &info, PacPairs::default())
+        );
+        assert!(Criterion::Pac.needs_informative_data());
+        assert!(!Criterion::Ds.needs_informative_data());
     }
 
     #[test]

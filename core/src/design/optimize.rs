@@ -17,7 +17,10 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
-use super::criteria::{Criterion, CriterionValue, PacPairs, evaluate};
+use super::criteria::{
+    Criterion, CriterionValue, MIN_FAULT_DATA_SHARE, PacPairs, UNINFORMATIVE, evaluate_informed,
+    fault_data_share,
+};
 use super::information::{
     Information, InformationError, InformationSummary, PriorKind, PriorMode, RANK_TOLERANCE,
     numerical_rank, prior_information, summarise,
@@ -105,7 +108,31 @@ pub struct DesignResult {
     pub evaluations: usize,
     /// The seed used.
     pub seed: u64,
+    /// How much the data alone inform the faults here, relative to the faults' prior
+    /// information ([`fault_data_share`]); `None` in results written before it was reported.
+    #[serde(default)]
+    pub fault_data_share: Option<f64>,
+    /// For a criterion that [needs informative data](Criterion::needs_informative_data) (PAC):
+    /// the candidate designs the optimiser rejected because the data did not inform the faults.
+    #[serde(default)]
+    pub rejected: Option<Rejected>,
 }
+
+/// Candidate designs rejected because the test would not inform the faults
+/// ([`fault_data_share`] below [`MIN_FAULT_DATA_SHARE`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rejected {
+    /// The least share required.
+    pub min_fault_data_share: f64,
+    /// How many evaluated designs were rejected (global and local stages).
+    pub count: usize,
+    /// The first [`REJECTED_SHOWN`] rejected designs of the global stage (grid, then random
+    /// starts), in that order (SI, the case's input order).
+    pub designs: Vec<Vec<f64>>,
+}
+
+/// How many rejected designs [`Rejected::designs`] lists.
+pub const REJECTED_SHOWN: usize = 10;
 
 impl DesignResult {
     /// The prior the result's information carries; for results written before
@@ -130,6 +157,8 @@ struct Point {
     /// Margins divided by their scales (≥ 0 feasible); −1 everywhere when the model failed.
     scaled_margins: Vec<f64>,
     singular: Option<String>,
+    /// The criterion is undefined here because the data do not inform the faults.
+    rejected: bool,
 }
 
 impl Point {
@@ -145,6 +174,8 @@ struct Problem<'a, P: ?Sized> {
     plant: &'a P,
     options: &'a DesignOptions,
     prior: Option<DVector<f64>>,
+    /// The faults' entries of the (full) prior information: the scale of [`fault_data_share`].
+    fault_prior: Vec<f64>,
     points: Vec<Vec<f64>>,
     scales: Vec<f64>,
     lower: Vec<f64>,
@@ -178,6 +209,7 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
             score: f64::NEG_INFINITY,
             scaled_margins: vec![-1.0; self.scales.len()],
             singular: Some(reason),
+            rejected: false,
         };
         let m = match margins(self.plant, &u, &self.points) {
             Ok(m) => m,
@@ -190,7 +222,12 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
             .collect();
         let feasible = m.iter().all(Margin::satisfied);
         let (score, singular) = match self.information(&u) {
-            Ok(info) => match evaluate(self.options.criterion, &info, self.options.pac_pairs) {
+            Ok(info) => match evaluate_informed(
+                self.options.criterion,
+                &info,
+                self.options.pac_pairs,
+                &self.fault_prior,
+            ) {
                 CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
                 CriterionValue::Finite { .. } => {
                     (f64::NEG_INFINITY, Some("criterion is not finite".into()))
@@ -199,12 +236,16 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
             },
             Err(e) => (f64::NEG_INFINITY, Some(e.to_string())),
         };
+        let rejected = singular
+            .as_deref()
+            .is_some_and(|r| r.starts_with(UNINFORMATIVE));
         Point {
             z: z.to_vec(),
             feasible,
             score,
             scaled_margins: scaled,
             singular,
+            rejected,
         }
     }
 }
@@ -249,7 +290,7 @@ pub fn evaluate_design<P: Plant + ?Sized>(
     let spec = plant.spec();
     spec.check_design(u).map_err(ModelError::from)?;
     let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
-    report(plant, u, options, prior.as_ref(), 1)
+    report(plant, u, options, prior.as_ref(), 1, None)
 }
 
 fn report<P: Plant + ?Sized>(
@@ -258,8 +299,10 @@ fn report<P: Plant + ?Sized>(
     options: &DesignOptions,
     prior: Option<&DVector<f64>>,
     evaluations: usize,
+    rejected: Option<Rejected>,
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
+    let fault_prior = fault_prior(spec);
     let points = parameter_points(spec, options.constraint);
     let margins = margins(plant, u, &points)?;
     let s = sensitivities(plant, u, options.sensitivity)?;
@@ -268,7 +311,9 @@ fn report<P: Plant + ?Sized>(
         case: spec.id.clone(),
         criterion: options.criterion,
         design: spec.named_design(u),
-        value: evaluate(options.criterion, &info, options.pac_pairs),
+        value: evaluate_informed(options.criterion, &info, options.pac_pairs, &fault_prior),
+        fault_data_share: Some(fault_data_share(&info, &fault_prior)),
+        rejected,
         information: summarise(&info),
         feasible: margins.iter().all(Margin::satisfied),
         margins,
@@ -304,6 +349,7 @@ pub fn optimize<P: Plant + ?Sized>(
         plant,
         options,
         prior,
+        fault_prior: fault_prior(spec),
         points: parameter_points(spec, options.constraint),
         scales: margin_scales(spec),
         lower: spec.inputs.iter().map(|i| i.lower).collect(),
@@ -349,6 +395,7 @@ pub fn optimize<P: Plant + ?Sized>(
     }
     let global: Vec<Point> = global.into_iter().flatten().collect();
     let mut evaluations = global.len();
+    let mut rejected_count = global.iter().filter(|p| p.rejected).count();
 
     let better = |a: &Point, b: &Point| a.score > b.score;
     let mut best: Option<Point> = None;
@@ -395,7 +442,7 @@ pub fn optimize<P: Plant + ?Sized>(
         }
     }
     // the local searches are independent: run them in parallel, reduce in order
-    let locals: Vec<(Option<Point>, usize)> = chosen
+    let locals: Vec<(Option<Point>, usize, usize)> = chosen
         .par_iter()
         .enumerate()
         .map(|(n, &i)| {
@@ -410,8 +457,9 @@ pub fn optimize<P: Plant + ?Sized>(
     if progress.cancelled() {
         return Err(DesignError::Cancelled);
     }
-    for (local_best, count) in locals {
+    for (local_best, count, rejected) in locals {
         evaluations += count;
+        rejected_count += rejected;
         if let Some(p) = local_best
             && best.as_ref().is_none_or(|b| better(&p, b))
         {
@@ -433,20 +481,48 @@ pub fn optimize<P: Plant + ?Sized>(
         });
     };
     let u = problem.design(&best.z);
-    report(plant, &u, options, problem.prior.as_ref(), evaluations)
+    let rejected = options.criterion.needs_informative_data().then(|| Rejected {
+        min_fault_data_share: MIN_FAULT_DATA_SHARE,
+        count: rejected_count,
+        designs: global
+            .iter()
+            .filter(|p| p.rejected)
+            .take(REJECTED_SHOWN)
+            .map(|p| problem.design(&p.z))
+            .collect(),
+    });
+    report(
+        plant,
+        &u,
+        options,
+        problem.prior.as_ref(),
+        evaluations,
+        rejected,
+    )
 }
 
-/// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated.
+/// The faults' entries of [`prior_information`] (the scale of [`fault_data_share`]).
+fn fault_prior(spec: &crate::model::PlantSpec) -> Vec<f64> {
+    prior_information(spec)
+        .iter()
+        .take(spec.n_faults())
+        .copied()
+        .collect()
+}
+
+/// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated,
+/// the number of evaluations and how many of them were rejected as uninformative.
 fn local_search<P: Plant + ?Sized>(
     problem: &Problem<'_, P>,
     z0: &[f64],
     spacing: f64,
     progress: &dyn Progress,
-) -> (Option<Point>, usize) {
+) -> (Option<Point>, usize, usize) {
     let d = z0.len();
     let last: RefCell<Option<Point>> = RefCell::new(None);
     let best: RefCell<Option<Point>> = RefCell::new(None);
     let count = Cell::new(0usize);
+    let rejected = Cell::new(0usize);
     let budget = problem.options.max_local_evaluations;
     let eval = |z: &[f64]| -> Point {
         if let Some(p) = last.borrow().as_ref()
@@ -457,6 +533,7 @@ fn local_search<P: Plant + ?Sized>(
         let clamped: Vec<f64> = z.iter().map(|v| v.clamp(0.0, 1.0)).collect();
         let p = problem.evaluate(&clamped);
         count.set(count.get() + 1);
+        rejected.set(rejected.get() + usize::from(p.rejected));
         progress.report(count.get() as f64 / budget as f64);
         if p.feasible
             && p.score.is_finite()
@@ -506,7 +583,7 @@ fn local_search<P: Plant + ?Sized>(
     drop(constraints);
     drop(constraint_fns);
     let found = best.borrow_mut().take();
-    (found, count.get())
+    (found, count.get(), rejected.get())
 }
 
 #[cfg(test)]

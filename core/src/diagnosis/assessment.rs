@@ -17,6 +17,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::monitor::MonitorAssessment;
+
 /// Absolute tolerance of the healthy test `p(c0) ≥ δ` (Eq. 21). Vote shares are multiples of
 /// `1/k`; with it, `p = 2/3` passes `δ = 2/3` whatever the rounding of either side, while distinct
 /// multiples of `1/k` (spacing `≥ 1/k ≫ 1e-9`) are never confused.
@@ -38,6 +40,10 @@ pub struct Assessment {
     pub accuracy: f64,
     /// One ROC curve per fault class `1..n_classes` (Eqs. 21-22).
     pub roc: Vec<RocCurve>,
+    /// The per-class T²/Q control limits and how often each scenario's test runs fall outside
+    /// them (absent in assessments written before the limits existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub monitoring: Option<MonitorAssessment>,
 }
 
 /// The ROC of one fault class against the fault-free class, over the thresholds `δ = m/k`.
@@ -262,6 +268,7 @@ pub fn assess(
         .collect();
 
     Ok(Assessment {
+        monitoring: None,
         k,
         confusion,
         counts,

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::assessment::{Assessment, Decision, decide};
 use super::knn::{Neighbour, nearest, vote};
+use super::monitor::{ClassStatistics, Monitor};
 use super::params::ValidTrainingParams;
 use super::pca::Pca;
 use crate::model::NamedValue;
@@ -65,6 +66,10 @@ pub struct Classifier {
     pub options: ValidTrainingParams,
     /// Monte Carlo runs that failed, per set and scenario.
     pub failures: FailureCounts,
+    /// Per-class T²/Q control limits ([`Monitor`]); absent in classifiers written before they
+    /// existed, whose diagnoses then report no limits and never answer out of distribution.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub monitor: Option<Monitor>,
 }
 
 /// The validation score of one (N', k).
@@ -109,10 +114,19 @@ pub struct Diagnosis {
     pub probabilities: Vec<f64>,
     /// The majority class (Eq. 20).
     pub majority: usize,
-    /// The thresholded decision (Eqs. 21-22).
+    /// The thresholded decision (Eqs. 21-22); neither healthy nor a fault when
+    /// `out_of_distribution`.
     pub decision: Decision,
     /// The threshold δ used.
     pub threshold: f64,
+    /// T², Q and whether within the limits, against every class (`None` when the classifier has
+    /// no limits).
+    #[serde(default)]
+    pub statistics: Option<Vec<ClassStatistics>>,
+    /// Beyond the limits of every class: the measurement is unlike anything trained, and no
+    /// class is the answer.
+    #[serde(default)]
+    pub out_of_distribution: bool,
 }
 
 /// Why a measurement cannot be diagnosed.
@@ -225,11 +239,25 @@ impl Classifier {
             self.classes.len(),
             self.k,
         );
+        let statistics = self.monitor.as_ref().map(|m| m.statistics(row));
+        let out_of_distribution = statistics
+            .as_deref()
+            .is_some_and(Monitor::out_of_distribution);
+        let decision = if out_of_distribution {
+            Decision {
+                healthy: false,
+                fault: None,
+            }
+        } else {
+            decide(&votes.probabilities, threshold)
+        };
         Ok(Diagnosis {
-            decision: decide(&votes.probabilities, threshold),
+            decision,
             probabilities: votes.probabilities,
             majority: votes.majority,
             threshold,
+            statistics,
+            out_of_distribution,
         })
     }
 
@@ -277,6 +305,10 @@ impl Classifier {
             || !p.scale.iter().all(|s| s.is_finite() && *s > 0.0)
         {
             return bad("non-finite numbers");
+        }
+        if let Some(m) = &self.monitor {
+            m.validate(dim, self.classes.len())
+                .map_err(InvalidClassifier)?;
         }
         Ok(())
     }

@@ -1,7 +1,7 @@
 //! Training and assessment (docs/method.md §7-10): three independent Monte Carlo sets at the design
 //! (training, validation, test), the fault-free PCA, k (and optionally N') chosen on the
-//! validation set by the highest sum of per-class correct classification rates, and the
-//! assessment on the test set.
+//! validation set by the highest sum of per-class correct classification rates, the per-class
+//! T²/Q control limits ([`super::monitor`]), and the assessment on the test set.
 
 use rayon::prelude::*;
 
@@ -11,6 +11,7 @@ use super::classifier::{
     ValidationScore,
 };
 use super::knn::{Columns, Neighbour, Scratch, vote};
+use super::monitor::{DEFAULT_CONFIDENCE, Monitor, MonitorError};
 use super::monte_carlo::{McData, McSet, simulate_set};
 use super::params::ValidTrainingParams;
 use super::pca::{Pca, PcaError};
@@ -46,6 +47,9 @@ pub enum TrainingError {
     /// Assessment failed.
     #[error(transparent)]
     Assessment(#[from] AssessmentError),
+    /// The per-class T²/Q limits could not be fitted.
+    #[error(transparent)]
+    Monitor(#[from] MonitorError),
     /// No (N', k) was evaluated (checked parameters always have one).
     #[error("no (N', k) candidate was evaluated")]
     NoCandidate,
@@ -224,8 +228,20 @@ pub fn train<P: Plant + ?Sized>(
         probabilities.extend_from_slice(&v.probabilities);
         majority.push(v.majority as u16);
     }
-    let assessment: Assessment =
+    let mut assessment: Assessment =
         assess(&test.labels, &probabilities, &majority, n_classes, best.k)?;
+    // per-class T²/Q limits from each class's own training runs, assessed on the test set
+    let by_class: Vec<Vec<f64>> = (0..n_classes)
+        .map(|j| training.scenario_rows(j as u16))
+        .collect();
+    let monitor = Monitor::fit(
+        &by_class,
+        training.dim,
+        best.components,
+        standardise,
+        DEFAULT_CONFIDENCE,
+    )?;
+    assessment.monitoring = Some(monitor.assess(&test.rows, &test.labels));
     progress.report(1.0);
 
     let layout = MeasurementLayout {
@@ -263,6 +279,7 @@ pub fn train<P: Plant + ?Sized>(
             validation: validation.failed,
             test: test.failed,
         },
+        monitor: Some(monitor),
     })
 }
 

@@ -272,6 +272,8 @@ impl DesignV1 {
             sensitivity,
             evaluations: self.evaluations,
             seed: self.seed,
+            fault_data_share: None,
+            rejected: None,
         })
     }
 }
@@ -314,6 +316,7 @@ impl TrainingV1 {
             components: self.components,
             classes,
             assessment: Assessment {
+                monitoring: None,
                 k: a.k,
                 confusion: a.confusion,
                 counts: a.counts,

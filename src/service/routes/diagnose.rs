@@ -43,13 +43,42 @@ pub struct DiagnoseRequest {
     pub threshold: Option<f64>,
 }
 
-/// The thresholded decision (Eqs. 21-22).
+/// The thresholded decision (Eqs. 21-22), or `unknown`.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct DecisionView {
-    /// p(fault-free) ≥ δ: no fault detected.
+    /// p(fault-free) ≥ δ: no fault detected (false when `unknown`).
     pub healthy: bool,
-    /// When not healthy: the isolated fault's scenario id.
+    /// When not healthy: the isolated fault's scenario id (null when `unknown`).
     pub fault: Option<String>,
+    /// Out of distribution: the measurement is beyond the T² or Q limit of every class, so it is
+    /// unlike anything trained (a fault outside every scenario, a broken sensor); no class is the
+    /// answer, whatever the votes say.
+    pub unknown: bool,
+}
+
+/// T² and Q of the measurement against one class, with the class's limits.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ClassMonitorView {
+    /// Hotelling's T² in the class's retained components; null when it overflows (beyond any
+    /// limit).
+    pub t2: Option<f64>,
+    /// The class's T² limit.
+    pub t2_limit: f64,
+    /// Q, the squared prediction error of the residual; null when it overflows.
+    pub q: Option<f64>,
+    /// The class's Q limit.
+    pub q_limit: f64,
+    /// `t2 ≤ t2_limit` and `q ≤ q_limit`.
+    pub within: bool,
+}
+
+/// The measurement against every class's control limits.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct MonitoringView {
+    /// Confidence of the limits (each the empirical quantile over the class's training runs).
+    pub confidence: f64,
+    /// Scenario id → statistics and limits.
+    pub classes: BTreeMap<String, ClassMonitorView>,
 }
 
 /// The diagnosis of one measurement.
@@ -64,10 +93,13 @@ pub struct DiagnoseResponse {
     pub probabilities: BTreeMap<String, f64>,
     /// The scenario with the most votes (Eq. 20).
     pub majority: String,
-    /// The decision at `threshold`.
+    /// The decision at `threshold`, or `unknown` beyond every class's limits.
     pub decision: DecisionView,
     /// The threshold δ used.
     pub threshold: f64,
+    /// T², Q and their limits per class; null for a classifier trained before the limits
+    /// existed (it never answers `unknown`).
+    pub monitoring: Option<MonitoringView>,
 }
 
 fn shape_error(e: DiagnoseError) -> ApiError {
@@ -90,7 +122,7 @@ fn shape_error(e: DiagnoseError) -> ApiError {
     tag = "diagnose",
     request_body = DiagnoseRequest,
     responses(
-        (status = 200, description = "The diagnosis", body = DiagnoseResponse),
+        (status = 200, description = "The diagnosis: a class, or `decision.unknown` when the measurement is beyond every class's T²/Q limits", body = DiagnoseResponse),
         (status = 404, description = "Unknown case or classifier (`field`: `case` or `classifier_id`)", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The case has no classifier yet, or `classifier_id` is of another case (`field`: `case`)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Wrong number of samples or outputs, a non-finite value, a threshold outside [0, 1], or neither case nor classifier_id; `field` names the member (e.g. `samples[3][1]`)", body = Problem, content_type = "application/problem+json"),
@@ -163,7 +195,33 @@ pub async fn diagnose(
         decision: DecisionView {
             healthy: d.decision.healthy,
             fault: d.decision.fault.map(id_of),
+            unknown: d.out_of_distribution,
         },
         threshold,
+        monitoring: k
+            .monitor
+            .as_ref()
+            .zip(d.statistics.as_ref())
+            .map(|(m, stats)| MonitoringView {
+                confidence: m.confidence,
+                classes: m
+                    .classes
+                    .iter()
+                    .zip(stats)
+                    .enumerate()
+                    .map(|(j, (limits, s))| {
+                        (
+                            id_of(j),
+                            ClassMonitorView {
+                                t2: s.t2.is_finite().then_some(s.t2),
+                                t2_limit: limits.t2_limit,
+                                q: s.q.is_finite().then_some(s.q),
+                                q_limit: limits.q_limit,
+                                within: s.within,
+                            },
+                        )
+                    })
+                    .collect(),
+            }),
     }))
 }
