@@ -545,14 +545,14 @@ fn run(cli: Cli) -> Result<(), String> {
                     result.information.data_rank,
                     prior_kind_name(result.prior_kind())
                 );
-                if let Some(share) = result.fault_data_share {
-                    println!("  data information of the faults / their prior: {share:.4e}");
+                if let Some(share) = result.fault_data_information {
+                    println!("  data information of the least informed fault direction: {share:.4e}");
                 }
                 if let Some(r) = &result.rejected {
                     println!(
-                        "  {} candidate designs rejected as uninformative (data share < {}); first: {:?}",
+                        "  {} candidate designs rejected as uninformative (fault data information < {}); first: {:?}",
                         r.count,
-                        r.min_fault_data_share,
+                        r.min_fault_data_information,
                         r.designs.first()
                     );
                 }

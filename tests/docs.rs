@@ -196,8 +196,11 @@ fn diagnosis_example_answers_as_shown() {
     }
     assert_eq!(classifier.classes[d.majority].id, "healthy");
     assert!(d.decision.healthy && d.decision.fault.is_none());
+    // inside the healthy class's T² and Q limits, so not unknown
+    assert!(!d.out_of_distribution);
+    assert!(d.statistics.as_ref().is_some_and(|s| s[0].within));
     assert!(readme.contains(
-        "\"majority\": \"healthy\", \"decision\": {\"healthy\": true, \"fault\": null}, \"threshold\": 0.5}"
+        "\"majority\": \"healthy\", \"decision\": {\"healthy\": true, \"fault\": null, \"unknown\": false}, \"threshold\": 0.5,"
     ));
 }
 

@@ -420,11 +420,12 @@ pub struct DesignResultView {
     /// The seed.
     pub seed: u64,
     /// How much the data alone inform the faults at the design: the least eigenvalue of the
-    /// fault block of the data information scaled by the faults' prior information; null for
-    /// results computed before it was reported.
-    pub fault_data_share: Option<f64>,
+    /// fault block of the data information (normalised by the anticipated values, no prior; 1
+    /// means a fault of its anticipated size stands one σ from none); null for results computed
+    /// before it was reported.
+    pub fault_data_information: Option<f64>,
     /// For PAC (built from correlations): the candidate designs rejected because the data would
-    /// not inform the faults (`fault_data_share` below `min_fault_data_share`); null for other
+    /// not inform the faults (`fault_data_information` below `min_fault_data_information`); null for other
     /// criteria.
     pub rejected: Option<RejectedView>,
 }
@@ -432,8 +433,8 @@ pub struct DesignResultView {
 /// Candidate designs rejected as uninformative.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct RejectedView {
-    /// The least `fault_data_share` a design needs.
-    pub min_fault_data_share: f64,
+    /// The least `fault_data_information` a design needs.
+    pub min_fault_data_information: f64,
     /// How many evaluated designs were rejected.
     pub count: usize,
     /// The first few rejected designs of the global search, each in the case's input order (SI).
@@ -454,9 +455,9 @@ impl From<&DesignResult> for DesignResultView {
             prior: r.prior_kind().into(),
             evaluations: r.evaluations,
             seed: r.seed,
-            fault_data_share: r.fault_data_share.filter(|v| v.is_finite()),
+            fault_data_information: r.fault_data_information.filter(|v| v.is_finite()),
             rejected: r.rejected.as_ref().map(|x| RejectedView {
-                min_fault_data_share: x.min_fault_data_share,
+                min_fault_data_information: x.min_fault_data_information,
                 count: x.count,
                 designs: x.designs.clone(),
             }),

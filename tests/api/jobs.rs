@@ -261,7 +261,7 @@ async fn deleting_a_finished_training_keeps_its_classifier_and_kinds_do_not_mix(
     let design = app
         .post(
             "/designs",
-            &json!({"case": "three-tank", "criterion": "d", "grid_points": 4, "random_starts": 0, "local_starts": 0}),
+            &json!({"case": "three-tank", "criterion": "d", "grid_points": 9, "random_starts": 0, "local_starts": 0}),
         )
         .await;
     assert_eq!(design.status(), 202);

@@ -417,69 +417,60 @@ pub fn evaluate(criterion: Criterion, info: &Information, pac_pairs: PacPairs) -
     }
 }
 
-/// The least share of the faults' scenario-spread information that the **data alone** must give
-/// every fault direction before a correlation-based criterion (PAC, Eqs. 18-19) is defined at a
-/// design: `λ_min(D^{-1/2} Hξ,ff D^{-1/2}) ≥ MIN_FAULT_DATA_SHARE`, `Hξ,ff` the fault block of the
-/// data FIM (Eq. 9, no prior) and `D` the faults' entries of the normalised prior information
-/// ([`prior_information`](super::information::prior_information)). With 1, the test must tell at
-/// least as much about each fault (and each combination of faults) as the scenario spread does,
-/// i.e. at least halve its variance. Below it the correlations are those of the prior, not of a
-/// measurement, and a test that measures nothing would score best.
-pub const MIN_FAULT_DATA_SHARE: f64 = 1.0;
+/// The least information the **data alone** must give every fault direction before a
+/// correlation-based criterion (PAC, Eqs. 18-19) is defined at a design:
+/// `λ_min(Hξ,ff) ≥ MIN_FAULT_DATA_INFORMATION`, `Hξ,ff` the fault block of the data FIM (Eq. 9,
+/// no prior). The sensitivities are normalised by the anticipated values (docs/method.md §3), so
+/// the information is on `η = θf / θ̃f`: at 1, the data alone determine every combination of the
+/// faults to a Cramér–Rao standard deviation of at most its anticipated value, i.e. the test can
+/// tell a fault of the anticipated size from none at one σ. Below it the correlations are those of
+/// the prior and of rounding, not of a measurement, and a test that measures nothing would score
+/// best. (A fraction of the faults' prior information was tried first; the faults' scenario
+/// spreads differ so much between cases (the diesel engine's make its best tests reach a few
+/// percent of it) that no one fraction serves.)
+pub const MIN_FAULT_DATA_INFORMATION: f64 = 1.0;
 
 impl Criterion {
     /// Whether the criterion is built from correlations (Eq. 18) and so is defined only where the
-    /// data inform the faults ([`fault_data_share`] ≥ [`MIN_FAULT_DATA_SHARE`]): PAC.
+    /// data inform the faults ([`fault_data_information`] ≥ [`MIN_FAULT_DATA_INFORMATION`]): PAC.
     pub fn needs_informative_data(self) -> bool {
         matches!(self, Self::Pac)
     }
 }
 
-/// How much the data alone inform the faults, relative to the faults' prior information:
-/// `λ_min(D^{-1/2} Hξ,ff D^{-1/2})` with `Hξ,ff` the fault block of `info.data_matrix` and `D` the
-/// diagonal `fault_prior` (one entry per fault). Where a fault has no prior (an entry ≤ 0 or not
-/// finite, e.g. a fault fixed in every scenario) the block is not normalised and the share is
-/// `1` when `Hξ,ff` has full numerical rank ([`RANK_TOLERANCE`]) and `0` otherwise. `0` for an
-/// inconsistent `info` or `fault_prior` of the wrong length.
-pub fn fault_data_share(info: &Information, fault_prior: &[f64]) -> f64 {
+/// How much the data alone inform the faults: `λ_min(Hξ,ff)`, the smallest eigenvalue of the
+/// fault block of `info.data_matrix` (normalised units, no prior), at least 0; 0 for an
+/// inconsistent `info`.
+pub fn fault_data_information(info: &Information) -> f64 {
     let nf = info.n_faults;
     let h = &info.data_matrix;
-    if nf == 0 || !h.is_square() || h.nrows() < nf || fault_prior.len() != nf {
+    if nf == 0 || !h.is_square() || h.nrows() < nf {
         return 0.0;
     }
     let block = symmetrise(&h.view((0, 0), (nf, nf)).into_owned());
-    if fault_prior.iter().all(|p| p.is_finite() && *p > 0.0) {
-        let scaled = DMatrix::from_fn(nf, nf, |i, j| {
-            block[(i, j)] / (fault_prior[i].sqrt() * fault_prior[j].sqrt())
-        });
-        eigenvalues_descending(&scaled)
-            .and_then(|e| e.last().copied())
-            .map_or(0.0, |v| v.max(0.0))
-    } else if numerical_rank(&block, RANK_TOLERANCE) == nf {
-        1.0
-    } else {
-        0.0
-    }
+    eigenvalues_descending(&block)
+        .and_then(|e| e.last().copied())
+        .map_or(0.0, |v| v.max(0.0))
 }
 
 /// [`evaluate`], except that a criterion that [needs informative
 /// data](Criterion::needs_informative_data) is [`CriterionValue::Singular`] (reason starting
-/// with [`UNINFORMATIVE`]) where [`fault_data_share`] is below [`MIN_FAULT_DATA_SHARE`].
+/// with [`UNINFORMATIVE`]) where [`fault_data_information`] is below
+/// [`MIN_FAULT_DATA_INFORMATION`].
 pub fn evaluate_informed(
     criterion: Criterion,
     info: &Information,
     pac_pairs: PacPairs,
-    fault_prior: &[f64],
 ) -> CriterionValue {
     if criterion.needs_informative_data() {
-        let share = fault_data_share(info, fault_prior);
-        if !(share >= MIN_FAULT_DATA_SHARE) {
+        let least = fault_data_information(info);
+        if !(least >= MIN_FAULT_DATA_INFORMATION) {
             return CriterionValue::Singular {
                 rank: numerical_rank(&info.data_matrix, RANK_TOLERANCE),
                 size: info.matrix.nrows(),
                 reason: format!(
-                    "{UNINFORMATIVE}: the data alone give the faults {share:.3e} of their prior \
-                     information in the least informed direction, below {MIN_FAULT_DATA_SHARE}"
+                    "{UNINFORMATIVE}: the data alone give the least informed fault direction \
+                     {least:.3e} (normalised), below {MIN_FAULT_DATA_INFORMATION}"
                 ),
             };
         }
@@ -559,41 +550,45 @@ mod tests {
     }
 
     #[test]
-    fn fault_data_share_closed_forms() {
-        // data block diag(8, 2) over a prior of (2, 2): shares 4 and 1, λ_min = 1
+    fn fault_data_information_closed_forms() {
+        // fault block diag(8, 2): λ_min = 2
         let h = DMatrix::from_row_slice(3, 3, &[8.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 5.0]);
-        let info = info_from(h, 2);
-        assert!(close(fault_data_share(&info, &[2.0, 2.0]), 1.0, 1e-14));
-        // correlated block [[4, 2], [2, 4]] / prior 1: eigenvalues 6, 2
+        assert!(close(fault_data_information(&info_from(h, 2)), 2.0, 1e-14));
+        // correlated block [[4, 2], [2, 4]]: eigenvalues 6, 2
         let h = DMatrix::from_row_slice(2, 2, &[4.0, 2.0, 2.0, 4.0]);
         let info = info_from(h, 2);
-        assert!(close(fault_data_share(&info, &[1.0, 1.0]), 2.0, 1e-14));
-        // a fault without prior: full rank → 1, wrong length → 0
-        assert_eq!(fault_data_share(&info, &[1.0, 0.0]), 1.0);
-        assert_eq!(fault_data_share(&info, &[1.0]), 0.0);
-        // singular data block with a zero prior → 0
+        assert!(close(fault_data_information(&info), 2.0, 1e-14));
+        // the prior does not count: only the data matrix is read
+        let mut with_prior = info.clone();
+        with_prior.matrix += DMatrix::identity(2, 2) * 100.0;
+        assert_eq!(fault_data_information(&with_prior), fault_data_information(&info));
+        // singular data block → 0; inconsistent → 0
         let mut singular = info.clone();
         singular.data_matrix = DMatrix::from_element(2, 2, 1.0);
-        assert_eq!(fault_data_share(&singular, &[0.0, 0.0]), 0.0);
-        assert!(fault_data_share(&singular, &[1.0, 1.0]) < 1e-12);
+        assert!(fault_data_information(&singular) < 1e-12);
+        let mut bad = info;
+        bad.data_matrix = DMatrix::zeros(1, 3);
+        assert_eq!(fault_data_information(&bad), 0.0);
     }
 
     #[test]
     fn pac_is_undefined_where_the_data_do_not_inform_the_faults() {
-        // the data give the faults 1e-6 of their prior: PAC rejected, D unaffected
+        // the data give the faults 1e-6: PAC rejected, D unaffected
         let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-6, 1e-6, 3.0]));
         let info = info_from(h, 2);
-        match evaluate_informed(Criterion::Pac, &info, PacPairs::default(), &[1.0, 1.0]) {
+        match evaluate_informed(Criterion::Pac, &info, PacPairs::default()) {
             CriterionValue::Singular { reason, .. } => assert!(reason.starts_with(UNINFORMATIVE)),
             other => panic!("{other:?}"),
         }
         assert_eq!(
-            evaluate_informed(Criterion::D, &info, PacPairs::default(), &[1.0, 1.0]),
+            evaluate_informed(Criterion::D, &info, PacPairs::default()),
             evaluate(Criterion::D, &info, PacPairs::default())
         );
         // informed enough: the same as evaluate
+        let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 2.0, 3.0]));
+        let info = info_from(h, 2);
         assert_eq!(
-            evaluate_informed(Criterion::Pac, &info, PacPairs::default(), &[1e-6, 1e-6]),
+            evaluate_informed(Criterion::Pac, &info, PacPairs::default()),
             evaluate(Criterion::Pac, &info, PacPairs::default())
         );
         assert!(Criterion::Pac.needs_informative_data());

@@ -18,12 +18,12 @@ use serde::{Deserialize, Serialize};
 
 use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
 use super::criteria::{
-    Criterion, CriterionValue, MIN_FAULT_DATA_SHARE, PacPairs, UNINFORMATIVE, evaluate_informed,
-    fault_data_share,
+    Criterion, CriterionValue, MIN_FAULT_DATA_INFORMATION, PacPairs, UNINFORMATIVE, evaluate_informed,
+    fault_data_information,
 };
 use super::information::{
     Information, InformationError, InformationSummary, PriorKind, PriorMode, RANK_TOLERANCE,
-    numerical_rank, prior_information, summarise,
+    numerical_rank, prior_information, summarise, uncertain_prior,
 };
 pub use super::params::DesignOptions;
 use super::params::ParamError;
@@ -108,10 +108,10 @@ pub struct DesignResult {
     pub evaluations: usize,
     /// The seed used.
     pub seed: u64,
-    /// How much the data alone inform the faults here, relative to the faults' prior
-    /// information ([`fault_data_share`]); `None` in results written before it was reported.
+    /// How much the data alone inform the least informed fault direction here
+    /// ([`fault_data_information`]); `None` in results written before it was reported.
     #[serde(default)]
-    pub fault_data_share: Option<f64>,
+    pub fault_data_information: Option<f64>,
     /// For a criterion that [needs informative data](Criterion::needs_informative_data) (PAC):
     /// the candidate designs the optimiser rejected because the data did not inform the faults.
     #[serde(default)]
@@ -119,11 +119,11 @@ pub struct DesignResult {
 }
 
 /// Candidate designs rejected because the test would not inform the faults
-/// ([`fault_data_share`] below [`MIN_FAULT_DATA_SHARE`]).
+/// ([`fault_data_information`] below [`MIN_FAULT_DATA_INFORMATION`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Rejected {
-    /// The least share required.
-    pub min_fault_data_share: f64,
+    /// The least [`fault_data_information`] a design needs.
+    pub min_fault_data_information: f64,
     /// How many evaluated designs were rejected (global and local stages).
     pub count: usize,
     /// The first [`REJECTED_SHOWN`] rejected designs of the global stage (grid, then random
@@ -173,9 +173,7 @@ impl Point {
 struct Problem<'a, P: ?Sized> {
     plant: &'a P,
     options: &'a DesignOptions,
-    prior: Option<DVector<f64>>,
-    /// The faults' entries of the (full) prior information: the scale of [`fault_data_share`].
-    fault_prior: Vec<f64>,
+    prior: Option<(DVector<f64>, PriorKind)>,
     points: Vec<Vec<f64>>,
     scales: Vec<f64>,
     lower: Vec<f64>,
@@ -197,7 +195,7 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
             &s.q,
             &s.row_sd,
             spec.n_faults(),
-            self.prior.as_ref(),
+            self.prior.as_ref().map(|p| &p.0),
         )?)
     }
 
@@ -226,7 +224,6 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
                 self.options.criterion,
                 &info,
                 self.options.pac_pairs,
-                &self.fault_prior,
             ) {
                 CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
                 CriterionValue::Finite { .. } => {
@@ -250,9 +247,15 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
     }
 }
 
-/// Decides whether the prior is used, and returns its diagonal when it is: the mode's
-/// elements ([`PriorMode::elements`]) of [`prior_information`], added for `Uncertain`, `All` and
-/// `Auto` exactly when the data FIM is numerically singular at the nominal design.
+/// Decides whether the prior is used, and returns its diagonal when it is, with the kind of
+/// prior it is: the mode's elements ([`PriorMode::elements`]) of [`prior_information`], added for
+/// `Uncertain`, `All` and `Auto` exactly when the data FIM is numerically singular at the nominal
+/// design.
+///
+/// `Uncertain` falls back to every element's prior ([`PriorKind::All`]) when the data plus the
+/// uncertain elements' prior are still singular at the nominal design: some direction of the
+/// faults is then informed neither by this test's data nor by knowledge of the plant, and no
+/// criterion would be defined there. The result reports the prior actually used.
 ///
 /// # Errors
 /// [`DesignError`] when the model fails at the nominal design.
@@ -260,20 +263,28 @@ pub fn resolve_prior<P: Plant + ?Sized>(
     plant: &P,
     mode: PriorMode,
     method: SensitivityMethod,
-) -> Result<Option<DVector<f64>>, DesignError> {
+) -> Result<Option<(DVector<f64>, PriorKind)>, DesignError> {
     let spec = plant.spec();
     let full = prior_information(spec);
+    let nf = spec.n_faults();
+    let with_kind = |mode: PriorMode| mode.diagonal(&full, nf).map(|d| (d, mode.elements()));
     match mode {
         PriorMode::Off => Ok(None),
-        PriorMode::On => Ok(mode.diagonal(&full, spec.n_faults())),
+        PriorMode::On => Ok(with_kind(mode)),
         PriorMode::Uncertain | PriorMode::All | PriorMode::Auto => {
             let s = sensitivities(plant, &spec.nominal_design(), method)?;
-            let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), None)?;
-            if numerical_rank(&info.data_matrix, RANK_TOLERANCE) < spec.xi.len() {
-                Ok(mode.diagonal(&full, spec.n_faults()))
-            } else {
-                Ok(None)
+            let info = Information::new(&s.q, &s.row_sd, nf, None)?;
+            if numerical_rank(&info.data_matrix, RANK_TOLERANCE) == spec.xi.len() {
+                return Ok(None);
             }
+            if mode == PriorMode::Uncertain {
+                let prior = uncertain_prior(&full, nf);
+                let with = Information::new(&s.q, &s.row_sd, nf, Some(&prior))?;
+                if numerical_rank(&with.matrix, RANK_TOLERANCE) < spec.xi.len() {
+                    return Ok(with_kind(PriorMode::All));
+                }
+            }
+            Ok(with_kind(mode))
         }
     }
 }
@@ -297,33 +308,28 @@ fn report<P: Plant + ?Sized>(
     plant: &P,
     u: &[f64],
     options: &DesignOptions,
-    prior: Option<&DVector<f64>>,
+    prior: Option<&(DVector<f64>, PriorKind)>,
     evaluations: usize,
     rejected: Option<Rejected>,
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
-    let fault_prior = fault_prior(spec);
     let points = parameter_points(spec, options.constraint);
     let margins = margins(plant, u, &points)?;
     let s = sensitivities(plant, u, options.sensitivity)?;
-    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior)?;
+    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior.map(|p| &p.0))?;
     Ok(DesignResult {
         case: spec.id.clone(),
         criterion: options.criterion,
         design: spec.named_design(u),
-        value: evaluate_informed(options.criterion, &info, options.pac_pairs, &fault_prior),
-        fault_data_share: Some(fault_data_share(&info, &fault_prior)),
+        value: evaluate_informed(options.criterion, &info, options.pac_pairs),
+        fault_data_information: Some(fault_data_information(&info)),
         rejected,
         information: summarise(&info),
         feasible: margins.iter().all(Margin::satisfied),
         margins,
         constraint: options.constraint,
         prior_used: info.prior_used,
-        prior: Some(if info.prior_used {
-            options.prior.elements()
-        } else {
-            PriorKind::None
-        }),
+        prior: Some(prior.map_or(PriorKind::None, |p| p.1)),
         pac_pairs: options.pac_pairs,
         sensitivity: options.sensitivity,
         evaluations,
@@ -349,7 +355,6 @@ pub fn optimize<P: Plant + ?Sized>(
         plant,
         options,
         prior,
-        fault_prior: fault_prior(spec),
         points: parameter_points(spec, options.constraint),
         scales: margin_scales(spec),
         lower: spec.inputs.iter().map(|i| i.lower).collect(),
@@ -482,7 +487,7 @@ pub fn optimize<P: Plant + ?Sized>(
     };
     let u = problem.design(&best.z);
     let rejected = options.criterion.needs_informative_data().then(|| Rejected {
-        min_fault_data_share: MIN_FAULT_DATA_SHARE,
+        min_fault_data_information: MIN_FAULT_DATA_INFORMATION,
         count: rejected_count,
         designs: global
             .iter()
@@ -499,15 +504,6 @@ pub fn optimize<P: Plant + ?Sized>(
         evaluations,
         rejected,
     )
-}
-
-/// The faults' entries of [`prior_information`] (the scale of [`fault_data_share`]).
-fn fault_prior(spec: &crate::model::PlantSpec) -> Vec<f64> {
-    prior_information(spec)
-        .iter()
-        .take(spec.n_faults())
-        .copied()
-        .collect()
 }
 
 /// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated,
@@ -610,11 +606,17 @@ mod tests {
 
     #[test]
     fn ds_optimal_three_tank_fills_tank_one_to_the_robust_bound() {
-        // the paper's shape: u2 at its lower bound, u1 the largest value keeping h1 ≤ 0.75 m over
-        // the ±3σ box (8.18e-5 m³/s by hand, see constraints.rs)
+        // with every element's prior (prior: all), the paper's shape: u2 at its lower bound, u1
+        // the largest value keeping h1 ≤ 0.75 m over the ±3σ box (8.18e-5 m³/s by hand, see
+        // constraints.rs)
         let plant = ThreeTank::steady();
-        let r = optimize(&plant, &DesignOptions::new(Criterion::Ds), &Silent).expect("design");
+        let all = DesignOptions {
+            prior: PriorMode::All,
+            ..DesignOptions::new(Criterion::Ds)
+        };
+        let r = optimize(&plant, &all, &Silent).expect("design");
         assert!(r.feasible && r.prior_used);
+        assert_eq!(r.prior, Some(PriorKind::All));
         assert_eq!(r.information.data_rank, 3);
         assert!(value(&r, "u2") < 1e-7, "u2 = {}", value(&r, "u2"));
         assert!(
@@ -624,6 +626,62 @@ mod tests {
         );
         let m = upper_margin(&r, "h1");
         assert!((0.0..1e-4).contains(&m), "h1 margin {m}");
+    }
+
+    #[test]
+    fn ds_with_the_uncertain_prior_stays_on_the_level_bound_with_some_pump_two_flow() {
+        // the default prior (uncertain parameters only): Ds still fills tank 1 to its robust
+        // bound, now trading some u1 for u2 ≈ 8.6e-6 m³/s; the paper's corner (8.18e-5, 0)
+        // scores lower under this prior
+        let plant = ThreeTank::steady();
+        let options = DesignOptions::new(Criterion::Ds);
+        let r = optimize(&plant, &options, &Silent).expect("design");
+        assert_eq!(r.prior, Some(PriorKind::Uncertain));
+        assert!(r.feasible);
+        let u2 = value(&r, "u2");
+        assert!((0.5e-5..1.5e-5).contains(&u2), "u2 = {u2}");
+        let m = upper_margin(&r, "h1");
+        assert!((0.0..1e-4).contains(&m), "h1 margin {m}");
+        let corner = evaluate_design(&plant, &[8.1845e-5, 0.0], &options).expect("corner");
+        assert!(corner.value.score().expect("finite") < r.value.score().expect("finite"));
+    }
+
+    #[test]
+    fn the_uncertain_prior_leaves_the_faults_without_prior() {
+        let plant = ThreeTank::steady();
+        let (p, kind) = resolve_prior(&plant, PriorMode::Uncertain, SensitivityMethod::Exact)
+            .expect("resolves")
+            .expect("a prior: the steady data are singular");
+        assert_eq!(kind, PriorKind::Uncertain);
+        assert_eq!((p[0], p[1]), (0.0, 0.0));
+        assert!(p.iter().skip(2).all(|v| *v > 0.0));
+        for mode in [PriorMode::All, PriorMode::Auto, PriorMode::On] {
+            let (q, kind) = resolve_prior(&plant, mode, SensitivityMethod::Exact)
+                .expect("resolves")
+                .expect("a prior");
+            assert_eq!(kind, PriorKind::All);
+            assert_eq!(q, prior_information(plant.spec()));
+        }
+        assert_eq!(
+            resolve_prior(&plant, PriorMode::Off, SensitivityMethod::Exact).expect("resolves"),
+            None
+        );
+    }
+
+    #[test]
+    fn pac_rejects_tests_that_measure_nothing_and_says_so() {
+        let plant = ThreeTank::steady();
+        let r = optimize(&plant, &DesignOptions::new(Criterion::Pac), &Silent).expect("design");
+        let rejected = r.rejected.as_ref().expect("PAC reports its rejections");
+        assert!(rejected.count > 0, "the empty test (0, 0) is on the grid");
+        assert!(rejected.designs.iter().any(|u| u.iter().all(|v| *v == 0.0)));
+        let least = r.fault_data_information.expect("reported");
+        assert!(least >= MIN_FAULT_DATA_INFORMATION, "{least}");
+        assert!(r.value.value().is_some());
+        // other criteria report no rejections
+        let d = evaluate_design(&plant, &[1e-5, 4e-5], &DesignOptions::new(Criterion::D))
+            .expect("design");
+        assert!(d.rejected.is_none() && d.fault_data_information.is_some());
     }
 
     #[test]

@@ -272,7 +272,7 @@ impl DesignV1 {
             sensitivity,
             evaluations: self.evaluations,
             seed: self.seed,
-            fault_data_share: None,
+            fault_data_information: None,
             rejected: None,
         })
     }
@@ -388,7 +388,21 @@ mod tests {
                 }),
             }
             .expect("view");
-            stored.as_object_mut().expect("object").remove("kind");
+            let object = stored.as_object_mut().expect("object");
+            object.remove("kind");
+            // members the views gained after version 1, as they read for version-1 outputs:
+            // the only prior then was every element's; no data share, rejections or limits
+            if let Some(used) = object.get("prior_used").and_then(serde_json::Value::as_bool) {
+                object.insert("prior".into(), (if used { "all" } else { "none" }).into());
+                object.insert("fault_data_information".into(), serde_json::Value::Null);
+                object.insert("rejected".into(), serde_json::Value::Null);
+            }
+            if let Some(a) = object
+                .get_mut("assessment")
+                .and_then(serde_json::Value::as_object_mut)
+            {
+                a.insert("limits".into(), serde_json::Value::Null);
+            }
             assert_eq!(view, stored, "{}", record.id);
             outputs += 1;
         }
