@@ -546,7 +546,9 @@ fn run(cli: Cli) -> Result<(), String> {
                     prior_kind_name(result.prior_kind())
                 );
                 if let Some(share) = result.fault_data_information {
-                    println!("  data information of the least informed fault direction: {share:.4e}");
+                    println!(
+                        "  data information of the least informed fault direction: {share:.4e}"
+                    );
                 }
                 if let Some(r) = &result.rejected {
                     println!(

@@ -128,7 +128,9 @@ fn the_quadruple_tank_figures_of_the_readme() {
         (u[0] - 5.4232).abs() < 1e-3 && (u[1] - 0.1477).abs() < 1e-3,
         "Ds design {u:?}"
     );
-    let params = TrainingParams::default().check(plant.spec()).expect("valid");
+    let params = TrainingParams::default()
+        .check(plant.spec())
+        .expect("valid");
     for (design, reached) in [(vec![3.0, 3.0], 0.9891), (u, 0.9341)] {
         let c = train(&plant, &design, &params, &Silent).expect("trains");
         let sd = (reached * (1.0 - reached) / 8000.0f64).sqrt();

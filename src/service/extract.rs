@@ -402,7 +402,8 @@ mod tests {
         );
         assert_eq!(e.field.as_deref(), Some("with_dependents"));
         assert_eq!(e.kind, ProblemKind::MalformedRequest);
-        let e = query_rejection("Failed to deserialize query string: unknown field `x`, expected `y`");
+        let e =
+            query_rejection("Failed to deserialize query string: unknown field `x`, expected `y`");
         assert_eq!(e.field.as_deref(), Some("x"));
     }
 }

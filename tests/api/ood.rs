@@ -9,7 +9,10 @@ const DESIGN: [f64; 2] = [8.18e-5, 0.0];
 
 async fn diagnose(app: &crate::helpers::TestApp, samples: &Value) -> Value {
     let r = app
-        .post("/diagnose", &json!({"case": "three-tank", "samples": samples}))
+        .post(
+            "/diagnose",
+            &json!({"case": "three-tank", "samples": samples}),
+        )
         .await;
     assert_eq!(r.status(), 200);
     r.json().await.expect("json")
@@ -52,9 +55,7 @@ async fn diagnose_reports_limits_and_answers_unknown_beyond_every_class() {
         assert!(rate <= 0.05, "{key} = {rate}");
     }
     let classifier_id = training["result"]["classifier_id"].as_str().expect("id");
-    let shown = app
-        .get_json(&format!("/classifiers/{classifier_id}"))
-        .await;
+    let shown = app.get_json(&format!("/classifiers/{classifier_id}")).await;
     assert_eq!(shown["assessment"]["limits"], *limits);
 
     // fault-free measurements: inside the healthy limits, hardly ever unknown
@@ -79,7 +80,10 @@ async fn diagnose_reports_limits_and_answers_unknown_beyond_every_class() {
             assert!(d["decision"]["fault"].is_null());
         }
     }
-    assert!(unknown <= 2, "{unknown} of 20 fault-free measurements unknown");
+    assert!(
+        unknown <= 2,
+        "{unknown} of 20 fault-free measurements unknown"
+    );
 
     // broken sensors: every class's limits exceeded → unknown, never healthy
     for level in [-1000.0, 1e160, 1e300] {

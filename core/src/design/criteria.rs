@@ -417,22 +417,23 @@ pub fn evaluate(criterion: Criterion, info: &Information, pac_pairs: PacPairs) -
     }
 }
 
-/// The least information the **data alone** must give every fault direction before a
-/// correlation-based criterion (PAC, Eqs. 18-19) is defined at a design:
-/// `λ_min(Hξ,ff) ≥ MIN_FAULT_DATA_INFORMATION`, `Hξ,ff` the fault block of the data FIM (Eq. 9,
-/// no prior). The sensitivities are normalised by the anticipated values (docs/method.md §3), so
-/// the information is on `η = θf / θ̃f`: at 1, the data alone determine every combination of the
-/// faults to a Cramér–Rao standard deviation of at most its anticipated value, i.e. the test can
-/// tell a fault of the anticipated size from none at one σ. Below it the correlations are those of
-/// the prior and of rounding, not of a measurement, and a test that measures nothing would score
-/// best. (A fraction of the faults' prior information was tried first; the faults' scenario
-/// spreads differ so much between cases (the diesel engine's make its best tests reach a few
-/// percent of it) that no one fraction serves.)
-pub const MIN_FAULT_DATA_INFORMATION: f64 = 1.0;
+/// The least share of the **nominal** test's data information about the faults that a test's
+/// data alone must give every fault direction before a correlation-based criterion (PAC,
+/// Eqs. 18-19) is defined at it: `λ_min(Hξ,ff(u)) ≥ MIN_SHARE_OF_NOMINAL · λ_min(Hξ,ff(u_nom))`,
+/// `Hξ,ff` the fault block of the data FIM (Eq. 9, no prior; [`fault_data_information`]). Below
+/// it the correlations are those of the prior and of rounding, not of a measurement, and a test
+/// that measures nothing would score best. The reference is the case's own nominal test because
+/// no absolute level serves every case: the three-tank's nominal test gives its least informed
+/// fault direction 46 (normalised units), the diesel engine's best tests 0.07; a fraction of the
+/// faults' prior fails the same way (the diesel engine's best tests reach a few percent of it,
+/// the three-tank's hundreds of times). When the nominal test's own value is 0, any test whose
+/// fault block is non-zero qualifies.
+pub const MIN_SHARE_OF_NOMINAL: f64 = 0.1;
 
 impl Criterion {
     /// Whether the criterion is built from correlations (Eq. 18) and so is defined only where the
-    /// data inform the faults ([`fault_data_information`] ≥ [`MIN_FAULT_DATA_INFORMATION`]): PAC.
+    /// data inform the faults ([`fault_data_information`] ≥ [`MIN_SHARE_OF_NOMINAL`] of the
+    /// nominal test's): PAC.
     pub fn needs_informative_data(self) -> bool {
         matches!(self, Self::Pac)
     }
@@ -455,22 +456,23 @@ pub fn fault_data_information(info: &Information) -> f64 {
 
 /// [`evaluate`], except that a criterion that [needs informative
 /// data](Criterion::needs_informative_data) is [`CriterionValue::Singular`] (reason starting
-/// with [`UNINFORMATIVE`]) where [`fault_data_information`] is below
-/// [`MIN_FAULT_DATA_INFORMATION`].
+/// with [`UNINFORMATIVE`]) where [`fault_data_information`] is below `min_information` (or is 0).
 pub fn evaluate_informed(
     criterion: Criterion,
     info: &Information,
     pac_pairs: PacPairs,
+    min_information: f64,
 ) -> CriterionValue {
     if criterion.needs_informative_data() {
         let least = fault_data_information(info);
-        if !(least >= MIN_FAULT_DATA_INFORMATION) {
+        if !(least >= min_information && least > 0.0) {
             return CriterionValue::Singular {
                 rank: numerical_rank(&info.data_matrix, RANK_TOLERANCE),
                 size: info.matrix.nrows(),
                 reason: format!(
                     "{UNINFORMATIVE}: the data alone give the least informed fault direction \
-                     {least:.3e} (normalised), below {MIN_FAULT_DATA_INFORMATION}"
+                     {least:.3e} (normalised), below {min_information:.3e} \
+                     ({MIN_SHARE_OF_NOMINAL} of the nominal test's)"
                 ),
             };
         }
@@ -561,7 +563,10 @@ mod tests {
         // the prior does not count: only the data matrix is read
         let mut with_prior = info.clone();
         with_prior.matrix += DMatrix::identity(2, 2) * 100.0;
-        assert_eq!(fault_data_information(&with_prior), fault_data_information(&info));
+        assert_eq!(
+            fault_data_information(&with_prior),
+            fault_data_information(&info)
+        );
         // singular data block → 0; inconsistent → 0
         let mut singular = info.clone();
         singular.data_matrix = DMatrix::from_element(2, 2, 1.0);
@@ -576,21 +581,29 @@ mod tests {
         // the data give the faults 1e-6: PAC rejected, D unaffected
         let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-6, 1e-6, 3.0]));
         let info = info_from(h, 2);
-        match evaluate_informed(Criterion::Pac, &info, PacPairs::default()) {
+        match evaluate_informed(Criterion::Pac, &info, PacPairs::default(), 1.0) {
             CriterionValue::Singular { reason, .. } => assert!(reason.starts_with(UNINFORMATIVE)),
             other => panic!("{other:?}"),
         }
         assert_eq!(
-            evaluate_informed(Criterion::D, &info, PacPairs::default()),
+            evaluate_informed(Criterion::D, &info, PacPairs::default(), 1.0),
             evaluate(Criterion::D, &info, PacPairs::default())
         );
         // informed enough: the same as evaluate
         let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 2.0, 3.0]));
         let info = info_from(h, 2);
         assert_eq!(
-            evaluate_informed(Criterion::Pac, &info, PacPairs::default()),
+            evaluate_informed(Criterion::Pac, &info, PacPairs::default(), 1.0),
             evaluate(Criterion::Pac, &info, PacPairs::default())
         );
+        // a zero fault block never qualifies, even against a zero reference
+        let h = DMatrix::from_diagonal(&DVector::from_vec(vec![0.0, 0.0, 3.0]));
+        let mut zero = info_from(DMatrix::identity(3, 3), 2);
+        zero.data_matrix = h;
+        assert!(matches!(
+            evaluate_informed(Criterion::Pac, &zero, PacPairs::default(), 0.0),
+            CriterionValue::Singular { .. }
+        ));
         assert!(Criterion::Pac.needs_informative_data());
         assert!(!Criterion::Ds.needs_informative_data());
     }

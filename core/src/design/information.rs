@@ -673,9 +673,15 @@ mod tests {
         let prior = DVector::from_vec(vec![5.0, 7.0]);
         let u = Information::with_mode(&q, &[1.0], 1, PriorMode::Uncertain, &prior).unwrap();
         assert!(u.prior_used);
-        assert_eq!(u.matrix, DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 8.0]));
+        assert_eq!(
+            u.matrix,
+            DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 8.0])
+        );
         let all = Information::with_mode(&q, &[1.0], 1, PriorMode::All, &prior).unwrap();
-        assert_eq!(all.matrix, DMatrix::from_row_slice(2, 2, &[6.0, 1.0, 1.0, 8.0]));
+        assert_eq!(
+            all.matrix,
+            DMatrix::from_row_slice(2, 2, &[6.0, 1.0, 1.0, 8.0])
+        );
         let auto = Information::with_mode(&q, &[1.0], 1, PriorMode::Auto, &prior).unwrap();
         assert_eq!(auto, all);
         assert_eq!(PriorMode::Uncertain.elements(), PriorKind::Uncertain);

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
 use super::criteria::{
-    Criterion, CriterionValue, MIN_FAULT_DATA_INFORMATION, PacPairs, UNINFORMATIVE, evaluate_informed,
+    Criterion, CriterionValue, MIN_SHARE_OF_NOMINAL, PacPairs, UNINFORMATIVE, evaluate_informed,
     fault_data_information,
 };
 use super::information::{
@@ -119,10 +119,10 @@ pub struct DesignResult {
 }
 
 /// Candidate designs rejected because the test would not inform the faults
-/// ([`fault_data_information`] below [`MIN_FAULT_DATA_INFORMATION`]).
+/// ([`fault_data_information`] below [`MIN_SHARE_OF_NOMINAL`] of the nominal test's).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Rejected {
-    /// The least [`fault_data_information`] a design needs.
+    /// The least [`fault_data_information`] a design needs ([`min_fault_information`]).
     pub min_fault_data_information: f64,
     /// How many evaluated designs were rejected (global and local stages).
     pub count: usize,
@@ -174,6 +174,9 @@ struct Problem<'a, P: ?Sized> {
     plant: &'a P,
     options: &'a DesignOptions,
     prior: Option<(DVector<f64>, PriorKind)>,
+    /// The least [`fault_data_information`] of an admissible design for PAC
+    /// ([`min_fault_information`]).
+    min_information: f64,
     points: Vec<Vec<f64>>,
     scales: Vec<f64>,
     lower: Vec<f64>,
@@ -224,6 +227,7 @@ impl<P: Plant + ?Sized> Problem<'_, P> {
                 self.options.criterion,
                 &info,
                 self.options.pac_pairs,
+                self.min_information,
             ) {
                 CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
                 CriterionValue::Finite { .. } => {
@@ -289,6 +293,21 @@ pub fn resolve_prior<P: Plant + ?Sized>(
     }
 }
 
+/// The least [`fault_data_information`] a design needs for a criterion that [needs informative
+/// data](Criterion::needs_informative_data): [`MIN_SHARE_OF_NOMINAL`] of the nominal test's.
+///
+/// # Errors
+/// [`DesignError`] when the model fails at the nominal design.
+pub fn min_fault_information<P: Plant + ?Sized>(
+    plant: &P,
+    method: SensitivityMethod,
+) -> Result<f64, DesignError> {
+    let spec = plant.spec();
+    let s = sensitivities(plant, &spec.nominal_design(), method)?;
+    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), None)?;
+    Ok(MIN_SHARE_OF_NOMINAL * fault_data_information(&info))
+}
+
 /// Evaluates a given design: criterion, information summary and margins.
 ///
 /// # Errors
@@ -313,6 +332,7 @@ fn report<P: Plant + ?Sized>(
     rejected: Option<Rejected>,
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
+    let min_information = min_fault_information(plant, options.sensitivity)?;
     let points = parameter_points(spec, options.constraint);
     let margins = margins(plant, u, &points)?;
     let s = sensitivities(plant, u, options.sensitivity)?;
@@ -321,7 +341,7 @@ fn report<P: Plant + ?Sized>(
         case: spec.id.clone(),
         criterion: options.criterion,
         design: spec.named_design(u),
-        value: evaluate_informed(options.criterion, &info, options.pac_pairs),
+        value: evaluate_informed(options.criterion, &info, options.pac_pairs, min_information),
         fault_data_information: Some(fault_data_information(&info)),
         rejected,
         information: summarise(&info),
@@ -355,6 +375,7 @@ pub fn optimize<P: Plant + ?Sized>(
         plant,
         options,
         prior,
+        min_information: min_fault_information(plant, options.sensitivity)?,
         points: parameter_points(spec, options.constraint),
         scales: margin_scales(spec),
         lower: spec.inputs.iter().map(|i| i.lower).collect(),
@@ -486,16 +507,19 @@ pub fn optimize<P: Plant + ?Sized>(
         });
     };
     let u = problem.design(&best.z);
-    let rejected = options.criterion.needs_informative_data().then(|| Rejected {
-        min_fault_data_information: MIN_FAULT_DATA_INFORMATION,
-        count: rejected_count,
-        designs: global
-            .iter()
-            .filter(|p| p.rejected)
-            .take(REJECTED_SHOWN)
-            .map(|p| problem.design(&p.z))
-            .collect(),
-    });
+    let rejected = options
+        .criterion
+        .needs_informative_data()
+        .then(|| Rejected {
+            min_fault_data_information: problem.min_information,
+            count: rejected_count,
+            designs: global
+                .iter()
+                .filter(|p| p.rejected)
+                .take(REJECTED_SHOWN)
+                .map(|p| problem.design(&p.z))
+                .collect(),
+        });
     report(
         plant,
         &u,
@@ -676,7 +700,14 @@ mod tests {
         assert!(rejected.count > 0, "the empty test (0, 0) is on the grid");
         assert!(rejected.designs.iter().any(|u| u.iter().all(|v| *v == 0.0)));
         let least = r.fault_data_information.expect("reported");
-        assert!(least >= MIN_FAULT_DATA_INFORMATION, "{least}");
+        assert!(least >= rejected.min_fault_data_information, "{least}");
+        let nominal = evaluate_design(&plant, &[1e-5, 4e-5], &DesignOptions::new(Criterion::D))
+            .expect("nominal");
+        let reference = nominal.fault_data_information.expect("reported");
+        assert!(
+            (rejected.min_fault_data_information - MIN_SHARE_OF_NOMINAL * reference).abs()
+                < 1e-9 * reference
+        );
         assert!(r.value.value().is_some());
         // other criteria report no rejections
         let d = evaluate_design(&plant, &[1e-5, 4e-5], &DesignOptions::new(Criterion::D))

@@ -272,7 +272,9 @@ impl Monitor {
             return Err("monitoring limits do not have one model per class".into());
         }
         for c in &self.classes {
-            c.pca.validate().map_err(|e| format!("monitoring model: {e}"))?;
+            c.pca
+                .validate()
+                .map_err(|e| format!("monitoring model: {e}"))?;
             if c.pca.dim != dim {
                 return Err("monitoring model dimension differs from the layout".into());
             }

@@ -392,7 +392,10 @@ mod tests {
             object.remove("kind");
             // members the views gained after version 1, as they read for version-1 outputs:
             // the only prior then was every element's; no data share, rejections or limits
-            if let Some(used) = object.get("prior_used").and_then(serde_json::Value::as_bool) {
+            if let Some(used) = object
+                .get("prior_used")
+                .and_then(serde_json::Value::as_bool)
+            {
                 object.insert("prior".into(), (if used { "all" } else { "none" }).into());
                 object.insert("fault_data_information".into(), serde_json::Value::Null);
                 object.insert("rejected".into(), serde_json::Value::Null);
