@@ -129,23 +129,34 @@ fn steady_state_table_4() {
     assert_matches_fixture(&r, "reproduce-three-tank.json");
     check_three_tank(&r);
     // The paper's Table 4c: nominal 0.65, D = Ds = E = 0.87, PAC 0.54. Our nominal design
-    // (1e-5, 4e-5) is our own choice (the paper's was lost in extraction). E: with the prior,
-    // E's smallest eigenvalue belongs to the leak/outflow direction that only the prior informs,
-    // and the optimum moves to u1 ≈ 0, u2 = 1e-4. PAC's optimum is a test that measures nothing
-    // (every level near 0), which scores chance.
+    // (1e-5, 4e-5) is our own choice (the paper's was lost in extraction). With the default prior
+    // (the uncertain parameters' only) E reaches 0.887 at (2.13e-5, 1e-4); PAC, defined only
+    // where the data inform the faults at least 0.1 as much as the nominal test, sits on that
+    // boundary at (5.98e-6, 1.29e-5) with 0.732.
     assert_accuracies(
         &r,
         &[
             ("nominal", 0.8868, Some(0.65)),
-            ("d", 0.8962, Some(0.87)),
-            ("ds", 0.8960, Some(0.87)),
-            ("e", 0.5577, Some(0.87)),
-            ("pac", 0.3338, Some(0.54)),
+            ("d", 0.8965, Some(0.87)),
+            ("ds", 0.8953, Some(0.87)),
+            ("e", 0.8870, Some(0.87)),
+            ("pac", 0.7322, Some(0.54)),
         ],
     );
-    // Ds puts u2 at its lower bound and u1 at the robust level bound (the paper's shape)
+    let pac = r
+        .results
+        .iter()
+        .find(|e| e.criterion == "pac")
+        .expect("pac");
+    let rejected = pac.design_details.rejected.as_ref().expect("rejections");
+    assert_eq!(rejected.count, 59);
+    // Ds fills tank 1 to the robust level bound with a little pump-2 flow (with prior: all it
+    // is the paper's corner, u2 = 0: optimize::tests)
     let ds = r.results.iter().find(|e| e.criterion == "ds").expect("ds");
-    assert!(ds.design["u2"] < 1e-7 && (ds.design["u1"] - 8.18e-5).abs() < 0.01e-5);
+    assert!(
+        (ds.design["u2"] - 8.567e-6).abs() < 0.01e-6
+            && (ds.design["u1"] - 7.804e-5).abs() < 0.01e-5
+    );
 }
 
 #[test]
@@ -159,10 +170,10 @@ fn dynamic_table_5() {
         &r,
         &[
             ("nominal", 0.8868, Some(0.78)),
-            ("d", 0.8948, Some(0.92)),
-            ("ds", 0.8948, Some(0.92)),
-            ("e", 0.8660, None),
-            ("pac", 0.3338, None),
+            ("d", 0.8953, Some(0.92)),
+            ("ds", 0.8952, Some(0.92)),
+            ("e", 0.8898, None),
+            ("pac", 0.7263, None),
         ],
     );
 }
@@ -181,7 +192,8 @@ fn diesel_table_8() {
         );
     }
     // The paper's Table 8: nominal 0.58, D 0.58, Ds 0.73, E 0.66, PAC 0.37 (Ds best). We reach
-    // Ds ≈ E ≈ 0.99 > nominal 0.63 > PAC 0.52 > D 0.49: Ds best, as in the paper.
+    // Ds ≈ E ≈ 0.99 > nominal 0.63 > D 0.49 > PAC 0.48: Ds best, as in the paper (the uncertain
+    // prior alone leaves the diesel information singular, so every design uses prior: all).
     assert_accuracies(
         &r,
         &[
@@ -189,7 +201,7 @@ fn diesel_table_8() {
             ("d", 0.4907, Some(0.58)),
             ("ds", 0.9896, Some(0.73)),
             ("e", 0.9900, Some(0.66)),
-            ("pac", 0.5187, Some(0.37)),
+            ("pac", 0.4824, Some(0.37)),
         ],
     );
 }
