@@ -465,7 +465,8 @@ pub fn evaluate_informed(
 ) -> CriterionValue {
     if criterion.needs_informative_data() {
         let least = fault_data_information(info);
-        if !(least >= min_information && least > 0.0) {
+        let informed = least >= min_information && least > 0.0;
+        if !informed {
             return CriterionValue::Singular {
                 rank: numerical_rank(&info.data_matrix, RANK_TOLERANCE),
                 size: info.matrix.nrows(),

@@ -226,8 +226,9 @@ impl Monitor {
                 let own = label as usize;
                 let limits = &self.classes[own.min(n_classes - 1)];
                 let s = stats[own.min(n_classes - 1)];
-                let t2 = !(s.t2 <= limits.t2_limit);
-                let q = !(s.q <= limits.q_limit);
+                // NaN (overflow) is outside
+                let t2 = s.t2.is_nan() || s.t2 > limits.t2_limit;
+                let q = s.q.is_nan() || s.q > limits.q_limit;
                 (own, [t2, q, t2 || q, Self::out_of_distribution(&stats)])
             })
             .collect();
@@ -278,9 +279,8 @@ impl Monitor {
             if c.pca.dim != dim {
                 return Err("monitoring model dimension differs from the layout".into());
             }
-            if !(c.t2_limit.is_finite() && c.t2_limit >= 0.0)
-                || !(c.q_limit.is_finite() && c.q_limit >= 0.0)
-            {
+            let usable = |l: f64| l.is_finite() && l >= 0.0;
+            if !(usable(c.t2_limit) && usable(c.q_limit)) {
                 return Err("monitoring limit not a finite non-negative number".into());
             }
         }
