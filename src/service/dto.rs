@@ -18,7 +18,7 @@ use uuid::Uuid;
 
 use afdi_core::design::constraints::{BoundSide, ConstraintMode, Margin};
 use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
-use afdi_core::design::information::{InformationSummary, PriorMode};
+use afdi_core::design::information::{InformationSummary, PriorKind, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
 use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
 use afdi_core::diagnosis::params::ValidTrainingParams;
@@ -121,22 +121,53 @@ impl From<ConstraintMode> for Constraint {
     }
 }
 
-/// Whether the prior information Σ0⁻¹ is added to the Fisher information.
+/// Whether the prior information Σ0⁻¹ is added to the Fisher information, and on which elements
+/// of ξ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Prior {
-    /// When the data information is singular at the nominal design (the default).
+    /// The prior of the uncertain parameters and inputs only (none on the faults), when the data
+    /// information is singular at the nominal design (the default).
     #[default]
+    Uncertain,
+    /// The prior of every element of ξ, faults included, when the data information is singular
+    /// at the nominal design (the default before `uncertain` existed).
+    All,
+    /// The earlier name of `all`, still accepted; means exactly `all`.
     Auto,
-    /// Always.
+    /// The prior of every element, always.
     On,
     /// Never (criteria of a singular information are then reported as singular).
     Off,
 }
 
+/// Which prior a design's information carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorUsed {
+    /// None: the data information alone.
+    None,
+    /// The uncertain parameters' and inputs' only.
+    Uncertain,
+    /// Every element of ξ's, faults included.
+    All,
+}
+
+impl From<PriorKind> for PriorUsed {
+    fn from(k: PriorKind) -> Self {
+        match k {
+            PriorKind::None => Self::None,
+            PriorKind::Uncertain => Self::Uncertain,
+            PriorKind::All => Self::All,
+        }
+    }
+}
+
 impl From<Prior> for PriorMode {
     fn from(p: Prior) -> Self {
         match p {
+            Prior::Uncertain => Self::Uncertain,
+            Prior::All => Self::All,
             Prior::Auto => Self::Auto,
             Prior::On => Self::On,
             Prior::Off => Self::Off,
@@ -147,6 +178,8 @@ impl From<Prior> for PriorMode {
 impl From<PriorMode> for Prior {
     fn from(p: PriorMode) -> Self {
         match p {
+            PriorMode::Uncertain => Self::Uncertain,
+            PriorMode::All => Self::All,
             PriorMode::Auto => Self::Auto,
             PriorMode::On => Self::On,
             PriorMode::Off => Self::Off,
@@ -379,10 +412,33 @@ pub struct DesignResultView {
     pub constraint: Constraint,
     /// Whether the prior was added.
     pub prior_used: bool,
+    /// Which prior was added: `none`, `uncertain` (the uncertain parameters' and inputs' only)
+    /// or `all` (every element of ξ's).
+    pub prior: PriorUsed,
     /// Designs evaluated.
     pub evaluations: usize,
     /// The seed.
     pub seed: u64,
+    /// How much the data alone inform the faults at the design: the least eigenvalue of the
+    /// fault block of the data information (normalised by the anticipated values, no prior; 1
+    /// means a fault of its anticipated size stands one σ from none); null for results computed
+    /// before it was reported.
+    pub fault_data_information: Option<f64>,
+    /// For PAC (built from correlations): the candidate designs rejected because the data would
+    /// not inform the faults (`fault_data_information` below `min_fault_data_information`); null for other
+    /// criteria.
+    pub rejected: Option<RejectedView>,
+}
+
+/// Candidate designs rejected as uninformative.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct RejectedView {
+    /// The least `fault_data_information` a design needs.
+    pub min_fault_data_information: f64,
+    /// How many evaluated designs were rejected.
+    pub count: usize,
+    /// The first few rejected designs of the global search, each in the case's input order (SI).
+    pub designs: Vec<Vec<f64>>,
 }
 
 impl From<&DesignResult> for DesignResultView {
@@ -396,8 +452,15 @@ impl From<&DesignResult> for DesignResultView {
             feasible: r.feasible,
             constraint: r.constraint.into(),
             prior_used: r.prior_used,
+            prior: r.prior_kind().into(),
             evaluations: r.evaluations,
             seed: r.seed,
+            fault_data_information: r.fault_data_information.filter(|v| v.is_finite()),
+            rejected: r.rejected.as_ref().map(|x| RejectedView {
+                min_fault_data_information: x.min_fault_data_information,
+                count: x.count,
+                designs: x.designs.clone(),
+            }),
         }
     }
 }
@@ -551,6 +614,41 @@ pub struct AssessmentView {
     pub accuracy: f64,
     /// One ROC curve per fault.
     pub roc: Vec<RocCurveView>,
+    /// The per-class T²/Q control limits `/diagnose` applies and how often each scenario's test
+    /// runs fall outside them; null for a classifier trained before the limits existed.
+    pub limits: Option<LimitsView>,
+}
+
+/// The per-class control limits of Hotelling's T² (retained components) and Q (SPE of the
+/// residual), each the empirical quantile at `confidence` of the statistic over the class's own
+/// training runs (the ⌈(n+1)·confidence⌉-th smallest of its n runs).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct LimitsView {
+    /// The confidence of every limit.
+    pub confidence: f64,
+    /// One entry per class, in `classes` order.
+    pub classes: Vec<ClassLimitsView>,
+}
+
+/// The limits of one class, and its test runs outside them.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ClassLimitsView {
+    /// The scenario id.
+    pub class: String,
+    /// Principal components of the class's own PCA that T² uses.
+    pub components: usize,
+    /// Control limit of T².
+    pub t2_limit: f64,
+    /// Control limit of Q.
+    pub q_limit: f64,
+    /// Share of this scenario's test runs with T² above the limit.
+    pub test_outside_t2: f64,
+    /// Share with Q above the limit.
+    pub test_outside_q: f64,
+    /// Share with either above its limit.
+    pub test_outside_either: f64,
+    /// Share outside every class's limits (diagnosed `unknown`).
+    pub test_unknown: f64,
 }
 
 impl AssessmentView {
@@ -579,6 +677,24 @@ impl AssessmentView {
                     auc_ccr: c.auc_ccr,
                 })
                 .collect(),
+            limits: a.monitoring.as_ref().map(|m| LimitsView {
+                confidence: m.confidence,
+                classes: m
+                    .test_outside
+                    .iter()
+                    .enumerate()
+                    .map(|(j, r)| ClassLimitsView {
+                        class: name(j),
+                        components: m.components.get(j).copied().unwrap_or(0),
+                        t2_limit: m.t2_limits.get(j).copied().unwrap_or(f64::MAX),
+                        q_limit: m.q_limits.get(j).copied().unwrap_or(f64::MAX),
+                        test_outside_t2: r.t2,
+                        test_outside_q: r.q,
+                        test_outside_either: r.either,
+                        test_unknown: r.unknown,
+                    })
+                    .collect(),
+            }),
         }
     }
 }

@@ -417,6 +417,73 @@ pub fn evaluate(criterion: Criterion, info: &Information, pac_pairs: PacPairs) -
     }
 }
 
+/// The least share of the **nominal** test's data information about the faults that a test's
+/// data alone must give every fault direction before a correlation-based criterion (PAC,
+/// Eqs. 18-19) is defined at it: `λ_min(Hξ,ff(u)) ≥ MIN_SHARE_OF_NOMINAL · λ_min(Hξ,ff(u_nom))`,
+/// `Hξ,ff` the fault block of the data FIM (Eq. 9, no prior; [`fault_data_information`]). Below
+/// it the correlations are those of the prior and of rounding, not of a measurement, and a test
+/// that measures nothing would score best. The reference is the case's own nominal test because
+/// no absolute level serves every case: the three-tank's nominal test gives its least informed
+/// fault direction 46 (normalised units), the diesel engine's best tests 0.07; a fraction of the
+/// faults' prior fails the same way (the diesel engine's best tests reach a few percent of it,
+/// the three-tank's hundreds of times). When the nominal test's own value is 0, any test whose
+/// fault block is non-zero qualifies.
+pub const MIN_SHARE_OF_NOMINAL: f64 = 0.1;
+
+impl Criterion {
+    /// Whether the criterion is built from correlations (Eq. 18) and so is defined only where the
+    /// data inform the faults ([`fault_data_information`] ≥ [`MIN_SHARE_OF_NOMINAL`] of the
+    /// nominal test's): PAC.
+    pub fn needs_informative_data(self) -> bool {
+        matches!(self, Self::Pac)
+    }
+}
+
+/// How much the data alone inform the faults: `λ_min(Hξ,ff)`, the smallest eigenvalue of the
+/// fault block of `info.data_matrix` (normalised units, no prior), at least 0; 0 for an
+/// inconsistent `info`.
+pub fn fault_data_information(info: &Information) -> f64 {
+    let nf = info.n_faults;
+    let h = &info.data_matrix;
+    if nf == 0 || !h.is_square() || h.nrows() < nf {
+        return 0.0;
+    }
+    let block = symmetrise(&h.view((0, 0), (nf, nf)).into_owned());
+    eigenvalues_descending(&block)
+        .and_then(|e| e.last().copied())
+        .map_or(0.0, |v| v.max(0.0))
+}
+
+/// [`evaluate`], except that a criterion that [needs informative
+/// data](Criterion::needs_informative_data) is [`CriterionValue::Singular`] (reason starting
+/// with [`UNINFORMATIVE`]) where [`fault_data_information`] is below `min_information` (or is 0).
+pub fn evaluate_informed(
+    criterion: Criterion,
+    info: &Information,
+    pac_pairs: PacPairs,
+    min_information: f64,
+) -> CriterionValue {
+    if criterion.needs_informative_data() {
+        let least = fault_data_information(info);
+        let informed = least >= min_information && least > 0.0;
+        if !informed {
+            return CriterionValue::Singular {
+                rank: numerical_rank(&info.data_matrix, RANK_TOLERANCE),
+                size: info.matrix.nrows(),
+                reason: format!(
+                    "{UNINFORMATIVE}: the data alone give the least informed fault direction \
+                     {least:.3e} (normalised), below {min_information:.3e} \
+                     ({MIN_SHARE_OF_NOMINAL} of the nominal test's)"
+                ),
+            };
+        }
+    }
+    evaluate(criterion, info, pac_pairs)
+}
+
+/// The start of the reason of a design rejected by [`evaluate_informed`].
+pub const UNINFORMATIVE: &str = "uninformative test";
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -483,6 +550,63 @@ mod tests {
                 }
             );
         }
+    }
+
+    #[test]
+    fn fault_data_information_closed_forms() {
+        // fault block diag(8, 2): λ_min = 2
+        let h = DMatrix::from_row_slice(3, 3, &[8.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 5.0]);
+        assert!(close(fault_data_information(&info_from(h, 2)), 2.0, 1e-14));
+        // correlated block [[4, 2], [2, 4]]: eigenvalues 6, 2
+        let h = DMatrix::from_row_slice(2, 2, &[4.0, 2.0, 2.0, 4.0]);
+        let info = info_from(h, 2);
+        assert!(close(fault_data_information(&info), 2.0, 1e-14));
+        // the prior does not count: only the data matrix is read
+        let mut with_prior = info.clone();
+        with_prior.matrix += DMatrix::identity(2, 2) * 100.0;
+        assert_eq!(
+            fault_data_information(&with_prior),
+            fault_data_information(&info)
+        );
+        // singular data block → 0; inconsistent → 0
+        let mut singular = info.clone();
+        singular.data_matrix = DMatrix::from_element(2, 2, 1.0);
+        assert!(fault_data_information(&singular) < 1e-12);
+        let mut bad = info;
+        bad.data_matrix = DMatrix::zeros(1, 3);
+        assert_eq!(fault_data_information(&bad), 0.0);
+    }
+
+    #[test]
+    fn pac_is_undefined_where_the_data_do_not_inform_the_faults() {
+        // the data give the faults 1e-6: PAC rejected, D unaffected
+        let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-6, 1e-6, 3.0]));
+        let info = info_from(h, 2);
+        match evaluate_informed(Criterion::Pac, &info, PacPairs::default(), 1.0) {
+            CriterionValue::Singular { reason, .. } => assert!(reason.starts_with(UNINFORMATIVE)),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            evaluate_informed(Criterion::D, &info, PacPairs::default(), 1.0),
+            evaluate(Criterion::D, &info, PacPairs::default())
+        );
+        // informed enough: the same as evaluate
+        let h = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 2.0, 3.0]));
+        let info = info_from(h, 2);
+        assert_eq!(
+            evaluate_informed(Criterion::Pac, &info, PacPairs::default(), 1.0),
+            evaluate(Criterion::Pac, &info, PacPairs::default())
+        );
+        // a zero fault block never qualifies, even against a zero reference
+        let h = DMatrix::from_diagonal(&DVector::from_vec(vec![0.0, 0.0, 3.0]));
+        let mut zero = info_from(DMatrix::identity(3, 3), 2);
+        zero.data_matrix = h;
+        assert!(matches!(
+            evaluate_informed(Criterion::Pac, &zero, PacPairs::default(), 0.0),
+            CriterionValue::Singular { .. }
+        ));
+        assert!(Criterion::Pac.needs_informative_data());
+        assert!(!Criterion::Ds.needs_informative_data());
     }
 
     #[test]

@@ -17,10 +17,13 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
-use super::criteria::{Criterion, CriterionValue, PacPairs, evaluate};
+use super::criteria::{
+    Criterion, CriterionValue, MIN_SHARE_OF_NOMINAL, PacPairs, UNINFORMATIVE, evaluate_informed,
+    fault_data_information,
+};
 use super::information::{
-    Information, InformationError, InformationSummary, PriorMode, RANK_TOLERANCE, numerical_rank,
-    prior_information, summarise,
+    Information, InformationError, InformationSummary, PriorKind, PriorMode, RANK_TOLERANCE,
+    numerical_rank, prior_information, summarise, uncertain_prior,
 };
 pub use super::params::DesignOptions;
 use super::params::ParamError;
@@ -92,6 +95,11 @@ pub struct DesignResult {
     pub constraint: ConstraintMode,
     /// Whether the prior information was added.
     pub prior_used: bool,
+    /// Which prior was added: none, the uncertain elements' only, or every element's
+    /// ([`PriorMode`] resolved at the nominal design). `None` in results written before this
+    /// field existed, when the only prior was every element's: see [`DesignResult::prior_kind`].
+    #[serde(default)]
+    pub prior: Option<PriorKind>,
     /// PAC's correlation pairs (when relevant).
     pub pac_pairs: PacPairs,
     /// The sensitivity method.
@@ -100,6 +108,43 @@ pub struct DesignResult {
     pub evaluations: usize,
     /// The seed used.
     pub seed: u64,
+    /// How much the data alone inform the least informed fault direction here
+    /// ([`fault_data_information`]); `None` in results written before it was reported.
+    #[serde(default)]
+    pub fault_data_information: Option<f64>,
+    /// For a criterion that [needs informative data](Criterion::needs_informative_data) (PAC):
+    /// the candidate designs the optimiser rejected because the data did not inform the faults.
+    #[serde(default)]
+    pub rejected: Option<Rejected>,
+}
+
+/// Candidate designs rejected because the test would not inform the faults
+/// ([`fault_data_information`] below [`MIN_SHARE_OF_NOMINAL`] of the nominal test's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rejected {
+    /// The least [`fault_data_information`] a design needs ([`min_fault_information`]).
+    pub min_fault_data_information: f64,
+    /// How many evaluated designs were rejected (global and local stages).
+    pub count: usize,
+    /// The first [`REJECTED_SHOWN`] rejected designs of the global stage (grid, then random
+    /// starts), in that order (SI, the case's input order).
+    pub designs: Vec<Vec<f64>>,
+}
+
+/// How many rejected designs [`Rejected::designs`] lists.
+pub const REJECTED_SHOWN: usize = 10;
+
+impl DesignResult {
+    /// The prior the result's information carries; for results written before
+    /// [`DesignResult::prior`] existed, [`PriorKind::All`] when `prior_used`, else
+    /// [`PriorKind::None`].
+    pub fn prior_kind(&self) -> PriorKind {
+        self.prior.unwrap_or(if self.prior_used {
+            PriorKind::All
+        } else {
+            PriorKind::None
+        })
+    }
 }
 
 /// One evaluated design point.
@@ -112,6 +157,8 @@ struct Point {
     /// Margins divided by their scales (≥ 0 feasible); −1 everywhere when the model failed.
     scaled_margins: Vec<f64>,
     singular: Option<String>,
+    /// The criterion is undefined here because the data do not inform the faults.
+    rejected: bool,
 }
 
 impl Point {
@@ -126,7 +173,10 @@ impl Point {
 struct Problem<'a, P: ?Sized> {
     plant: &'a P,
     options: &'a DesignOptions,
-    prior: Option<DVector<f64>>,
+    prior: Option<(DVector<f64>, PriorKind)>,
+    /// The least [`fault_data_information`] of an admissible design for PAC
+    /// ([`min_fault_information`]).
+    min_information: f64,
     points: Vec<Vec<f64>>,
     scales: Vec<f64>,
     lower: Vec<f64>,
@@ -134,13 +184,19 @@ struct Problem<'a, P: ?Sized> {
 }
 
 impl<'a, P: Plant + ?Sized> Problem<'a, P> {
-    fn new(plant: &'a P, options: &'a DesignOptions, prior: Option<DVector<f64>>) -> Self {
+    fn new(
+        plant: &'a P,
+        options: &'a DesignOptions,
+        prior: Option<(DVector<f64>, PriorKind)>,
+        min_information: f64,
+    ) -> Self {
         let spec = plant.spec();
         let inputs = spec.design_inputs();
         Self {
             plant,
             options,
             prior,
+            min_information,
             points: parameter_points(spec, options.constraint),
             scales: margin_scales(spec),
             lower: inputs.iter().map(|i| i.lower).collect(),
@@ -162,7 +218,7 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             &s.q,
             &s.row_sd,
             spec.n_faults(),
-            self.prior.as_ref(),
+            self.prior.as_ref().map(|p| &p.0),
         )?)
     }
 
@@ -194,6 +250,7 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
                     score: f64::NEG_INFINITY,
                     scaled_margins: vec![-1.0; self.scales.len()],
                     singular: Some(reason.clone()),
+                    rejected: false,
                 };
             }
         };
@@ -204,7 +261,12 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             .collect();
         let feasible = m.iter().all(Margin::satisfied);
         let (score, singular) = match information {
-            Ok(info) => match evaluate(self.options.criterion, info, self.options.pac_pairs) {
+            Ok(info) => match evaluate_informed(
+                self.options.criterion,
+                info,
+                self.options.pac_pairs,
+                self.min_information,
+            ) {
                 CriterionValue::Finite { score, .. } if score.is_finite() => (score, None),
                 CriterionValue::Finite { .. } => {
                     (f64::NEG_INFINITY, Some("criterion is not finite".into()))
@@ -213,12 +275,16 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             },
             Err(e) => (f64::NEG_INFINITY, Some(e.clone())),
         };
+        let rejected = singular
+            .as_deref()
+            .is_some_and(|r| r.starts_with(UNINFORMATIVE));
         Point {
             z: z.clone(),
             feasible,
             score,
             scaled_margins: scaled,
             singular,
+            rejected,
         }
     }
 
@@ -235,7 +301,15 @@ struct Measured {
     outcome: Result<(Vec<Margin>, Result<Information, String>), String>,
 }
 
-/// Decides whether the prior is used, and returns its diagonal when it is.
+/// Decides whether the prior is used, and returns its diagonal when it is, with the kind of
+/// prior it is: the mode's elements ([`PriorMode::elements`]) of [`prior_information`], added for
+/// `Uncertain`, `All` and `Auto` exactly when the data FIM is numerically singular at the nominal
+/// design.
+///
+/// `Uncertain` falls back to every element's prior ([`PriorKind::All`]) when the data plus the
+/// uncertain elements' prior are still singular at the nominal design: some direction of the
+/// faults is then informed neither by this test's data nor by knowledge of the plant, and no
+/// criterion would be defined there. The result reports the prior actually used.
 ///
 /// # Errors
 /// [`DesignError`] when the model fails at the nominal design.
@@ -243,21 +317,45 @@ pub fn resolve_prior<P: Plant + ?Sized>(
     plant: &P,
     mode: PriorMode,
     method: SensitivityMethod,
-) -> Result<Option<DVector<f64>>, DesignError> {
+) -> Result<Option<(DVector<f64>, PriorKind)>, DesignError> {
     let spec = plant.spec();
+    let full = prior_information(spec);
+    let nf = spec.n_faults();
+    let with_kind = |mode: PriorMode| mode.diagonal(&full, nf).map(|d| (d, mode.elements()));
     match mode {
         PriorMode::Off => Ok(None),
-        PriorMode::On => Ok(Some(prior_information(spec))),
-        PriorMode::Auto => {
+        PriorMode::On => Ok(with_kind(mode)),
+        PriorMode::Uncertain | PriorMode::All | PriorMode::Auto => {
             let s = sensitivities(plant, &spec.nominal_design(), method)?;
-            let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), None)?;
-            if numerical_rank(&info.data_matrix, RANK_TOLERANCE) < spec.xi.len() {
-                Ok(Some(prior_information(spec)))
-            } else {
-                Ok(None)
+            let info = Information::new(&s.q, &s.row_sd, nf, None)?;
+            if numerical_rank(&info.data_matrix, RANK_TOLERANCE) == spec.xi.len() {
+                return Ok(None);
             }
+            if mode == PriorMode::Uncertain {
+                let prior = uncertain_prior(&full, nf);
+                let with = Information::new(&s.q, &s.row_sd, nf, Some(&prior))?;
+                if numerical_rank(&with.matrix, RANK_TOLERANCE) < spec.xi.len() {
+                    return Ok(with_kind(PriorMode::All));
+                }
+            }
+            Ok(with_kind(mode))
         }
     }
+}
+
+/// The least [`fault_data_information`] a design needs for a criterion that [needs informative
+/// data](Criterion::needs_informative_data): [`MIN_SHARE_OF_NOMINAL`] of the nominal test's.
+///
+/// # Errors
+/// [`DesignError`] when the model fails at the nominal design.
+pub fn min_fault_information<P: Plant + ?Sized>(
+    plant: &P,
+    method: SensitivityMethod,
+) -> Result<f64, DesignError> {
+    let spec = plant.spec();
+    let s = sensitivities(plant, &spec.nominal_design(), method)?;
+    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), None)?;
+    Ok(MIN_SHARE_OF_NOMINAL * fault_data_information(&info))
 }
 
 /// Evaluates a given design: criterion, information summary and margins.
@@ -272,31 +370,36 @@ pub fn evaluate_design<P: Plant + ?Sized>(
     let spec = plant.spec();
     spec.check_design(u).map_err(ModelError::from)?;
     let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
-    report(plant, u, options, prior.as_ref(), 1)
+    report(plant, u, options, prior.as_ref(), 1, None)
 }
 
 fn report<P: Plant + ?Sized>(
     plant: &P,
     u: &[f64],
     options: &DesignOptions,
-    prior: Option<&DVector<f64>>,
+    prior: Option<&(DVector<f64>, PriorKind)>,
     evaluations: usize,
+    rejected: Option<Rejected>,
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
+    let min_information = min_fault_information(plant, options.sensitivity)?;
     let points = parameter_points(spec, options.constraint);
     let margins = margins(plant, u, &points)?;
     let s = sensitivities(plant, u, options.sensitivity)?;
-    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior)?;
+    let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior.map(|p| &p.0))?;
     Ok(DesignResult {
         case: spec.id.clone(),
         criterion: options.criterion,
         design: spec.named_design(u),
-        value: evaluate(options.criterion, &info, options.pac_pairs),
+        value: evaluate_informed(options.criterion, &info, options.pac_pairs, min_information),
+        fault_data_information: Some(fault_data_information(&info)),
+        rejected,
         information: summarise(&info),
         feasible: margins.iter().all(Margin::satisfied),
         margins,
         constraint: options.constraint,
         prior_used: info.prior_used,
+        prior: Some(prior.map_or(PriorKind::None, |p| p.1)),
         pac_pairs: options.pac_pairs,
         sensitivity: options.sensitivity,
         evaluations,
@@ -405,7 +508,11 @@ fn optimize_group<P: Plant + ?Sized>(
         Ok(prior) => prior,
         Err(e) => return all(e),
     };
-    let problem_for = |options| Problem::new(plant, options, prior.clone());
+    let min_information = match min_fault_information(plant, lead.sensitivity) {
+        Ok(m) => m,
+        Err(e) => return all(e),
+    };
+    let problem_for = |options| Problem::new(plant, options, prior.clone(), min_information);
     let problem = problem_for(lead);
 
     // global stage: grid + seeded random starts
@@ -474,6 +581,7 @@ fn local_stage<P: Plant + ?Sized>(
     let plant = problem.plant;
     let options = problem.options;
     let mut evaluations = global.len();
+    let mut rejected_count = global.iter().filter(|p| p.rejected).count();
 
     let better = |a: &Point, b: &Point| a.score > b.score;
     let mut best: Option<Point> = None;
@@ -520,7 +628,7 @@ fn local_stage<P: Plant + ?Sized>(
         }
     }
     // the local searches are independent: run them in parallel, reduce in order
-    let locals: Vec<(Option<Point>, usize)> = chosen
+    let locals: Vec<(Option<Point>, usize, usize)> = chosen
         .par_iter()
         .enumerate()
         .map(|(n, &i)| {
@@ -535,8 +643,9 @@ fn local_stage<P: Plant + ?Sized>(
     if progress.cancelled() {
         return Err(DesignError::Cancelled);
     }
-    for (local_best, count) in locals {
+    for (local_best, count, rejected) in locals {
         evaluations += count;
+        rejected_count += rejected;
         if let Some(p) = local_best
             && best.as_ref().is_none_or(|b| better(&p, b))
         {
@@ -558,20 +667,42 @@ fn local_stage<P: Plant + ?Sized>(
         });
     };
     let u = problem.design(&best.z);
-    report(plant, &u, options, problem.prior.as_ref(), evaluations)
+    let rejected = options
+        .criterion
+        .needs_informative_data()
+        .then(|| Rejected {
+            min_fault_data_information: problem.min_information,
+            count: rejected_count,
+            designs: global
+                .iter()
+                .filter(|p| p.rejected)
+                .take(REJECTED_SHOWN)
+                .map(|p| problem.design(&p.z))
+                .collect(),
+        });
+    report(
+        plant,
+        &u,
+        options,
+        problem.prior.as_ref(),
+        evaluations,
+        rejected,
+    )
 }
 
-/// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated.
+/// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated,
+/// the number of evaluations and how many of them were rejected as uninformative.
 fn local_search<P: Plant + ?Sized>(
     problem: &Problem<'_, P>,
     z0: &[f64],
     spacing: f64,
     progress: &dyn Progress,
-) -> (Option<Point>, usize) {
+) -> (Option<Point>, usize, usize) {
     let d = z0.len();
     let last: RefCell<Option<Point>> = RefCell::new(None);
     let best: RefCell<Option<Point>> = RefCell::new(None);
     let count = Cell::new(0usize);
+    let rejected = Cell::new(0usize);
     let budget = problem.options.max_local_evaluations;
     let eval = |z: &[f64]| -> Point {
         if let Some(p) = last.borrow().as_ref()
@@ -582,6 +713,7 @@ fn local_search<P: Plant + ?Sized>(
         let clamped: Vec<f64> = z.iter().map(|v| v.clamp(0.0, 1.0)).collect();
         let p = problem.evaluate(&clamped);
         count.set(count.get() + 1);
+        rejected.set(rejected.get() + usize::from(p.rejected));
         progress.report(count.get() as f64 / budget as f64);
         if p.feasible
             && p.score.is_finite()
@@ -631,7 +763,7 @@ fn local_search<P: Plant + ?Sized>(
     drop(constraints);
     drop(constraint_fns);
     let found = best.borrow_mut().take();
-    (found, count.get())
+    (found, count.get(), rejected.get())
 }
 
 #[cfg(test)]
@@ -658,11 +790,17 @@ mod tests {
 
     #[test]
     fn ds_optimal_three_tank_fills_tank_one_to_the_robust_bound() {
-        // the paper's shape: u2 at its lower bound, u1 the largest value keeping h1 ≤ 0.75 m over
-        // the ±3σ box (8.18e-5 m³/s by hand, see constraints.rs)
+        // with every element's prior (prior: all), the paper's shape: u2 at its lower bound, u1
+        // the largest value keeping h1 ≤ 0.75 m over the ±3σ box (8.18e-5 m³/s by hand, see
+        // constraints.rs)
         let plant = ThreeTank::steady();
-        let r = optimize(&plant, &DesignOptions::new(Criterion::Ds), &Silent).expect("design");
+        let all = DesignOptions {
+            prior: PriorMode::All,
+            ..DesignOptions::new(Criterion::Ds)
+        };
+        let r = optimize(&plant, &all, &Silent).expect("design");
         assert!(r.feasible && r.prior_used);
+        assert_eq!(r.prior, Some(PriorKind::All));
         assert_eq!(r.information.data_rank, 3);
         assert!(value(&r, "u2") < 1e-7, "u2 = {}", value(&r, "u2"));
         assert!(
@@ -672,6 +810,69 @@ mod tests {
         );
         let m = upper_margin(&r, "h1");
         assert!((0.0..1e-4).contains(&m), "h1 margin {m}");
+    }
+
+    #[test]
+    fn ds_with_the_uncertain_prior_stays_on_the_level_bound_with_some_pump_two_flow() {
+        // the default prior (uncertain parameters only): Ds still fills tank 1 to its robust
+        // bound, now trading some u1 for u2 ≈ 8.6e-6 m³/s; the paper's corner (8.18e-5, 0)
+        // scores lower under this prior
+        let plant = ThreeTank::steady();
+        let options = DesignOptions::new(Criterion::Ds);
+        let r = optimize(&plant, &options, &Silent).expect("design");
+        assert_eq!(r.prior, Some(PriorKind::Uncertain));
+        assert!(r.feasible);
+        let u2 = value(&r, "u2");
+        assert!((0.5e-5..1.5e-5).contains(&u2), "u2 = {u2}");
+        let m = upper_margin(&r, "h1");
+        assert!((0.0..1e-4).contains(&m), "h1 margin {m}");
+        let corner = evaluate_design(&plant, &[8.1845e-5, 0.0], &options).expect("corner");
+        assert!(corner.value.score().expect("finite") < r.value.score().expect("finite"));
+    }
+
+    #[test]
+    fn the_uncertain_prior_leaves_the_faults_without_prior() {
+        let plant = ThreeTank::steady();
+        let (p, kind) = resolve_prior(&plant, PriorMode::Uncertain, SensitivityMethod::Exact)
+            .expect("resolves")
+            .expect("a prior: the steady data are singular");
+        assert_eq!(kind, PriorKind::Uncertain);
+        assert_eq!((p[0], p[1]), (0.0, 0.0));
+        assert!(p.iter().skip(2).all(|v| *v > 0.0));
+        for mode in [PriorMode::All, PriorMode::Auto, PriorMode::On] {
+            let (q, kind) = resolve_prior(&plant, mode, SensitivityMethod::Exact)
+                .expect("resolves")
+                .expect("a prior");
+            assert_eq!(kind, PriorKind::All);
+            assert_eq!(q, prior_information(plant.spec()));
+        }
+        assert_eq!(
+            resolve_prior(&plant, PriorMode::Off, SensitivityMethod::Exact).expect("resolves"),
+            None
+        );
+    }
+
+    #[test]
+    fn pac_rejects_tests_that_measure_nothing_and_says_so() {
+        let plant = ThreeTank::steady();
+        let r = optimize(&plant, &DesignOptions::new(Criterion::Pac), &Silent).expect("design");
+        let rejected = r.rejected.as_ref().expect("PAC reports its rejections");
+        assert!(rejected.count > 0, "the empty test (0, 0) is on the grid");
+        assert!(rejected.designs.iter().any(|u| u.iter().all(|v| *v == 0.0)));
+        let least = r.fault_data_information.expect("reported");
+        assert!(least >= rejected.min_fault_data_information, "{least}");
+        let nominal = evaluate_design(&plant, &[1e-5, 4e-5], &DesignOptions::new(Criterion::D))
+            .expect("nominal");
+        let reference = nominal.fault_data_information.expect("reported");
+        assert!(
+            (rejected.min_fault_data_information - MIN_SHARE_OF_NOMINAL * reference).abs()
+                < 1e-9 * reference
+        );
+        assert!(r.value.value().is_some());
+        // other criteria report no rejections
+        let d = evaluate_design(&plant, &[1e-5, 4e-5], &DesignOptions::new(Criterion::D))
+            .expect("design");
+        assert!(d.rejected.is_none() && d.fault_data_information.is_some());
     }
 
     #[test]

@@ -266,10 +266,14 @@ impl DesignV1 {
                 ConstraintV1::Anticipated => ConstraintMode::Anticipated,
             },
             prior_used: self.prior_used,
+            // version-1 records predate the uncertain-only prior: theirs covered every element
+            prior: None,
             pac_pairs,
             sensitivity,
             evaluations: self.evaluations,
             seed: self.seed,
+            fault_data_information: None,
+            rejected: None,
         })
     }
 }
@@ -312,6 +316,7 @@ impl TrainingV1 {
             components: self.components,
             classes,
             assessment: Assessment {
+                monitoring: None,
                 k: a.k,
                 confusion: a.confusion,
                 counts: a.counts,
@@ -383,7 +388,24 @@ mod tests {
                 }),
             }
             .expect("view");
-            stored.as_object_mut().expect("object").remove("kind");
+            let object = stored.as_object_mut().expect("object");
+            object.remove("kind");
+            // members the views gained after version 1, as they read for version-1 outputs:
+            // the only prior then was every element's; no data share, rejections or limits
+            if let Some(used) = object
+                .get("prior_used")
+                .and_then(serde_json::Value::as_bool)
+            {
+                object.insert("prior".into(), (if used { "all" } else { "none" }).into());
+                object.insert("fault_data_information".into(), serde_json::Value::Null);
+                object.insert("rejected".into(), serde_json::Value::Null);
+            }
+            if let Some(a) = object
+                .get_mut("assessment")
+                .and_then(serde_json::Value::as_object_mut)
+            {
+                a.insert("limits".into(), serde_json::Value::Null);
+            }
             assert_eq!(view, stored, "{}", record.id);
             outputs += 1;
         }
