@@ -5,16 +5,11 @@
 use std::time::Duration;
 
 use afdi::service::Limits;
-use afdi_core::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
-use afdi_core::model::Plant;
-use afdi_core::model::run_test;
-use afdi_core::model::simulate::Fidelity;
 use afdi_core::model::user::UserPlant;
 use afdi_core::model::user::definition::ModelDefinition;
-use rand_distr::{Distribution, StandardNormal};
 use serde_json::{Value, json};
 
-use crate::helpers::{item_ids, problem_at, spawn_app, spawn_app_in};
+use crate::helpers::{item_ids, problem_at, simulated_samples_of, spawn_app, spawn_app_in};
 
 fn example(name: &str) -> Value {
     let path = format!("{}/examples/{name}", env!("CARGO_MANIFEST_DIR"));
@@ -25,22 +20,7 @@ fn example(name: &str) -> Value {
 fn measurement(definition: &Value, design: &[f64], j: usize) -> Vec<Vec<f64>> {
     let d: ModelDefinition = serde_json::from_value(definition.clone()).expect("definition");
     let plant = UserPlant::new(d).expect("compiles");
-    let spec = plant.spec();
-    let mut rng = run_rng(777, McSet::Test, j, 0);
-    let xi = draw_xi(&spec.scenarios[j].xi, &mut rng);
-    let run = run_test(&plant, design, &xi, Fidelity::MonteCarlo).expect("simulates");
-    run.samples
-        .chunks(spec.outputs.len())
-        .map(|y| {
-            y.iter()
-                .zip(&spec.outputs)
-                .map(|(v, o)| {
-                    let z: f64 = StandardNormal.sample(&mut rng);
-                    v + o.noise_sd * z
-                })
-                .collect()
-        })
-        .collect()
+    simulated_samples_of(&plant, 777, design, j, 0)
 }
 
 #[tokio::test]

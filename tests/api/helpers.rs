@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use afdi::service::{Limits, RunningServer, ServeArgs};
 use afdi_core::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
 use afdi_core::model::simulate::Fidelity;
-use afdi_core::model::{cases, run_test};
+use afdi_core::model::{Plant, cases, run_test};
 use futures_util::StreamExt;
 use rand_distr::{Distribution, StandardNormal};
 use reqwest::header::CONTENT_TYPE;
@@ -265,10 +265,21 @@ pub async fn problem_at(r: reqwest::Response, status: u16, field: &str) -> Value
 /// as `samples[s][output]`.
 pub fn simulated_samples(design: &[f64], scenario: usize, run: usize) -> Vec<Vec<f64>> {
     let plant = cases::builtin("three-tank").expect("case");
+    simulated_samples_of(plant.as_ref(), 424_242, design, scenario, run)
+}
+
+/// [`simulated_samples`] of any plant, from the independent seed `seed`.
+pub fn simulated_samples_of(
+    plant: &dyn Plant,
+    seed: u64,
+    design: &[f64],
+    scenario: usize,
+    run: usize,
+) -> Vec<Vec<f64>> {
     let spec = plant.spec();
-    let mut rng = run_rng(424_242, McSet::Test, scenario, run);
+    let mut rng = run_rng(seed, McSet::Test, scenario, run);
     let xi = draw_xi(&spec.scenarios[scenario].xi, &mut rng);
-    let test = run_test(plant.as_ref(), design, &xi, Fidelity::MonteCarlo).expect("simulates");
+    let test = run_test(plant, design, &xi, Fidelity::MonteCarlo).expect("simulates");
     let ny = spec.outputs.len();
     test.samples
         .chunks(ny)
