@@ -47,6 +47,14 @@ from schemathesis import GenerationMode
 DEFAULT_RUNS = 2000
 
 
+def _positive_body(case):
+    """The body of a positive (schema-valid) request, or None: negative ones stay as generated."""
+    meta = case.meta
+    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
+        return None
+    return case.body
+
+
 def _number(value):
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -63,10 +71,7 @@ def _default_runs(case, case_id):
 
 @schemathesis.hook("map_case").apply_to(name="POST /trainings")
 def keep_cross_member_rules(context, case):
-    meta = case.meta
-    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
-        return case
-    body = case.body
+    body = _positive_body(case)
     if not isinstance(body, dict):
         return case
     components = body.get("components")
@@ -102,10 +107,7 @@ def _get(path):
 
 @schemathesis.hook("map_case").apply_to(name="PUT /cases/{case}/active")
 def an_existing_classifier_of_its_case(context, case):
-    meta = case.meta
-    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
-        return case
-    body = case.body
+    body = _positive_body(case)
     if not isinstance(body, dict) or not isinstance(body.get("classifier_id"), str):
         return case
     pick = sum(body["classifier_id"].encode())
@@ -134,10 +136,7 @@ def _layout(classifier_id):
 
 @schemathesis.hook("map_case").apply_to(name="POST /diagnose")
 def measurement_of_the_classifiers_case(context, case):
-    meta = case.meta
-    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
-        return case
-    body = case.body
+    body = _positive_body(case)
     if not isinstance(body, dict) or body.get("case") is not None or "classifier_id" not in body:
         return case
     layout = _layout(body.get("classifier_id"))
@@ -157,10 +156,7 @@ _EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "three-
 
 @schemathesis.hook("map_case").apply_to(name="POST /cases")
 def a_definition_that_compiles(context, case):
-    meta = case.meta
-    if meta is None or meta.generation.mode != GenerationMode.POSITIVE:
-        return case
-    body = case.body
+    body = _positive_body(case)
     if not isinstance(body, dict):
         return case
     definition = json.loads(_EXAMPLE.read_text())

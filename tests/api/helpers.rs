@@ -253,6 +253,18 @@ pub async fn problem(r: reqwest::Response, status: u16) -> Value {
     body
 }
 
+/// `POST /diagnose` of a three-tank measurement (`samples[s][output]`), answered 200.
+pub async fn diagnose_three_tank(app: &TestApp, samples: &impl serde::Serialize) -> Value {
+    let r = app
+        .post(
+            "/diagnose",
+            &json!({"case": "three-tank", "samples": samples}),
+        )
+        .await;
+    assert_eq!(r.status(), 200);
+    r.json().await.expect("json")
+}
+
 /// Checks a problem and the member it names.
 pub async fn problem_at(r: reqwest::Response, status: u16, field: &str) -> Value {
     let body = problem(r, status).await;

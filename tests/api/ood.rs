@@ -1,22 +1,11 @@
 //! Measurements unlike anything trained: `/diagnose` reports T², Q and their per-class limits,
 //! and answers `unknown` (not `healthy` with p = 1) for levels of −1000 m or 1e160 m.
 
-use serde_json::{Value, json};
+use serde_json::json;
 
-use crate::helpers::{simulated_samples, spawn_app};
+use crate::helpers::{diagnose_three_tank, simulated_samples, spawn_app};
 
 const DESIGN: [f64; 2] = [8.18e-5, 0.0];
-
-async fn diagnose(app: &crate::helpers::TestApp, samples: &Value) -> Value {
-    let r = app
-        .post(
-            "/diagnose",
-            &json!({"case": "three-tank", "samples": samples}),
-        )
-        .await;
-    assert_eq!(r.status(), 200);
-    r.json().await.expect("json")
-}
 
 #[tokio::test]
 async fn diagnose_reports_limits_and_answers_unknown_beyond_every_class() {
@@ -61,7 +50,7 @@ async fn diagnose_reports_limits_and_answers_unknown_beyond_every_class() {
     // fault-free measurements: inside the healthy limits, hardly ever unknown
     let mut unknown = 0;
     for run in 0..20 {
-        let d = diagnose(&app, &json!(simulated_samples(&DESIGN, 0, run))).await;
+        let d = diagnose_three_tank(&app, &json!(simulated_samples(&DESIGN, 0, run))).await;
         let m = &d["monitoring"];
         assert_eq!(m["confidence"], 0.99);
         let h = &m["classes"]["healthy"];
@@ -88,7 +77,7 @@ async fn diagnose_reports_limits_and_answers_unknown_beyond_every_class() {
     // broken sensors: every class's limits exceeded → unknown, never healthy
     for level in [-1000.0, 1e160, 1e300] {
         let samples = json!(vec![vec![level; 3]; 10]);
-        let d = diagnose(&app, &samples).await;
+        let d = diagnose_three_tank(&app, &samples).await;
         assert_eq!(d["decision"]["unknown"], true, "{level}: {d}");
         assert_eq!(d["decision"]["healthy"], false, "{level}: {d}");
         assert!(d["decision"]["fault"].is_null(), "{level}: {d}");
@@ -106,6 +95,6 @@ async fn diagnose_reports_limits_and_answers_unknown_beyond_every_class() {
     // one sensor stuck at −1000 m among plausible samples
     let mut samples = simulated_samples(&DESIGN, 0, 0);
     samples[4][1] = -1000.0;
-    let d = diagnose(&app, &json!(samples)).await;
+    let d = diagnose_three_tank(&app, &json!(samples)).await;
     assert_eq!(d["decision"]["unknown"], true, "{d}");
 }

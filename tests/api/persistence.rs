@@ -4,20 +4,9 @@
 use std::path::Path;
 
 use afdi::service::Limits;
-use serde_json::{Value, json};
+use serde_json::json;
 
-use crate::helpers::{item_ids, simulated_samples, spawn_app_in};
-
-async fn diagnose(app: &crate::helpers::TestApp, samples: &[Vec<f64>]) -> Value {
-    let r = app
-        .post(
-            "/diagnose",
-            &json!({"case": "three-tank", "samples": samples}),
-        )
-        .await;
-    assert_eq!(r.status(), 200);
-    r.json().await.expect("json")
-}
+use crate::helpers::{diagnose_three_tank, item_ids, simulated_samples, spawn_app_in};
 
 #[tokio::test]
 async fn a_restart_keeps_classifiers_and_answers() {
@@ -35,7 +24,7 @@ async fn a_restart_keeps_classifiers_and_answers() {
         .to_string();
     let mut before = Vec::new();
     for s in &samples {
-        before.push(diagnose(&app, s).await);
+        before.push(diagnose_three_tank(&app, s).await);
     }
     let classifier = app.get_json(&format!("/classifiers/{id}")).await;
     let job_url = training["url"].as_str().expect("url").to_string();
@@ -52,7 +41,7 @@ async fn a_restart_keeps_classifiers_and_answers() {
         classifier
     );
     for (s, b) in samples.iter().zip(&before) {
-        let after = diagnose(&app, s).await;
+        let after = diagnose_three_tank(&app, s).await;
         assert_eq!(&after, b);
         assert_eq!(after["classifier_id"], id.as_str());
     }
@@ -126,7 +115,7 @@ async fn corrupt_files_are_logged_and_skipped() {
     );
     let samples = simulated_samples(&[8e-5, 0.0], 0, 0);
     assert_eq!(
-        diagnose(&app, &samples).await["classifier_id"],
+        diagnose_three_tank(&app, &samples).await["classifier_id"],
         good_id.as_str()
     );
     // and the server still writes
