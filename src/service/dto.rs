@@ -16,7 +16,7 @@ use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
 use utoipa::{PartialSchema, ToSchema};
 use uuid::Uuid;
 
-use afdi_core::design::constraints::{BoundSide, ConstraintMode, Margin};
+use afdi_core::design::constraints::{BoundSide, ConstraintMode, Margin, PointChoice};
 use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
 use afdi_core::design::information::{InformationSummary, PriorKind, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
@@ -410,6 +410,10 @@ pub struct DesignResultView {
     pub feasible: bool,
     /// Where the bounds were enforced.
     pub constraint: Constraint,
+    /// How the robust parameter points were chosen: every corner of every scenario's ±3σ box
+    /// and its mean, or only those that can hold a state's extreme where the states are
+    /// monotone in some elements of ξ; null for results computed before it was reported.
+    pub robust_points: Option<PointChoice>,
     /// Whether the prior was added.
     pub prior_used: bool,
     /// Which prior was added: `none`, `uncertain` (the uncertain parameters' and inputs' only)
@@ -451,6 +455,7 @@ impl From<&DesignResult> for DesignResultView {
             margins: r.margins.iter().map(Into::into).collect(),
             feasible: r.feasible,
             constraint: r.constraint.into(),
+            robust_points: r.robust_points.clone(),
             prior_used: r.prior_used,
             prior: r.prior_kind().into(),
             evaluations: r.evaluations,

@@ -4,10 +4,14 @@
 //! and uncertain parameter values within the parameter space"): the bounds are checked at every
 //! corner of the ±3σ box of every scenario, and at each scenario's mean. This is exact when the
 //! states are monotone in each element of ξ over the box, as they are in both built-in cases.
+//! Where the comparison theorem shows every state moving one way with some elements
+//! ([`monotone`](super::monotone)), only the points that can hold an extreme are checked
+//! ([`robust_points`]): 12 of the three-tank's 43.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::monotone::{Analysis, Extreme, Monotone, analyse};
 use crate::model::simulate::{Fidelity, run_test};
 use crate::model::{Distribution, ModelError, Plant, PlantSpec};
 
@@ -103,6 +107,139 @@ pub fn parameter_points(spec: &PlantSpec, mode: ConstraintMode) -> Vec<Vec<f64>>
             }
             points
         }
+    }
+}
+
+/// How the robust parameter points of a design were chosen (reported with its result).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
+pub struct PointChoice {
+    /// All corners of every scenario's box and its mean, or the monotone reduction.
+    pub method: PointMethod,
+    /// How many points the bounds are checked at.
+    pub points: usize,
+    /// How many points all corners and means would be.
+    pub all_corners: usize,
+    /// Why the monotone reduction was not used, when it was not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// The direction found for each element of ξ (in ξ's order), when the reduction was used.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub directions: Vec<Monotone>,
+}
+
+/// See [`PointChoice::method`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum PointMethod {
+    /// The anticipated values only ([`ConstraintMode::Anticipated`]).
+    Anticipated,
+    /// Every corner of every scenario's box, and its mean.
+    AllCorners,
+    /// Only the points that can be the worst for some bound, the states being monotone in some
+    /// elements of ξ ([`monotone`](super::monotone)).
+    Monotone,
+}
+
+/// The parameter points at which bounds are checked, and how they were chosen.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustPoints {
+    /// The points (ξ, in the plant's order).
+    pub points: Vec<Vec<f64>>,
+    /// How they were chosen.
+    pub choice: PointChoice,
+}
+
+/// The parameter points for `mode`: in robust mode, when [`analyse`] finds the states monotone
+/// in some elements of ξ, only the points that can hold the largest or smallest states (the
+/// non-dominated extreme points of every scenario's box, see [`Monotone::ordered`]); otherwise
+/// [`parameter_points`].
+pub fn robust_points<P: Plant + ?Sized>(plant: &P, mode: ConstraintMode) -> RobustPoints {
+    let spec = plant.spec();
+    let all = parameter_points(spec, mode);
+    let choice = |method, points: usize, reason: Option<String>, directions| PointChoice {
+        method,
+        points,
+        all_corners: parameter_points(spec, ConstraintMode::Robust).len(),
+        reason,
+        directions,
+    };
+    if mode == ConstraintMode::Anticipated {
+        return RobustPoints {
+            choice: choice(PointMethod::Anticipated, all.len(), None, Vec::new()),
+            points: all,
+        };
+    }
+    let directions = match analyse(plant, ROBUST_BOX_SIGMAS) {
+        Analysis::Monotone(d) if d.iter().any(|m| *m != Monotone::Unknown) => d,
+        Analysis::Monotone(_) => {
+            let reason = "cooperative, but no element of xi moves every state one way".into();
+            return RobustPoints {
+                choice: choice(PointMethod::AllCorners, all.len(), Some(reason), Vec::new()),
+                points: all,
+            };
+        }
+        Analysis::NotMonotone(reason) => {
+            return RobustPoints {
+                choice: choice(PointMethod::AllCorners, all.len(), Some(reason), Vec::new()),
+                points: all,
+            };
+        }
+    };
+    let mut points: Vec<Vec<f64>> = Vec::new();
+    for side in [Extreme::High, Extreme::Low] {
+        let mut candidates: Vec<Vec<f64>> = Vec::new();
+        for scenario in &spec.scenarios {
+            let mut corners: Vec<Vec<f64>> = vec![Vec::new()];
+            for (d, m) in scenario.xi.iter().zip(&directions) {
+                let values = match d {
+                    Distribution::Fixed { value } => vec![*value],
+                    Distribution::Normal { .. } => {
+                        let (lo, hi) = d.interval(ROBUST_BOX_SIGMAS);
+                        m.candidates(lo, hi, side)
+                    }
+                };
+                corners = corners
+                    .into_iter()
+                    .flat_map(|p| {
+                        values.iter().map(move |&v| {
+                            let mut q = p.clone();
+                            q.push(v);
+                            q
+                        })
+                    })
+                    .collect();
+            }
+            for c in corners {
+                if !candidates.contains(&c) {
+                    candidates.push(c);
+                }
+            }
+        }
+        // `q` holds states at least as extreme as `p` on this side
+        let beyond = |q: &[f64], p: &[f64]| {
+            directions
+                .iter()
+                .zip(p.iter().zip(q))
+                .all(|(m, (&a, &b))| match side {
+                    Extreme::High => m.ordered(a, b),
+                    Extreme::Low => m.ordered(b, a),
+                })
+        };
+        for (i, p) in candidates.iter().enumerate() {
+            let dominated = candidates
+                .iter()
+                .enumerate()
+                .any(|(j, q)| j != i && beyond(q, p));
+            if !dominated && !points.contains(p) {
+                points.push(p.clone());
+            }
+        }
+    }
+    RobustPoints {
+        choice: choice(PointMethod::Monotone, points.len(), None, directions),
+        points,
     }
 }
 
@@ -218,5 +355,34 @@ mod tests {
                 .iter()
                 .any(|m| m.strict && m.margin == 0.0 && !m.satisfied())
         );
+    }
+
+    /// The monotone reduction keeps the worst value of every bound: at designs over the whole
+    /// input box (both tests, a 3-level staircase too), the margins over the reduced points
+    /// equal those over every corner and mean.
+    #[test]
+    fn monotone_points_find_the_same_worst_states_as_all_corners() {
+        use crate::model::Plant;
+        for plant in [
+            ThreeTank::steady(),
+            ThreeTank::dynamic(),
+            ThreeTank::dynamic().with_steps(3).expect("steps"),
+        ] {
+            let robust = robust_points(&plant, ConstraintMode::Robust);
+            assert_eq!(robust.choice.method, PointMethod::Monotone);
+            assert_eq!(robust.choice.all_corners, 43);
+            assert!(robust.points.len() < 43, "{}", robust.points.len());
+            let all = parameter_points(plant.spec(), ConstraintMode::Robust);
+            assert!(robust.points.iter().all(|p| all.contains(p)));
+            let d = plant.spec().design_inputs().len();
+            for k in 0..9_usize {
+                let u: Vec<f64> = (0..d)
+                    .map(|i| 1e-4 * (((k + i * 4) % 9) as f64) / 8.0)
+                    .collect();
+                let reduced = margins(&plant, &u, &robust.points).expect("margins");
+                let every = margins(&plant, &u, &all).expect("margins");
+                assert_eq!(reduced, every, "{} at {u:?}", plant.spec().id);
+            }
+        }
     }
 }

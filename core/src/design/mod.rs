@@ -4,6 +4,7 @@
 pub mod constraints;
 pub mod criteria;
 pub mod information;
+pub mod monotone;
 pub mod optimize;
 pub mod params;
 pub mod sensitivity;

@@ -16,7 +16,9 @@ use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::constraints::{ConstraintMode, Margin, margin_scales, margins, parameter_points};
+use super::constraints::{
+    ConstraintMode, Margin, PointChoice, margin_scales, margins, robust_points,
+};
 use super::criteria::{
     Criterion, CriterionValue, MIN_SHARE_OF_NOMINAL, PacPairs, UNINFORMATIVE, evaluate_informed,
     fault_data_information,
@@ -93,6 +95,10 @@ pub struct DesignResult {
     pub feasible: bool,
     /// Where the state bounds were enforced.
     pub constraint: ConstraintMode,
+    /// How the robust parameter points were chosen; `None` in results written before it was
+    /// reported (all corners then).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust_points: Option<PointChoice>,
     /// Whether the prior information was added.
     pub prior_used: bool,
     /// Which prior was added: none, the uncertain elements' only, or every element's
@@ -197,7 +203,7 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             options,
             prior,
             min_information,
-            points: parameter_points(spec, options.constraint),
+            points: robust_points(plant, options.constraint).points,
             scales: margin_scales(spec),
             lower: inputs.iter().map(|i| i.lower).collect(),
             upper: inputs.iter().map(|i| i.upper).collect(),
@@ -383,8 +389,8 @@ fn report<P: Plant + ?Sized>(
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
     let min_information = min_fault_information(plant, options.sensitivity)?;
-    let points = parameter_points(spec, options.constraint);
-    let margins = margins(plant, u, &points)?;
+    let robust = robust_points(plant, options.constraint);
+    let margins = margins(plant, u, &robust.points)?;
     let s = sensitivities(plant, u, options.sensitivity)?;
     let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior.map(|p| &p.0))?;
     Ok(DesignResult {
@@ -398,6 +404,7 @@ fn report<P: Plant + ?Sized>(
         feasible: margins.iter().all(Margin::satisfied),
         margins,
         constraint: options.constraint,
+        robust_points: Some(robust.choice),
         prior_used: info.prior_used,
         prior: Some(prior.map_or(PriorKind::None, |p| p.1)),
         pac_pairs: options.pac_pairs,

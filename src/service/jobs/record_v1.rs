@@ -265,6 +265,8 @@ impl DesignV1 {
                 ConstraintV1::Robust => ConstraintMode::Robust,
                 ConstraintV1::Anticipated => ConstraintMode::Anticipated,
             },
+            // version-1 records predate the monotone reduction: all corners
+            robust_points: None,
             prior_used: self.prior_used,
             // version-1 records predate the uncertain-only prior: theirs covered every element
             prior: None,
