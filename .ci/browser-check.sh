@@ -8,8 +8,8 @@
 # that an unknown classifier id shows the API's error instead of a blank page, trains a second
 # classifier of the case (which does not displace the first as the active one) and checks that
 # the page offers to make it active, posts a user case (the three-tank example) and checks that
-# the page shows it as user-defined with its model report and fits a 1280-pixel window, and
-# saves a screenshot for a human. Stops its server and removes its temporary files however it ends.
+# the page shows it as user-defined with its model report and fits a 1280-pixel window, trains a
+# three-level dynamic test and checks its input staircase, and saves a screenshot for a human. Stops its server and removes its temporary files however it ends.
 #
 # Usage: .ci/browser-check.sh [AFDI_BINARY]      (default $AFDI_BIN, else target/release/afdi)
 # Needs: curl, python3 and Debian's chromium (apt-get install -y chromium).
@@ -66,7 +66,7 @@ trap cleanup EXIT
 trap 'exit 130' INT TERM
 mkdir -p "$out"
 rm -f "$out/page.png" "$out/dom.html" "$out/missing.html" "$out/active.html" "$out/classifier.json" "$out/server.log" \
-  "$out/user-case.json" "$out/user-case.html"
+  "$out/user-case.json" "$out/user-case.html" "$out/steps-case.json" "$out/steps-classifier.json" "$out/staircase.html"
 
 # --- the server: port 0, the kernel picks a free port; read it from the start-up log
 RUST_LOG=info "$bin" serve --addr 127.0.0.1:0 --data-dir "$work/data" >"$work/server.log" 2>&1 &
@@ -97,7 +97,7 @@ train() { # SEED -> prints the classifier id of a training at the nominal design
   status=$(api POST /trainings "$work/job.json" "$body")
   [[ $status == 202 ]] || fail "POST /trainings $body answered $status: $(cat "$work/job.json")"
   job=$(python3 "$checker" json "$work/job.json" id)
-  log "training $job: $case_id at the nominal design $design, $runs runs per scenario, seed $1" >&2
+  log "training $job: $case_id at the design $design, $runs runs per scenario, seed $1" >&2
   deadline=$(( $(date +%s) + train_timeout ))
   while :; do
     status=$(api GET "/trainings/$job" "$work/job.json")
@@ -166,6 +166,24 @@ status=$(api GET "/cases/$user_case" "$out/user-case.json")
 browse dom1280 "$base/" "$out/user-case.html"
 python3 "$checker" usercase "$out/user-case.json" "$out/user-case.html" \
   || fail "the page does not show the user case's report, or does not fit 1280 px (DOM in $out/user-case.html)"
+
+# a three-level dynamic test (the dynamic example under another id, steps = 3): the classifier's
+# page draws its input profile as a staircase at the trained levels
+steps_case=tanks-steps
+python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); d["id"]=sys.argv[2]; d["test"]["steps"]=3; print(json.dumps(d))' \
+  "$root/examples/three-tank-dynamic.json" "$steps_case" >"$work/steps-case.json"
+status=$(api POST /cases "$work/posted.json" "@$work/steps-case.json")
+[[ $status == 201 ]] || fail "POST /cases (three levels) answered $status: $(cat "$work/posted.json")"
+status=$(api GET "/cases/$steps_case" "$out/steps-case.json")
+[[ $status == 200 ]] || fail "GET /cases/$steps_case answered $status"
+case_id=$steps_case runs=25 \
+  design='{"u1[1]":2e-5,"u2[1]":8e-5,"u1[2]":7e-5,"u2[2]":1e-5,"u1[3]":4e-5,"u2[3]":5e-5}'
+steps_id=$(train 9)
+status=$(api GET "/classifiers/$steps_id" "$out/steps-classifier.json")
+[[ $status == 200 ]] || fail "GET /classifiers/$steps_id answered $status"
+browse dom "$base/#classifier=$steps_id" "$out/staircase.html"
+python3 "$checker" staircase "$out/steps-case.json" "$out/steps-classifier.json" "$out/staircase.html" \
+  || fail "the page does not draw the three-level input profile (DOM in $out/staircase.html)"
 
 browse png "$url" "$out/page.png"
 [[ -s $out/page.png ]] || fail "chromium wrote no screenshot"

@@ -318,6 +318,36 @@ def check_usercase(case_path, dom_path):
     return problems
 
 
+def check_staircase(case_path, classifier_path, dom_path):
+    """A dynamic classifier's page draws each input's levels: the pre-test phase at the nominal,
+    then every level of the design, as a share of the input's range (the page's chart frame:
+    y = 8 + (1 - share) * 222)."""
+    case, classifier = load_json(case_path), load_json(classifier_path)
+    doc = parse(dom_path)
+    problems = []
+    figures = doc.find_all(lambda n: n.attrs.get("data-testid") == "staircase")
+    if not figures:
+        return [f"no input staircase on the page of classifier {classifier['id']}"]
+    steps = case["test"]["steps"]
+    design = classifier["design"]
+    for name in ("u1", "u2"):
+        lines = figures[0].find_all(lambda n: n.tag == "polyline" and n.attrs.get("data-input") == name)
+        if len(lines) != 1:
+            problems.append(f"{len(lines)} staircase lines of {name}, expected 1")
+            continue
+        first = [i for i in case["inputs"] if i["name"] == f"{name}[1]"][0]
+        span = first["upper"] - first["lower"]
+        want = [first["nominal"]] + [design[f"{name}[{j}]"] for j in range(1, steps + 1)]
+        want_y = [round(8 + (1 - (v - first["lower"]) / span) * 222, 2) for v in want]
+        pts = [tuple(float(c) for c in p.split(",")) for p in lines[0].attrs.get("points", "").split()]
+        got_y = [pts[2 * k][1] for k in range(len(pts) // 2)]
+        if len(got_y) != len(want_y) or any(abs(a - b) > 0.011 for a, b in zip(got_y, want_y)):
+            problems.append(f"{name}: levels drawn at y = {got_y}, expected {want_y} (nominal, then {steps} levels)")
+    if not problems:
+        print(f"browser-check: classifier {classifier['id']} shows its {steps}-level input staircase")
+    return problems
+
+
 def main(argv):
     if len(argv) == 4 and argv[1] == "json":
         value = load_json(argv[2])
@@ -331,6 +361,8 @@ def main(argv):
         problems = check_missing(argv[2], argv[3])
     elif len(argv) == 4 and argv[1] == "usercase":
         problems = check_usercase(argv[2], argv[3])
+    elif len(argv) == 5 and argv[1] == "staircase":
+        problems = check_staircase(argv[2], argv[3], argv[4])
     elif len(argv) == 5 and argv[1] == "active":
         problems = check_active(argv[2], argv[3], argv[4])
     else:

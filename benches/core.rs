@@ -1,7 +1,8 @@
 //! Benchmarks of the numerical core (issue 2): `cargo bench --bench core`.
 //!
-//! Targets on a 2-core machine: one design optimisation < 50 ms, one `diagnose` < 20 µs. The
-//! whole reproductions are `benches/reproduce.rs`.
+//! Targets on a 2-core machine: one design optimisation < 50 ms, one `diagnose` < 20 µs; at
+//! Nstep = 3 a dynamic Ds design < 2 s and a 2000-run training < 1 s. The whole reproductions
+//! are `benches/reproduce.rs`.
 
 use std::hint::black_box;
 
@@ -77,6 +78,17 @@ fn large(c: &mut Criterion) {
     group.bench_function("three-tank-dynamic Ds design optimisation", |b| {
         b.iter(|| optimize(&dynamic, &DesignOptions::new(DesignCriterion::Ds), &Silent))
     });
+    // Nstep = 3 (issue 11 targets: design < 2 s, training < 1 s): six design variables, the
+    // budgets scaled by three; the training at the D-optimal three-level design
+    let steps = ThreeTank::dynamic().with_steps(3).expect("three levels");
+    group.bench_function("three-tank-dynamic Nstep=3 Ds design optimisation", |b| {
+        b.iter(|| optimize(&steps, &DesignOptions::new(DesignCriterion::Ds), &Silent))
+    });
+    let levels = [8.21e-5, 8.08e-6, 8.18e-5, 0.0, 8.26e-6, 1e-4];
+    group.bench_function(
+        "three-tank-dynamic Nstep=3 training (3 sets × 3 scenarios × 2000 runs)",
+        |b| b.iter(|| train(&steps, &levels, &training, &Silent)),
+    );
     group.finish();
 }
 

@@ -19,7 +19,7 @@ use afdi_core::diagnosis::training::train;
 use afdi_core::model::diesel::{DieselOptions, DriftUnit};
 use afdi_core::model::user::UserPlant;
 use afdi_core::model::user::definition::ModelDefinition;
-use afdi_core::model::{Components, InitialState, Plant, cases};
+use afdi_core::model::{Components, InitialState, Plant, PlantSpec, cases};
 use afdi_core::progress::Progress;
 use afdi_core::report::{ModelReport, model_report};
 use afdi_core::reproduce::{format_table, reproduce};
@@ -60,6 +60,31 @@ impl PriorArg {
 }
 
 /// The prior's name as the API and `--json` spell it.
+/// A dynamic test's input profile as a table, one line a level (nothing for a steady test).
+fn print_staircase(spec: &PlantSpec, u: &[f64]) {
+    let profile = spec.input_profile(u);
+    if profile.is_empty() {
+        return;
+    }
+    let header: Vec<String> = spec
+        .inputs
+        .iter()
+        .map(|i| format!("{:>14}", format!("{} [{}]", i.name, i.unit)))
+        .collect();
+    println!("  input profile:");
+    println!("    {:>17}  {}", "t [s]", header.join(" "));
+    for level in &profile {
+        let values: Vec<String> = level.inputs.iter().map(|v| format!("{v:>14.6e}")).collect();
+        let span = format!("{:.0} - {:.0}", level.start_s, level.end_s);
+        let note = if level.pre_test {
+            "  (pre-test, nominal)"
+        } else {
+            ""
+        };
+        println!("    {span:>17}  {}{note}", values.join(" "));
+    }
+}
+
 fn prior_kind_name(kind: PriorKind) -> &'static str {
     match kind {
         PriorKind::None => "none",
@@ -540,6 +565,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 for v in &result.design {
                     println!("  {} = {:.6e} {}", v.name, v.value, v.unit);
                 }
+                let u: Vec<f64> = result.design.iter().map(|v| v.value).collect();
+                print_staircase(plant.spec(), &u);
                 println!(
                     "  criterion: {}",
                     serde_json::to_string(&result.value).unwrap_or_default()

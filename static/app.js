@@ -404,7 +404,7 @@ function renderDetail(c) {
   const summary = state.classifiers.find((x) => x.id === c.id);
   const active = summary ? summary.active : c.active; // the cached detail may predate a newer choice
   metaRow(dl, "Case", `${c.case}`, " ", active ? h("span", { class: "badge active" }, "active") : makeActiveButton(c));
-  metaRow(dl, "Test design", designList(c.case, c.design));
+  metaRow(dl, "Test design", designList(c.case, c.design), staircaseChart(c.case, c.design));
   metaRow(dl, "Accuracy", h("strong", {}, fmtPct(a.accuracy)), ` of ${fmtInt(totalRuns)} test runs`);
   metaRow(dl, h("abbr", { title: "neighbours of the k-NN vote" }, "k"), String(a.k));
   metaRow(dl, h("abbr", { title: "principal components kept" }, "N′"), `${c.components}`, c.standardised ? " (standardised features)" : "");
@@ -626,6 +626,44 @@ function lineChart({ title, desc, xLabel, yLabel, series, diagonal, valueName })
   });
   svg.append(legend);
   return svg;
+}
+
+/**
+ * A dynamic test's input profile at a design, as a staircase: the pre-test phase at the nominal
+ * inputs, then each of the case's `steps` levels (`u[1]`, `u[2]`, …), every input drawn as a
+ * share of its range [lower, upper]. Null for a steady test.
+ */
+function staircaseChart(caseId, design) {
+  const c = state.caseById.get(caseId);
+  if (!c || c.test.kind !== "dynamic" || !design || !(c.test.step_times_s || []).length) return null;
+  const times = c.test.step_times_s;
+  const end = times[times.length - 1];
+  const base = (name) => name.replace(/\[\d+\]$/, "");
+  const inputs = [];
+  for (const i of c.inputs) {
+    if (!inputs.some((x) => x.name === base(i.name))) inputs.push({ name: base(i.name), unit: i.unit, lower: i.lower, upper: i.upper, nominal: i.nominal });
+  }
+  const level = (name, j) => design[c.test.steps > 1 ? `${name}[${j + 1}]` : name];
+  const share = (inp, v) => (inp.upper > inp.lower ? (v - inp.lower) / (inp.upper - inp.lower) : 0);
+  const desc = inputs.map((inp) => `${inp.name}: nominal ${fmtNum(inp.nominal)} until ${fmtNum(c.test.switch_time_s)} s, then ` +
+    times.slice(0, -1).map((t, j) => `${fmtNum(level(inp.name, j))} from ${fmtNum(t)} s`).join(", ")).join("; ");
+  const { svg, X, Y } = chartFrame({ title: "Input profile", desc, xLabel: `time (0 – ${fmtNum(end)} s)`, yLabel: "share of input range" });
+  inputs.forEach((inp, n) => {
+    const pts = [[0, share(inp, inp.nominal)], [c.test.switch_time_s / end, share(inp, inp.nominal)]];
+    times.slice(0, -1).forEach((t, j) => {
+      const y = share(inp, level(inp.name, j));
+      pts.push([t / end, y], [times[j + 1] / end, y]);
+    });
+    svg.append(s("polyline", { class: "curve staircase", "data-input": inp.name, stroke: PALETTE[n % PALETTE.length],
+      points: pts.map(([x, y]) => `${X(x).toFixed(2)},${Y(y).toFixed(2)}`).join(" ") }, s("title", {}, inp.name)));
+  });
+  svg.append(s("line", { class: "chance", x1: X(c.test.switch_time_s / end), y1: Y(0), x2: X(c.test.switch_time_s / end), y2: Y(1) }));
+  const key = h("ul", { class: "design-key" }, inputs.map((inp, n) => h("li", { style: `color: ${PALETTE[n % PALETTE.length]}` },
+    `${inp.name} (${fmtNum(inp.lower)} – ${fmtNum(inp.upper)}${inp.unit ? ` ${fmtUnit(inp.unit)}` : ""})`)));
+  const fig = chartFigure("Input profile (staircase; dashed: the switch)", svg);
+  fig.dataset.testid = "staircase";
+  fig.append(key);
+  return fig;
 }
 
 /** Horizontal bars of accuracy per design. */
@@ -1263,7 +1301,7 @@ function renderDesignResult(record) {
   box.replaceChildren(
     h("h4", {}, `Optimal design for ${record.case} (${k ? criterionLabel(k) : r.criterion})`),
     h("dl", { class: "meta" },
-      h("dt", {}, "Design"), h("dd", {}, designList(record.case, r.design)),
+      h("dt", {}, "Design"), h("dd", {}, designList(record.case, r.design), staircaseChart(record.case, r.design)),
       h("dt", {}, "Criterion value"), h("dd", {}, criterionValueText(r.value)),
       h("dt", {}, "Feasible"), h("dd", {}, r.feasible ? "yes" : "no", ` (bounds ${r.constraint})`),
       h("dt", {}, "Prior used"), h("dd", {}, r.prior === "uncertain" ? "uncertain parameters only" : r.prior === "all" ? "every element of ξ" : "none"),

@@ -182,7 +182,13 @@ pub fn analyse<P: Plant + ?Sized>(plant: &P, sigmas: f64) -> Analysis {
         let x = draw(&state_box, centre);
         let u = draw(&input_box, centre);
         let xi = draw(&xi_box, centre);
-        jacobians_into(&Problem::new(plant, &u, &xi), &x, &mut work, &mut jx, &mut jxi);
+        jacobians_into(
+            &Problem::new(plant, &u, &xi),
+            &x,
+            &mut work,
+            &mut jx,
+            &mut jxi,
+        );
         if jx.iter().chain(&jxi).any(|v| !v.is_finite()) {
             return Analysis::NotMonotone(format!(
                 "the Jacobian is not finite at x = {x:?}, u = {u:?}, xi = {xi:?}"
@@ -271,8 +277,14 @@ mod tests {
         assert_eq!(m.candidates(-1.0, 5.0, Extreme::High), vec![0.0]);
         assert_eq!(m.candidates(-1.0, 5.0, Extreme::Low), vec![-1.0, 5.0]);
         assert_eq!(m.candidates(2.0, 5.0, Extreme::High), vec![2.0]);
-        assert_eq!(Monotone::Decreasing.candidates(2.0, 5.0, Extreme::High), vec![2.0]);
-        assert_eq!(Monotone::Unknown.candidates(1.0, 1.0, Extreme::Low), vec![1.0]);
+        assert_eq!(
+            Monotone::Decreasing.candidates(2.0, 5.0, Extreme::High),
+            vec![2.0]
+        );
+        assert_eq!(
+            Monotone::Unknown.candidates(1.0, 1.0, Extreme::Low),
+            vec![1.0]
+        );
         // -1 and 5 are both below 0, but not comparable with each other
         assert!(m.ordered(-1.0, 0.0) && m.ordered(5.0, 0.0));
         assert!(!m.ordered(-1.0, 5.0) && !m.ordered(5.0, -1.0));

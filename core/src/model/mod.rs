@@ -328,6 +328,19 @@ impl DynamicTest {
     }
 }
 
+/// One level of a dynamic test's input profile: the inputs held from `start_s` to `end_s`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputLevel {
+    /// When the level starts \[s\].
+    pub start_s: f64,
+    /// When it ends \[s\] (the next level's start, or the last sample).
+    pub end_s: f64,
+    /// The inputs (SI, the case's input order).
+    pub inputs: Vec<f64>,
+    /// Whether this is the pre-test phase (the nominal inputs, whatever the design).
+    pub pre_test: bool,
+}
+
 /// The test whose measurements are used for diagnosis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -452,6 +465,28 @@ impl PlantSpec {
         let n = self.inputs.len();
         let start = (j * n).min(u.len());
         &u[start..(start + n).min(u.len())]
+    }
+
+    /// A dynamic test's input profile at design `u` (the staircase): the pre-test phase at the
+    /// nominal inputs from t = 0, then each of the `Nstep` levels; empty for a steady test.
+    pub fn input_profile(&self, u: &[f64]) -> Vec<InputLevel> {
+        let TestSpec::Dynamic(test) = &self.test else {
+            return Vec::new();
+        };
+        let times = test.step_times();
+        let mut out = vec![InputLevel {
+            start_s: 0.0,
+            end_s: test.switch_time_s,
+            inputs: self.nominal_inputs(),
+            pre_test: true,
+        }];
+        out.extend(times.windows(2).enumerate().map(|(j, w)| InputLevel {
+            start_s: w[0],
+            end_s: w[1],
+            inputs: self.step_inputs(u, j).to_vec(),
+            pre_test: false,
+        }));
+        out
     }
 
     /// The nominal inputs (one value per input), at which a dynamic test's pre-test phase runs.
@@ -769,6 +804,30 @@ mod design_vector_tests {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Three levels of the dynamic three-tank: the pre-test phase at the nominal (1e-5, 4e-5),
+    /// then 1000 s per level from the switch at 3000 s to the last sample at 6000 s.
+    #[test]
+    fn input_profile_is_the_pre_test_phase_then_each_level() {
+        use crate::model::three_tank::ThreeTank;
+        let plant = ThreeTank::dynamic().with_steps(3).expect("steps");
+        let u = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let profile = plant.spec().input_profile(&u);
+        let spans: Vec<(f64, f64, Vec<f64>, bool)> = profile
+            .into_iter()
+            .map(|l| (l.start_s, l.end_s, l.inputs, l.pre_test))
+            .collect();
+        assert_eq!(
+            spans,
+            vec![
+                (0.0, 3000.0, vec![1e-5, 4e-5], true),
+                (3000.0, 4000.0, vec![1.0, 2.0], false),
+                (4000.0, 5000.0, vec![3.0, 4.0], false),
+                (5000.0, 6000.0, vec![5.0, 6.0], false),
+            ]
+        );
+        assert!(ThreeTank::steady().spec().input_profile(&u[..2]).is_empty());
+    }
 
     #[test]
     fn solver_errors_keep_their_messages_as_model_errors() {

@@ -139,6 +139,12 @@ pub struct TestView {
     pub switch_time_s: Option<f64>,
     /// Sampling times [s] (dynamic tests; empty for steady ones).
     pub sample_times_s: Vec<f64>,
+    /// Input levels after the switch (`Nstep`; 1 for steady tests): the design holds
+    /// `u[1] … u[Nstep]` for each input `u`.
+    pub steps: usize,
+    /// When the levels change [s]: the switch, each later level's start, then the last sample
+    /// (`steps + 1` values; empty for steady tests).
+    pub step_times_s: Vec<f64>,
 }
 
 /// What `POST /diagnose` expects in `samples`.
@@ -262,9 +268,13 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
     let plant = case.plant.as_ref();
     let spec = plant.spec();
     let user = case.user.as_ref();
-    let (switch_time_s, sample_times_s) = match &spec.test {
-        TestSpec::Steady { .. } => (None, Vec::new()),
-        TestSpec::Dynamic(d) => (Some(d.switch_time_s), d.sample_times_s.clone()),
+    let (switch_time_s, sample_times_s, step_times_s) = match &spec.test {
+        TestSpec::Steady { .. } => (None, Vec::new(), Vec::new()),
+        TestSpec::Dynamic(d) => (
+            Some(d.switch_time_s),
+            d.sample_times_s.clone(),
+            d.step_times(),
+        ),
     };
     CaseView {
         id: spec.id.clone(),
@@ -281,6 +291,8 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
             samples: spec.test.samples(),
             switch_time_s,
             sample_times_s: sample_times_s.clone(),
+            steps: spec.steps(),
+            step_times_s,
         },
         inputs: spec
             .design_inputs()
