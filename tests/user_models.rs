@@ -141,3 +141,53 @@ fn the_quadruple_tank_figures_of_the_readme() {
         );
     }
 }
+
+/// The README's figures for the dynamic quadruple-tank example, where a second input level
+/// raises the accuracy: the one-level Ds design keeps pump 1 off, so its degradation shows only
+/// in the state the test starts from (healthy and degraded pump 1 confused); the two-level Ds
+/// design switches pump 1 on for the second half. Both Ds designs are re-optimised here and the
+/// accuracy at each is checked, 2000 runs per scenario (within three sampling errors).
+#[test]
+fn the_dynamic_quadruple_tank_gains_from_a_second_level() {
+    let path = format!(
+        "{}/examples/quadruple-tank-dynamic.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let text = std::fs::read_to_string(&path).expect("example readable");
+    let two: ModelDefinition = serde_json::from_str(&text).expect("example parses");
+    let mut one = two.clone();
+    match &mut one.test {
+        afdi_core::model::user::definition::TestDefinition::Dynamic { steps, .. } => *steps = 1,
+        other => panic!("the example is a dynamic test, not {other:?}"),
+    }
+    let mut accuracies = Vec::new();
+    for (definition, levels, reached) in [
+        (one, vec![7.2744e-3, 6.2652], 0.9034),
+        (two, vec![1.5323e-2, 6.3903, 5.3968, 0.2359], 0.9946),
+    ] {
+        let plant = UserPlant::new(definition).expect("compiles");
+        let (u, _) = design(&plant, Criterion::Ds);
+        assert_eq!(u.len(), levels.len());
+        for (x, want) in u.iter().zip(&levels) {
+            assert!(
+                (x - want).abs() < 2e-3,
+                "Ds design {u:?}, README {levels:?}"
+            );
+        }
+        let params = TrainingParams::default()
+            .check(plant.spec())
+            .expect("valid");
+        let a = train(&plant, &u, &params, &Silent)
+            .expect("trains")
+            .assessment
+            .accuracy;
+        let sd = (reached * (1.0 - reached) / 8000.0f64).sqrt();
+        assert!(
+            (a - reached).abs() <= 3.0 * sd,
+            "{} levels: {a} (we reach {reached})",
+            levels.len() / 2
+        );
+        accuracies.push(a);
+    }
+    assert!(accuracies[1] > accuracies[0] + 0.05, "{accuracies:?}");
+}
