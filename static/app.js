@@ -647,7 +647,7 @@ function staircaseChart(caseId, design) {
   const share = (inp, v) => (inp.upper > inp.lower ? (v - inp.lower) / (inp.upper - inp.lower) : 0);
   const desc = inputs.map((inp) => `${inp.name}: nominal ${fmtNum(inp.nominal)} until ${fmtNum(c.test.switch_time_s)} s, then ` +
     times.slice(0, -1).map((t, j) => `${fmtNum(level(inp.name, j))} from ${fmtNum(t)} s`).join(", ")).join("; ");
-  const { svg, X, Y } = chartFrame({ title: "Input profile", desc, xLabel: `time (0 – ${fmtNum(end)} s)`, yLabel: "share of input range" });
+  const { svg, X, Y } = chartFrame({ title: "Input profile", desc, xLabel: `time / ${fmtNum(end)} s`, yLabel: "share of input range" });
   inputs.forEach((inp, n) => {
     const pts = [[0, share(inp, inp.nominal)], [c.test.switch_time_s / end, share(inp, inp.nominal)]];
     times.slice(0, -1).forEach((t, j) => {
