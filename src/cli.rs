@@ -443,10 +443,10 @@ fn format_report(plant: &UserPlant, r: &ModelReport) -> String {
         let _ = writeln!(
             out,
             "  information {}: rank {} of {} (threshold {:e} of the largest eigenvalue); eigenvalues {}",
-            if info.prior {
-                "with the prior"
-            } else {
-                "of the data"
+            match info.prior_kind {
+                _ if !info.prior => "of the data",
+                Some(PriorKind::Uncertain) => "with the prior of the uncertain elements",
+                _ => "with the prior of every element",
             },
             info.rank,
             info.size,

@@ -929,7 +929,7 @@ function renderReport(r) {
   if (!r) return [h("p", {}, "No report.")];
   const parts = [];
   const rows = r.information.map((i) => h("tr", {},
-    h("th", { scope: "row" }, i.prior ? "with the prior" : "data only"),
+    h("th", { scope: "row" }, !i.prior ? "data only" : i.prior_kind === "uncertain" ? "with the uncertain parameters' prior" : "with every element's prior"),
     h("td", { class: "num", "data-testid": i.prior ? "rank-prior" : "rank-data" }, `${i.rank} of ${i.size}`),
     h("td", {}, i.eigenvalues.map((v) => fmtNum(v)).join(", ")),
     h("td", {}, i.correlated_pairs.length ? i.correlated_pairs.map((p) => `${p.a}–${p.b} ${fmtNum(p.correlation, 4)}`).join("; ") : "none above 0.99")));

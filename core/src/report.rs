@@ -17,7 +17,10 @@
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-use crate::design::information::{Information, RANK_TOLERANCE, prior_information, summarise};
+use crate::design::information::{
+    Information, PriorKind, RANK_TOLERANCE, numerical_rank, prior_information, summarise,
+    uncertain_prior,
+};
 use crate::design::sensitivity::{Sensitivity, SensitivityMethod, sensitivities};
 use crate::model::simulate::{Fidelity, run_test};
 use crate::model::{ModelError, Plant, Role};
@@ -92,6 +95,11 @@ pub struct Direction {
 pub struct InformationCheck {
     /// Whether the prior information of ξ was added.
     pub prior: bool,
+    /// Which prior: the design default's (`uncertain`: the uncertain elements' only, or `all`
+    /// where the data and that prior are still singular); `none` for the data alone. Absent in
+    /// reports made before it was stated (the prior was then every element's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior_kind: Option<PriorKind>,
     /// Numerical rank ([`RANK_TOLERANCE`] relative to the largest eigenvalue).
     pub rank: usize,
     /// `Nξ`.
@@ -472,8 +480,17 @@ pub fn model_report_at(plant: &dyn Plant, u: &[f64]) -> Result<ModelReport, Repo
         }
     }
 
-    // 3. the information, without and with the prior
-    let prior = prior_information(spec);
+    // 3. the information, without and with the prior the designs use by default (`uncertain`,
+    // falling back to every element's where the data and that prior stay singular)
+    let full = prior_information(spec);
+    let uncertain = uncertain_prior(&full, nf);
+    let (prior, prior_kind) =
+        match Information::new(&exact.q, &exact.row_sd, nf.max(1), Some(&uncertain)) {
+            Ok(info) if numerical_rank(&info.matrix, RANK_TOLERANCE) == spec.xi.len() => {
+                (uncertain, PriorKind::Uncertain)
+            }
+            _ => (full, PriorKind::All),
+        };
     let mut information = Vec::new();
     let mut data_eigen = None;
     for with_prior in [false, true] {
@@ -501,6 +518,11 @@ pub fn model_report_at(plant: &dyn Plant, u: &[f64]) -> Result<ModelReport, Repo
         }
         information.push(InformationCheck {
             prior: with_prior,
+            prior_kind: Some(if with_prior {
+                prior_kind
+            } else {
+                PriorKind::None
+            }),
             rank: summary.rank,
             size: summary.size,
             eigenvalues: summary.eigenvalues,

@@ -130,6 +130,7 @@ pub enum PriorMode {
 
 /// Which prior a design's information actually carries (the resolution of a [`PriorMode`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PriorKind {
     /// No prior: the data FIM alone.
