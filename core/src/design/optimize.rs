@@ -447,12 +447,13 @@ pub fn optimize_all<P: Plant + ?Sized>(
     options: &[DesignOptions],
     progress: &dyn Progress,
 ) -> Vec<Result<DesignResult, DesignError>> {
-    // a test of Nstep levels has Nstep times the design variables: the random starts and each
-    // local search get Nstep times their budgets (the grid keeps its total, per_axis below)
-    let steps = plant.spec().steps();
+    // tests of Σ Nstep levels in all have Σ Nstep times one level's design variables: the
+    // random starts and each local search get Σ Nstep times their budgets (the grid keeps its
+    // total, per_axis below)
+    let levels = plant.spec().levels();
     let options: &[DesignOptions] = &options
         .iter()
-        .map(|o| o.scaled_to_steps(steps))
+        .map(|o| o.scaled_to_steps(levels))
         .collect::<Vec<_>>();
     let mut results: Vec<Option<Result<DesignResult, DesignError>>> =
         (0..options.len()).map(|_| None).collect();

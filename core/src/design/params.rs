@@ -71,9 +71,10 @@ pub struct DesignOptions {
 }
 
 impl DesignOptions {
-    /// The budgets for a test of `steps` input levels (`Nstep`): the random starts and each
-    /// local search's evaluations grow with the design variables, `Nstep` times the one-level
-    /// budgets; the grid keeps its total (fewer points per axis). One level: unchanged.
+    /// The budgets for tests of `steps` input levels in all (`Σ Nstep` over the tests): the
+    /// random starts and each local search's evaluations grow with the design variables,
+    /// `steps` times the one-level budgets; the grid keeps its total (fewer points per axis).
+    /// One level (one steady or one-step test): unchanged.
     pub fn scaled_to_steps(&self, steps: usize) -> Self {
         let steps = steps.max(1);
         Self {

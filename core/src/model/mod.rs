@@ -9,6 +9,7 @@
 
 pub mod cases;
 pub mod diesel;
+pub mod multi_test;
 pub mod simulate;
 #[cfg(test)]
 pub mod test_models;
@@ -350,6 +351,14 @@ impl TestSpec {
         }
     }
 
+    /// Input levels per input (`Nstep`: 1 for a steady test).
+    pub fn steps(&self) -> usize {
+        match self {
+            Self::Steady { .. } => 1,
+            Self::Dynamic(d) => d.steps.max(1),
+        }
+    }
+
     /// `"steady"` or `"dynamic"`.
     pub fn mode(&self) -> &'static str {
         match self {
@@ -404,8 +413,12 @@ pub struct PlantSpec {
     pub states: Vec<StateSpec>,
     /// Scenarios; index 0 is fault-free.
     pub scenarios: Vec<Scenario>,
-    /// The test.
+    /// The test (the first, when a diagnosis uses several).
     pub test: TestSpec,
+    /// Tests 2, 3, … of a diagnosis that uses several (`Ntest` > 1), each with its own design;
+    /// empty (and left out when written) for one test.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_tests: Vec<TestSpec>,
     /// Default classifier settings.
     pub diagnosis: DiagnosisDefaults,
 }
@@ -421,33 +434,71 @@ impl PlantSpec {
         self.xi.iter().map(|x| x.anticipated).collect()
     }
 
-    /// Input levels per input in the test (`Nstep`: 1 for a steady test).
-    pub fn steps(&self) -> usize {
-        match &self.test {
-            TestSpec::Steady { .. } => 1,
-            TestSpec::Dynamic(d) => d.steps.max(1),
-        }
+    /// The tests of a diagnosis, in order: [`Self::test`], then [`Self::extra_tests`].
+    pub fn tests(&self) -> impl Iterator<Item = &TestSpec> {
+        std::iter::once(&self.test).chain(&self.extra_tests)
     }
 
-    /// The design variables: every input once per step, step by step (`Nup × Nstep`). With one
-    /// step they are the inputs; with more, input `u1` at step 2 is named `u1[2]`.
+    /// Number of tests `Ntest` (1 unless [`Self::extra_tests`] has some).
+    pub fn n_tests(&self) -> usize {
+        1 + self.extra_tests.len()
+    }
+
+    /// Input levels per input in the first test (`Nstep`: 1 for a steady test).
+    pub fn steps(&self) -> usize {
+        self.test.steps()
+    }
+
+    /// Input levels over all tests (Σ `Nstep`): the design has `Nup` values per level.
+    pub fn levels(&self) -> usize {
+        self.tests().map(TestSpec::steps).sum()
+    }
+
+    /// The design variables: for each test, every input once per step, step by step
+    /// (`Nup × Nstep`), test after test. With one step they are the inputs; with more, input
+    /// `u1` at step 2 is named `u1[2]`. With several tests, test `k`'s are prefixed `test{k}.`
+    /// (`test2.u1`, `test2.u1[3]`).
     pub fn design_inputs(&self) -> Vec<InputSpec> {
-        let steps = self.steps();
-        if steps == 1 {
-            return self.inputs.clone();
-        }
-        (1..=steps)
-            .flat_map(|j| {
-                self.inputs.iter().map(move |i| InputSpec {
-                    name: format!("{}[{j}]", i.name),
-                    description: format!("{} (level {j} of {steps})", i.description),
-                    ..i.clone()
+        let several = self.n_tests() > 1;
+        let ntests = self.n_tests();
+        self.tests()
+            .enumerate()
+            .flat_map(|(k, test)| {
+                let steps = test.steps();
+                (1..=steps).flat_map(move |j| {
+                    self.inputs.iter().map(move |i| {
+                        let mut name = i.name.clone();
+                        let mut description = i.description.clone();
+                        if steps > 1 {
+                            name = format!("{name}[{j}]");
+                            description = format!("{description} (level {j} of {steps})");
+                        }
+                        if several {
+                            name = format!("test{}.{name}", k + 1);
+                            description = format!("{description} (test {} of {ntests})", k + 1);
+                        }
+                        InputSpec {
+                            name,
+                            description,
+                            ..i.clone()
+                        }
+                    })
                 })
             })
             .collect()
     }
 
-    /// The input levels of step `j` (0-based) of design vector `u`.
+    /// Test `k`'s (0-based) part of design vector `u`: its `Nup × Nstep` values.
+    pub fn test_design<'a>(&self, u: &'a [f64], k: usize) -> &'a [f64] {
+        let n = self.inputs.len();
+        let start: usize = self.tests().take(k).map(|t| t.steps() * n).sum();
+        let len = self.tests().nth(k).map_or(0, |t| t.steps() * n);
+        let start = start.min(u.len());
+        &u[start..(start + len).min(u.len())]
+    }
+
+    /// The input levels of step `j` (0-based) of one test's design `u` (see
+    /// [`Self::test_design`]; with one test, the design vector itself).
     pub fn step_inputs<'a>(&self, u: &'a [f64], j: usize) -> &'a [f64] {
         let n = self.inputs.len();
         let start = (j * n).min(u.len());
@@ -459,14 +510,20 @@ impl PlantSpec {
         self.inputs.iter().map(|i| i.nominal).collect()
     }
 
-    /// The nominal design: the nominal inputs at every step.
+    /// The nominal design: the nominal inputs at every step of every test.
     pub fn nominal_design(&self) -> Vec<f64> {
         self.design_inputs().iter().map(|i| i.nominal).collect()
     }
 
-    /// Number of measured values per test (`Nsp × Ny`).
+    /// Number of measured values over all tests (`Σ Nsp × Ny`). The measurement is test 1's
+    /// samples, then test 2's, …; each sample holds every output in output order.
     pub fn measurement_len(&self) -> usize {
-        self.test.samples() * self.outputs.len()
+        self.total_samples() * self.outputs.len()
+    }
+
+    /// Samples of each output over all tests (`Σ Nsp`).
+    pub fn total_samples(&self) -> usize {
+        self.tests().map(TestSpec::samples).sum()
     }
 
     /// Checks internal consistency (lengths, faults first, fault-free scenario first, bounds).
@@ -495,10 +552,18 @@ impl PlantSpec {
                 ));
             }
         }
-        if self.test.samples() == 0 {
+        for test in self.tests() {
+            self.validate_test(test)?;
+        }
+        Ok(())
+    }
+
+    fn validate_test(&self, test: &TestSpec) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::InvalidArgument(m));
+        if test.samples() == 0 {
             return bad("the test takes no samples".into());
         }
-        if let TestSpec::Dynamic(d) = &self.test {
+        if let TestSpec::Dynamic(d) = test {
             let mut t = d.switch_time_s;
             for &s in &d.sample_times_s {
                 if s <= t {

@@ -29,11 +29,9 @@ pub enum Fidelity {
     Design,
 }
 
-/// Runs the case's test at design `u` with parameters `ξ` (values or duals).
-///
-/// Steady test: the steady state, sampled `Nsp` times. Dynamic test: the pre-test phase at the
-/// nominal design from the case's initial state to the switch time, then the design's inputs,
-/// sampled at the sampling times.
+/// Runs the case's tests at design `u` with parameters `ξ` (values or duals): one test, or
+/// several one after another on the same plant (the same ξ), their samples concatenated test
+/// after test and their state extremes taken over all of them.
 ///
 /// # Errors
 /// [`ModelError`] from the steady-state solve or the integrator.
@@ -44,8 +42,46 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
     fidelity: Fidelity,
 ) -> Result<TestRun<D>, ModelError> {
     let spec = plant.spec();
+    if spec.extra_tests.is_empty() {
+        return run_one(plant, &spec.test, u, xi, fidelity);
+    }
+    let mut all: Option<TestRun<D>> = None;
+    for (k, test) in spec.tests().enumerate() {
+        let run = run_one(plant, test, spec.test_design(u, k), xi, fidelity)?;
+        match &mut all {
+            None => all = Some(run),
+            Some(a) => {
+                a.samples.extend(run.samples);
+                for (m, v) in a.state_min.iter_mut().zip(&run.state_min) {
+                    *m = m.min(*v);
+                }
+                for (m, v) in a.state_max.iter_mut().zip(&run.state_max) {
+                    *m = m.max(*v);
+                }
+            }
+        }
+    }
+    all.ok_or_else(|| ModelError::InvalidArgument("no test".into()))
+}
+
+/// Runs one test at its design `u` with parameters `ξ` (values or duals).
+///
+/// Steady test: the steady state, sampled `Nsp` times. Dynamic test: the pre-test phase at the
+/// nominal design from the case's initial state to the switch time, then the design's inputs,
+/// sampled at the sampling times.
+///
+/// # Errors
+/// [`ModelError`] from the steady-state solve or the integrator.
+fn run_one<D: PlantScalar, P: Plant + ?Sized>(
+    plant: &P,
+    test: &TestSpec,
+    u: &[f64],
+    xi: &[D],
+    fidelity: Fidelity,
+) -> Result<TestRun<D>, ModelError> {
+    let spec = plant.spec();
     let ny = spec.outputs.len();
-    match &spec.test {
+    match test {
         TestSpec::Steady { samples } => {
             let x = D::steady_state(plant, u, xi)?;
             let mut y = vec![D::constant(0.0); ny];
@@ -192,6 +228,29 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
     xi: &[f64],
 ) -> Result<TestSensitivities, ModelError> {
     let spec = plant.spec();
+    if spec.extra_tests.is_empty() {
+        return sensitivities_one(plant, &spec.test, u, xi);
+    }
+    let mut all = TestSensitivities {
+        samples: Vec::new(),
+        jacobian: Vec::new(),
+    };
+    // the rows of every test, test after test (the Jacobian is row-major)
+    for (k, test) in spec.tests().enumerate() {
+        let run = sensitivities_one(plant, test, spec.test_design(u, k), xi)?;
+        all.samples.extend(run.samples);
+        all.jacobian.extend(run.jacobian);
+    }
+    Ok(all)
+}
+
+fn sensitivities_one<P: Plant + ?Sized>(
+    plant: &P,
+    test: &TestSpec,
+    u: &[f64],
+    xi: &[f64],
+) -> Result<TestSensitivities, ModelError> {
+    let spec = plant.spec();
     let p = xi.len();
     let direction = |k: usize| -> Vec<Dual64> {
         xi.iter()
@@ -199,12 +258,12 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
             .map(|(j, &v)| Dual64::new(v, if j == k { 1.0 } else { 0.0 }))
             .collect()
     };
-    match &spec.test {
+    match test {
         TestSpec::Steady { .. } => {
             let mut samples = Vec::new();
             let mut columns = Vec::with_capacity(p);
             for k in 0..p {
-                let run = run_test(plant, u, &direction(k), Fidelity::Design)?;
+                let run = run_one(plant, test, u, &direction(k), Fidelity::Design)?;
                 if k == 0 {
                     samples = run.samples.iter().map(|v| v.re).collect();
                 }

@@ -87,6 +87,7 @@ impl Decay {
                     },
                 ],
                 test,
+                extra_tests: Vec::new(),
                 diagnosis: DiagnosisDefaults {
                     components: Components::Fixed { n: 1 },
                     standardise: false,

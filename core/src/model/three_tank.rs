@@ -242,6 +242,7 @@ impl ThreeTank {
                 ),
             ],
             test,
+            extra_tests: Vec::new(),
             diagnosis: DiagnosisDefaults {
                 components: Components::Fixed { n: 3 },
                 standardise: false,

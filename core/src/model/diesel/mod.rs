@@ -493,6 +493,7 @@ fn build_spec(nominal: &[f64; 4]) -> PlantSpec {
             scenario("egr_drift", "EGR actuator drift", [zero, zero, zero, drift]),
         ],
         test: TestSpec::Steady { samples: 10 },
+        extra_tests: Vec::new(),
         // Five outputs in different units: features are standardised, and N' is chosen with k on
         // the validation set over 1..=10 (the paper does not say how many it kept; the 10 repeated
         // samples of 5 steady outputs carry at most 5 directions of signal, the rest is noise).

@@ -782,6 +782,7 @@ impl ModelDefinition {
             states,
             scenarios,
             test,
+            extra_tests: Vec::new(),
             diagnosis: DiagnosisDefaults {
                 components: self.diagnosis.components,
                 standardise: self.diagnosis.standardise,
