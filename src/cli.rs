@@ -19,6 +19,7 @@ use afdi_core::diagnosis::training::train;
 use afdi_core::model::diesel::{DieselOptions, DriftUnit};
 use afdi_core::model::user::UserPlant;
 use afdi_core::model::user::definition::ModelDefinition;
+use afdi_core::model::multi_test::{TestKind, TestPlan};
 use afdi_core::model::{Components, InitialState, Plant, cases};
 use afdi_core::progress::Progress;
 use afdi_core::report::{ModelReport, model_report};
@@ -190,6 +191,12 @@ struct ModelArgs {
     /// then has 2 × steps values, u1[1], u2[1], u1[2], …
     #[arg(long)]
     steps: Option<usize>,
+    /// Tests per diagnosis, each with its own design (`Ntest`): a count of the case's test
+    /// (`2`) or kinds in order (`steady,dynamic`; a dynamic test where the case has one). The
+    /// design then has test1.u1, …, test2.u1, …; the measurement is test 1's samples, then
+    /// test 2's.
+    #[arg(long)]
+    tests: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -277,9 +284,49 @@ fn user_plant(path: &Path) -> Result<UserPlant, String> {
     UserPlant::new(definition).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// `--tests`: a count or comma-separated kinds.
+fn parse_tests(text: &str) -> Result<TestPlan, String> {
+    if let Ok(n) = text.trim().parse::<usize>() {
+        return Ok(TestPlan::Count(n));
+    }
+    text.split(',')
+        .map(|k| match k.trim() {
+            "steady" => Ok(TestKind::Steady),
+            "dynamic" => Ok(TestKind::Dynamic),
+            other => Err(format!(
+                "--tests {text:?}: {other:?} is neither a count nor steady or dynamic"
+            )),
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map(TestPlan::Kinds)
+}
+
 impl ModelArgs {
-    /// The built-in case `case` with these choices, or the model in `file`.
+    /// The test plan of `--tests` (the case's one test without it).
+    fn test_plan(&self) -> Result<TestPlan, String> {
+        let plan = match &self.tests {
+            None => TestPlan::default(),
+            Some(text) => parse_tests(text)?,
+        };
+        plan.check().map_err(|e| format!("--tests: {e}"))?;
+        Ok(plan)
+    }
+
+    /// The built-in case `case` with these choices, or the model in `file`, with the tests of
+    /// `--tests`.
     fn load(
+        &self,
+        case: Option<&str>,
+        file: Option<&Path>,
+        dynamic: bool,
+    ) -> Result<Arc<dyn Plant>, String> {
+        let plant = self.load_case(case, file, dynamic)?;
+        self.test_plan()?
+            .apply(plant)
+            .map_err(|e| format!("--tests: {e}"))
+    }
+
+    fn load_case(
         &self,
         case: Option<&str>,
         file: Option<&Path>,
@@ -527,6 +574,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 }),
                 prior: Some(prior.mode()),
                 seed,
+                tests: Some(case.model.test_plan()?),
                 ..DesignParams::new(criterion)
             }
             .check()
@@ -633,6 +681,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
             let design = DesignOptions {
                 prior: prior.mode(),
+                tests: model.test_plan()?,
                 ..DesignOptions::new(Criterion::D)
             };
             let r = reproduce(

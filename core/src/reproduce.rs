@@ -100,8 +100,12 @@ pub struct ReproducedDesign {
 pub struct Reproduction {
     /// Case id.
     pub case: String,
-    /// `"steady"` or `"dynamic"`.
+    /// `"steady"` or `"dynamic"`; with several tests, their modes joined by `+`
+    /// (`"steady+steady"`).
     pub mode: String,
+    /// Tests per diagnosis (`Ntest`; left out when 1).
+    #[serde(default = "one_test", skip_serializing_if = "is_one_test")]
+    pub tests: usize,
     /// The prior mode every design was computed with (what each design's
     /// `design_details.prior` resolved it to is beside it).
     pub prior: PriorMode,
@@ -115,6 +119,16 @@ pub struct Reproduction {
     pub results: Vec<ReproducedDesign>,
     /// For the three-tank cases: the accuracy ceiling set by the leak/outflow confounding.
     pub accuracy_ceiling: Option<f64>,
+}
+
+fn one_test() -> usize {
+    1
+}
+
+// one test is left out when written: reproductions of one test read and write as before
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_one_test(n: &usize) -> bool {
+    *n == 1
 }
 
 /// Designs the nominal, D, Ds, E and PAC tests of the case, trains and assesses each.
@@ -213,7 +227,8 @@ pub fn reproduce<P: Plant + ?Sized>(
             k: classifier.k,
             components: classifier.pca.n_components,
             accuracy: a.accuracy,
-            paper_accuracy: paper_accuracy(&spec.id, name),
+            // the paper's tables are of one test
+            paper_accuracy: paper_accuracy(&spec.id, name).filter(|_| spec.n_tests() == 1),
             ccr: a.ccr.clone(),
             confusion: a.confusion.clone(),
             auc: a.roc.iter().map(|r| r.auc).collect(),
@@ -227,10 +242,15 @@ pub fn reproduce<P: Plant + ?Sized>(
     let three_tank = matches!(spec.id.as_str(), "three-tank" | "three-tank-dynamic");
     Ok(Reproduction {
         case: spec.id.clone(),
-        mode: match spec.test {
-            TestSpec::Steady { .. } => "steady".into(),
-            TestSpec::Dynamic(_) => "dynamic".into(),
-        },
+        mode: spec
+            .tests()
+            .map(|t| match t {
+                TestSpec::Steady { .. } => "steady",
+                TestSpec::Dynamic(_) => "dynamic",
+            })
+            .collect::<Vec<_>>()
+            .join("+"),
+        tests: spec.n_tests(),
         prior: design.prior,
         runs_per_scenario: training.runs_per_scenario,
         seed: training.seed,

@@ -457,9 +457,25 @@ pub fn optimize_all<P: Plant + ?Sized>(
         .collect::<Vec<_>>();
     let mut results: Vec<Option<Result<DesignResult, DesignError>>> =
         (0..options.len()).map(|_| None).collect();
+    let spec = plant.spec();
+    for (i, o) in options.iter().enumerate() {
+        if !o.tests.matches(spec) {
+            results[i] = Some(Err(DesignError::InvalidOption {
+                field: "tests",
+                message: format!(
+                    "the options ask for {} tests, the plant has {} (apply the plan first)",
+                    o.tests.len(),
+                    spec.n_tests()
+                ),
+            }));
+        }
+    }
     // groups of valid sets sharing their global stage, in order of first appearance
     let mut groups: Vec<Vec<usize>> = Vec::new();
     for (i, o) in options.iter().enumerate() {
+        if results[i].is_some() {
+            continue;
+        }
         if let Err(e) = o.validate() {
             results[i] = Some(Err(e.into()));
             continue;

@@ -10,6 +10,7 @@ use super::constraints::ConstraintMode;
 use super::criteria::{Criterion, PacPairs};
 use super::information::PriorMode;
 use super::sensitivity::SensitivityMethod;
+use crate::model::multi_test::TestPlan;
 
 /// Seed of the random starts when none is given.
 pub const DEFAULT_SEED: u64 = 2019;
@@ -68,6 +69,11 @@ pub struct DesignOptions {
     pub local_starts: usize,
     /// Evaluation budget of each local search.
     pub max_local_evaluations: usize,
+    /// The tests of the diagnosis (default: the case's one test; left out when written). The
+    /// design optimises every test's inputs jointly; run it on the plant with these tests
+    /// ([`TestPlan::apply`]).
+    #[serde(default, skip_serializing_if = "TestPlan::is_default")]
+    pub tests: TestPlan,
 }
 
 impl DesignOptions {
@@ -97,6 +103,7 @@ impl DesignOptions {
             grid_points: DEFAULT_GRID_POINTS,
             local_starts: DEFAULT_LOCAL_STARTS,
             max_local_evaluations: DEFAULT_MAX_LOCAL_EVALUATIONS,
+            tests: TestPlan::default(),
         }
     }
 
@@ -124,6 +131,10 @@ impl DesignOptions {
             1,
             MAX_LOCAL_EVALUATIONS,
         )?;
+        self.tests.check().map_err(|message| ParamError {
+            field: "tests",
+            message,
+        })?;
         if let SensitivityMethod::FiniteDifference { relative_step } = self.sensitivity
             && !(relative_step > 0.0 && relative_step < 0.5)
         {
@@ -160,6 +171,10 @@ pub struct DesignParams {
     pub local_starts: Option<usize>,
     /// Evaluations of each local search (default 200, 1 to 5000).
     pub max_local_evaluations: Option<usize>,
+    /// The tests of the diagnosis: a count of the case's test or a list of kinds (default 1,
+    /// at most [`MAX_TESTS`](crate::model::multi_test::MAX_TESTS)).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tests: Option<TestPlan>,
 }
 
 impl DesignParams {
@@ -176,6 +191,7 @@ impl DesignParams {
             grid_points: None,
             local_starts: None,
             max_local_evaluations: None,
+            tests: None,
         }
     }
 
@@ -197,6 +213,7 @@ impl DesignParams {
             max_local_evaluations: self
                 .max_local_evaluations
                 .unwrap_or(DEFAULT_MAX_LOCAL_EVALUATIONS),
+            tests: self.tests.clone().unwrap_or_default(),
         };
         options.validate()?;
         Ok(options)

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use super::diesel::{Diesel, DieselOptions};
 use super::three_tank::ThreeTank;
-use super::{InitialState, ModelError, Plant};
+use super::{InitialState, ModelError, Plant, TestSpec};
 
 /// Ids of the built-in cases.
 pub const CASE_IDS: [&str; 3] = ["three-tank", "three-tank-dynamic", "diesel"];
@@ -15,6 +15,15 @@ pub fn builtin(id: &str) -> Option<Arc<dyn Plant>> {
         "three-tank" => Some(Arc::new(ThreeTank::steady())),
         "three-tank-dynamic" => Some(Arc::new(ThreeTank::dynamic())),
         "diesel" => Some(Arc::new(Diesel::new())),
+        _ => None,
+    }
+}
+
+/// The dynamic test of a built-in case that has one (the three-tank's, for the steady case's
+/// `dynamic` tests of a [`TestPlan`](super::multi_test::TestPlan)).
+pub fn dynamic_test(id: &str) -> Option<TestSpec> {
+    match id {
+        "three-tank" | "three-tank-dynamic" => Some(ThreeTank::dynamic().spec().test.clone()),
         _ => None,
     }
 }

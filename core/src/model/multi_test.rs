@@ -30,6 +30,113 @@ pub enum TestKind {
     Dynamic,
 }
 
+/// Which tests a diagnosis uses: `n` copies of the case's own test (`2`), or one test per kind
+/// in order (`["steady", "dynamic"]`). Each test has its own design.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
+#[serde(untagged)]
+pub enum TestPlan {
+    /// This many copies of the case's test (1 = the case as it is).
+    Count(usize),
+    /// One test per kind, in order.
+    Kinds(Vec<TestKind>),
+}
+
+impl Default for TestPlan {
+    fn default() -> Self {
+        Self::Count(1)
+    }
+}
+
+impl TestPlan {
+    /// Number of tests.
+    pub fn len(&self) -> usize {
+        match self {
+            Self::Count(n) => *n,
+            Self::Kinds(k) => k.len(),
+        }
+    }
+
+    /// Whether the plan has no test (never valid).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Whether this is the case's own single test (what a request without `tests` gets).
+    pub fn is_default(&self) -> bool {
+        *self == Self::Count(1)
+    }
+
+    /// Whether `spec` has the tests of this plan (their number, and their kinds for a list).
+    pub fn matches(&self, spec: &PlantSpec) -> bool {
+        match self {
+            Self::Count(n) => spec.n_tests() == *n,
+            Self::Kinds(kinds) => {
+                spec.n_tests() == kinds.len()
+                    && spec.tests().zip(kinds).all(|(t, k)| {
+                        matches!(
+                            (t, k),
+                            (TestSpec::Steady { .. }, TestKind::Steady)
+                                | (TestSpec::Dynamic(_), TestKind::Dynamic)
+                        )
+                    })
+            }
+        }
+    }
+
+    /// Checks the count: 1 to [`MAX_TESTS`] tests.
+    ///
+    /// # Errors
+    /// A message saying what is wrong (the caller names the field).
+    pub fn check(&self) -> Result<(), String> {
+        let n = self.len();
+        if (1..=MAX_TESTS).contains(&n) {
+            Ok(())
+        } else {
+            Err(format!("a diagnosis uses 1 to {MAX_TESTS} tests, not {n}"))
+        }
+    }
+
+    /// The plant with these tests: the plant itself for the default plan; otherwise its test
+    /// repeated, or per kind its own test when of that kind, a steady test with as many samples
+    /// when it is dynamic, or `dynamic` (the case's dynamic test where there is one, see
+    /// [`cases::dynamic_test`](super::cases::dynamic_test)).
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidArgument`] for a bad count or a kind the case has no test of.
+    pub fn apply(&self, plant: Arc<dyn Plant>) -> Result<Arc<dyn Plant>, ModelError> {
+        self.check().map_err(ModelError::InvalidArgument)?;
+        match self {
+            Self::Count(n) => repeated(plant, *n),
+            Self::Kinds(kinds) => {
+                let own = plant.spec().test.clone();
+                let tests = kinds
+                    .iter()
+                    .map(|kind| match (kind, &own) {
+                        (TestKind::Steady, TestSpec::Steady { .. })
+                        | (TestKind::Dynamic, TestSpec::Dynamic(_)) => Ok(own.clone()),
+                        (TestKind::Steady, TestSpec::Dynamic(d)) => Ok(TestSpec::Steady {
+                            samples: d.sample_times_s.len(),
+                        }),
+                        (TestKind::Dynamic, TestSpec::Steady { .. }) => {
+                            super::cases::dynamic_test(&plant.spec().id).ok_or_else(|| {
+                                ModelError::InvalidArgument(format!(
+                                    "case {} has no dynamic test",
+                                    plant.spec().id
+                                ))
+                            })
+                        }
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                if tests.len() == 1 && tests[0] == own && plant.spec().n_tests() == 1 {
+                    return Ok(plant);
+                }
+                Ok(Arc::new(MultiTest::new(plant, tests)?))
+            }
+        }
+    }
+}
+
 /// A plant whose case has the given tests instead of its own one.
 pub struct MultiTest {
     inner: Arc<dyn Plant>,
