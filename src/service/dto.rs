@@ -22,6 +22,7 @@ use afdi_core::design::information::{InformationSummary, PriorKind, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
 use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
 use afdi_core::diagnosis::params::ValidTrainingParams;
+use afdi_core::model::multi_test::{MAX_TESTS, TestKind, TestPlan};
 use afdi_core::model::{Components, DesignVectorError, NamedValue, PlantSpec, cases};
 
 /// A design: input name → value (SI units, see the case's inputs).
@@ -216,6 +217,83 @@ impl From<PacPairs> for Pac {
     }
 }
 
+/// The tests of a diagnosis, each with its own design (`Ntest`): a count of the case's test
+/// (`2`), or the kinds in order (`["steady", "dynamic"]`; `dynamic` where the case has a dynamic
+/// test, see the case's `test_kinds`). The design then names test `k`'s inputs `test{k}.<input>`
+/// and the measurement is test 1's samples, then test 2's, … (see `GET /cases/{case}`).
+/// Default 1: the case's own test.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(untagged)]
+pub enum Tests {
+    /// This many copies of the case's test (1 to 4).
+    Count(usize),
+    /// One test per kind, in order (1 to 4 kinds).
+    Kinds(Vec<TestKindView>),
+}
+
+impl PartialSchema for Tests {
+    fn schema() -> RefOr<Schema> {
+        use utoipa::openapi::schema::{ArrayBuilder, OneOfBuilder};
+        let max = MAX_TESTS;
+        OneOfBuilder::new()
+            .description(Some(format!(
+                "The tests of the diagnosis, each with its own design: a count of the case's \
+                 test (1 to {max}), or 1 to {max} kinds in order (`dynamic` only for a case whose \
+                 `test_kinds` lists it). Test `k`'s inputs are named `test{{k}}.<input>` when \
+                 there are several; the measurement is test 1's samples, then test 2's, …"
+            )))
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::Integer)
+                    .minimum(Some(1))
+                    .maximum(Some(max as u32)),
+            )
+            .item(
+                ArrayBuilder::new()
+                    .items(
+                        ObjectBuilder::new()
+                            .schema_type(Type::String)
+                            .enum_values(Some(["steady", "dynamic"])),
+                    )
+                    .min_items(Some(1))
+                    .max_items(Some(max)),
+            )
+            .into()
+    }
+}
+
+impl ToSchema for Tests {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("Tests")
+    }
+}
+
+/// The kind of one test.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TestKindView {
+    /// Repeated samples at the steady state.
+    Steady,
+    /// Samples of a transient after a switch of the inputs.
+    Dynamic,
+}
+
+impl From<&Tests> for TestPlan {
+    fn from(t: &Tests) -> Self {
+        match t {
+            Tests::Count(n) => Self::Count(*n),
+            Tests::Kinds(k) => Self::Kinds(
+                k.iter()
+                    .map(|k| match k {
+                        TestKindView::Steady => TestKind::Steady,
+                        TestKindView::Dynamic => TestKind::Dynamic,
+                    })
+                    .collect(),
+            ),
+        }
+    }
+}
+
 /// The settings a design job runs with (the request with its defaults filled in).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct DesignSettings {
@@ -238,6 +316,10 @@ pub struct DesignSettings {
     pub local_starts: usize,
     /// Evaluations of each local search.
     pub max_local_evaluations: usize,
+    /// The tests of the diagnosis (left out for the case's one test).
+    #[serde(default, skip_serializing_if = "TestPlan::is_default")]
+    #[schema(value_type = Option<Tests>)]
+    pub tests: TestPlan,
 }
 
 impl From<&DesignOptions> for DesignSettings {
@@ -253,6 +335,7 @@ impl From<&DesignOptions> for DesignSettings {
             grid_points: o.grid_points,
             local_starts: o.local_starts,
             max_local_evaluations: o.max_local_evaluations,
+            tests: o.tests.clone(),
         }
     }
 }
@@ -270,6 +353,7 @@ impl DesignSettings {
             grid_points: self.grid_points,
             local_starts: self.local_starts,
             max_local_evaluations: self.max_local_evaluations,
+            tests: self.tests.clone(),
             ..DesignOptions::new(self.criterion)
         }
     }
@@ -527,6 +611,10 @@ pub struct TrainingSettings {
     #[serde(default = "activated_before_the_setting")]
     #[schema(required = true)]
     pub activate: bool,
+    /// The tests of the diagnosis (left out for the case's one test).
+    #[serde(default, skip_serializing_if = "TestPlan::is_default")]
+    #[schema(value_type = Option<Tests>)]
+    pub tests: TestPlan,
 }
 
 /// What `activate` reads as in a record written before it existed: then, every succeeded

@@ -54,6 +54,14 @@ impl JobSpec {
         ctx: &JobContext,
         progress: &dyn Progress,
     ) -> Result<JobOutput, WorkError> {
+        // the plant with the job's tests (the case itself for one test)
+        let tests = match self {
+            Self::Design(s) => &s.tests,
+            Self::Training(s) => &s.tests,
+        };
+        let plant = &tests
+            .apply(plant.clone())
+            .map_err(|e| WorkError::Failed(e.to_string()))?;
         match self {
             Self::Design(settings) => match optimize(plant.as_ref(), &settings.options(), progress)
             {

@@ -9,7 +9,7 @@ use utoipa::ToSchema;
 use uuid::Uuid;
 
 use crate::service::dto::{
-    CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior,
+    CaseId, Constraint, CriterionId, DesignResultView, DesignSettings, Pac, Prior, Tests,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
@@ -51,6 +51,10 @@ pub struct DesignRequest {
     /// Evaluations per local search (default 200).
     #[schema(minimum = 1, maximum = 5000)]
     pub max_local_evaluations: Option<usize>,
+    /// The tests of the diagnosis, designed jointly (default 1: the case's test). The design
+    /// then names test `k`'s inputs `test{k}.<input>`; the budgets of the random starts and the
+    /// local searches grow with the design variables.
+    pub tests: Option<Tests>,
 }
 
 impl DesignRequest {
@@ -65,6 +69,7 @@ impl DesignRequest {
             grid_points: self.grid_points,
             local_starts: self.local_starts,
             max_local_evaluations: self.max_local_evaluations,
+            tests: self.tests.as_ref().map(Into::into),
             ..DesignParams::new(self.criterion)
         }
     }
@@ -140,11 +145,16 @@ pub async fn create_design(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<DesignRequest>,
 ) -> ApiResult<Response> {
-    state.case(&request.case, "case")?;
+    let plant = state.case(&request.case, "case")?;
     let options = request
         .params()
         .check()
         .map_err(|e| option_error(e.into()))?;
+    // a kind the case has no test of is refused here, not when the job runs
+    options
+        .tests
+        .apply(plant)
+        .map_err(|e| ApiError::validation("tests", format!("tests: {e}")))?;
     let settings = DesignSettings::from(&options);
     let record = state
         .jobs

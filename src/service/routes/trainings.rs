@@ -18,9 +18,10 @@ use utoipa::ToSchema;
 use uuid::Uuid;
 
 use crate::service::dto::{
-    AssessmentView, CaseId, ComponentsView, DesignValues, TrainingResultView, TrainingSettings,
-    design_values,
+    AssessmentView, CaseId, ComponentsView, DesignValues, Tests, TrainingResultView,
+    TrainingSettings, design_values,
 };
+use afdi_core::model::multi_test::TestPlan;
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, TrainingOutput};
@@ -59,6 +60,9 @@ pub struct TrainingRequest {
     /// Make the classifier its case's active one when the training succeeds, even if the case
     /// has one (default false: it becomes active only when the case has none).
     pub activate: Option<bool>,
+    /// The tests of the diagnosis (default: the design job's with `design_id`, else 1, the
+    /// case's test); `design` then names test `k`'s inputs `test{k}.<input>`.
+    pub tests: Option<Tests>,
 }
 
 /// A training job.
@@ -128,7 +132,11 @@ fn design_vector(plant: &dyn Plant, values: &DesignValues) -> ApiResult<Vec<f64>
 }
 
 /// The design of a design job, checked against the training's case.
-fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValues> {
+fn design_of_job(
+    state: &AppState,
+    id: Uuid,
+    case: &str,
+) -> ApiResult<(DesignValues, TestPlan)> {
     let record = state
         .jobs
         .get(id)
@@ -145,7 +153,13 @@ fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<DesignValu
         .with_field("design_id"));
     }
     match (&record.status, &record.output) {
-        (JobStatus::Succeeded, Some(JobOutput::Design(d))) => Ok(design_values(&d.design)),
+        (JobStatus::Succeeded, Some(JobOutput::Design(d))) => {
+            let tests = match &record.spec {
+                JobSpec::Design(settings) => settings.tests.clone(),
+                JobSpec::Training(_) => TestPlan::default(),
+            };
+            Ok((design_values(&d.design), tests))
+        }
         (status, _) => Err(ApiError::conflict(format!(
             "design job {id} is {}; only a succeeded design can be trained at",
             status.as_str()
@@ -162,8 +176,9 @@ fn param_error(e: ParamError) -> ApiError {
 /// ([`TrainingSettings::options`] and [`TrainingSettings::design_vector`] give back the
 /// options and the design checked here).
 fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSettings> {
-    let plant = state.case(&request.case, "case")?;
-    let (values, design_id) = match (&request.design, request.design_id) {
+    let case = state.case(&request.case, "case")?;
+    let asked: Option<TestPlan> = request.tests.as_ref().map(Into::into);
+    let (values, design_id, tests) = match (&request.design, request.design_id) {
         (Some(_), Some(_)) => {
             return Err(ApiError::validation(
                 "design_id",
@@ -176,9 +191,24 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSet
                 "a design (input name → value) or a design_id is required",
             ));
         }
-        (Some(d), None) => (d.clone(), None),
-        (None, Some(id)) => (design_of_job(state, id, &request.case)?, Some(id)),
+        (Some(d), None) => (d.clone(), None, asked.unwrap_or_default()),
+        (None, Some(id)) => {
+            let (values, tests) = design_of_job(state, id, &request.case)?;
+            if asked.as_ref().is_some_and(|a| *a != tests) {
+                return Err(ApiError::validation(
+                    "tests",
+                    format!(
+                        "tests: design job {id} was designed for {} tests of its own; leave tests out or give the same",
+                        tests.len()
+                    ),
+                ));
+            }
+            (values, Some(id), tests)
+        }
     };
+    let plant = tests
+        .apply(case)
+        .map_err(|e| ApiError::validation("tests", format!("tests: {e}")))?;
     let design = design_vector(plant.as_ref(), &values)?;
     let spec = plant.spec();
     let limits = state.config.limits.training();
@@ -205,6 +235,7 @@ fn prepare(state: &AppState, request: &TrainingRequest) -> ApiResult<TrainingSet
         standardise: options.standardise,
         k_candidates: options.k_candidates.clone(),
         activate: request.activate.unwrap_or(false),
+        tests,
     };
     Ok(settings)
 }
