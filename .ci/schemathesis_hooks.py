@@ -32,11 +32,22 @@ hook sends the three-tank example (examples/three-tank.json) under the generated
 the server then compiles, checks and reports a real definition (201, or 200/409 when the id is
 taken). Negative requests still exercise every refusal.
 
+And `tests` (several tests per diagnosis) in `POST /designs` and `POST /trainings`: a kind
+`dynamic` is valid only for a case whose `test_kinds` (from `GET /cases/{case}`) lists it, and a
+training's `design` must name the inputs of its tests (`test{k}.<input>` with several, the case's
+inputs with one), rules across members. For positive requests the hooks replace a list of kinds
+the case cannot run by as many copies of its own test, and give a training with `design` the
+case's nominal inputs under the names its tests need (without `tests`, a design job's `tests`
+with `design_id`). And `POST /diagnose` with `case`: the measurement has the layout of the case's
+active classifier, which may be of several tests; the hook reshapes the generated samples to the
+layout `GET /cases/{case}` states, as it does for `classifier_id`.
+
 Negative requests are left as generated.
 """
 
 import json
 import os
+import urllib.parse
 import urllib.request
 
 import pathlib
@@ -69,11 +80,58 @@ def _default_runs(case, case_id):
         return DEFAULT_RUNS
 
 
+def _case_view(case_id):
+    """GET /cases/{case} of the fuzzed server, or None."""
+    if not isinstance(case_id, str):
+        return None
+    return _get(f"/cases/{urllib.parse.quote(case_id, safe='')}")
+
+
+def _runnable_tests(body, view):
+    """`tests` of a positive body made runnable for the case: a list of kinds with one the case
+    has no test of becomes that many copies of its own test. Returns the number of tests."""
+    tests = body.get("tests")
+    kinds = (view or {}).get("test_kinds") or ["steady"]
+    if isinstance(tests, list):
+        if not all(k in kinds for k in tests):
+            body["tests"] = len(tests)
+        return len(tests)
+    return tests if isinstance(tests, int) and not isinstance(tests, bool) else 1
+
+
+@schemathesis.hook("map_case").apply_to(name="POST /designs")
+def tests_the_case_can_run(context, case):
+    body = _positive_body(case)
+    if isinstance(body, dict) and isinstance(body.get("tests"), list):
+        _runnable_tests(body, _case_view(body.get("case")))
+    return case
+
+
+def _design_for_tests(body):
+    """A positive training with `design`: the case's nominal inputs, named for its tests."""
+    if not isinstance(body.get("design"), dict) or body.get("design_id") is not None:
+        return
+    view = _case_view(body.get("case"))
+    if view is None:
+        return
+    n = _runnable_tests(body, view)
+    if isinstance(body.get("tests"), list):
+        # kinds of the case's own test and others may name their inputs differently (levels of
+        # a dynamic test): keep the count, whose names follow from the case's inputs
+        body["tests"] = n
+    nominal = view.get("nominal_design") or {}
+    if n == 1:
+        body["design"] = dict(nominal)
+    else:
+        body["design"] = {f"test{k}.{name}": v for k in range(1, n + 1) for name, v in nominal.items()}
+
+
 @schemathesis.hook("map_case").apply_to(name="POST /trainings")
 def keep_cross_member_rules(context, case):
     body = _positive_body(case)
     if not isinstance(body, dict):
         return case
+    _design_for_tests(body)
     components = body.get("components")
     if isinstance(components, dict) and components.get("kind") == "select":
         low, high = components.get("min"), components.get("max")
@@ -134,12 +192,28 @@ def _layout(classifier_id):
         return None
 
 
+def _case_layout(case_id):
+    """(samples, outputs) of the measurement `GET /cases/{case}` states, or None."""
+    view = _case_view(case_id)
+    try:
+        measurement = view["measurement"]
+        return int(measurement["samples"]), len(measurement["outputs"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 @schemathesis.hook("map_case").apply_to(name="POST /diagnose")
 def measurement_of_the_classifiers_case(context, case):
     body = _positive_body(case)
-    if not isinstance(body, dict) or body.get("case") is not None or "classifier_id" not in body:
+    if not isinstance(body, dict):
         return case
-    layout = _layout(body.get("classifier_id"))
+    if body.get("case") is not None:
+        # with classifier_id too, the classifier's layout (it must be of the case)
+        layout = _layout(body.get("classifier_id")) or _case_layout(body.get("case"))
+    elif "classifier_id" in body:
+        layout = _layout(body.get("classifier_id"))
+    else:
+        return case
     samples = body.get("samples")
     if layout is None or not isinstance(samples, list):
         return case

@@ -76,7 +76,14 @@ impl StoredClassifier {
         let spec = case.plant.spec();
         let outputs: Vec<&str> = spec.outputs.iter().map(|o| o.name.as_str()).collect();
         let layout = &self.classifier.layout;
-        if layout.samples != spec.test.samples()
+        // a classifier of several tests has their samples (each test's checked by the
+        // classifier's own validation); one of one test, the case's
+        let samples_fit = if layout.tests.is_empty() {
+            layout.samples == spec.test.samples()
+        } else {
+            layout.tests.len() <= afdi_core::model::multi_test::MAX_TESTS
+        };
+        if !samples_fit
             || layout
                 .outputs
                 .iter()

@@ -21,6 +21,7 @@ use afdi_core::design::criteria::{Criterion, CriterionValue, PacPairs};
 use afdi_core::design::information::{InformationSummary, PriorKind, PriorMode};
 use afdi_core::design::optimize::{DesignOptions, DesignResult};
 use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
+use afdi_core::diagnosis::classifier::MeasurementLayout;
 use afdi_core::diagnosis::params::ValidTrainingParams;
 use afdi_core::model::multi_test::{MAX_TESTS, TestKind, TestPlan};
 use afdi_core::model::{Components, DesignVectorError, NamedValue, PlantSpec, cases};
@@ -266,6 +267,33 @@ impl ToSchema for Tests {
     fn name() -> Cow<'static, str> {
         Cow::Borrowed("Tests")
     }
+}
+
+/// Where one test's samples lie in a measurement of several tests.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct TestLayoutView {
+    /// `steady` or `dynamic`.
+    pub kind: String,
+    /// Index in `samples` of the test's first sample.
+    pub first_sample: usize,
+    /// The test's samples.
+    pub samples: usize,
+    /// Sampling times [s] of a dynamic test, from its own t = 0.
+    pub sample_times_s: Vec<f64>,
+}
+
+/// The tests of a measurement layout (empty for one test).
+pub fn test_layouts(layout: &MeasurementLayout) -> Vec<TestLayoutView> {
+    layout
+        .tests
+        .iter()
+        .map(|t| TestLayoutView {
+            kind: t.kind.clone(),
+            first_sample: t.first_sample,
+            samples: t.samples,
+            sample_times_s: t.sample_times_s.clone(),
+        })
+        .collect()
 }
 
 /// The kind of one test.

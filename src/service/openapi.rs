@@ -47,7 +47,8 @@ use afdi_core::diagnosis::params::{
 };
 use std::sync::Arc;
 
-use afdi_core::model::Plant;
+use afdi_core::model::multi_test::MAX_TESTS;
+use afdi_core::model::{Plant, cases};
 
 const OVERVIEW: &str = "Active fault diagnosis (Palmer & Bollas, ISA Transactions 2019): optimal \
 test designs and PCA + k-nearest-neighbour classifiers for the built-in cases.\n\n\
@@ -412,7 +413,24 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig, plants: &[Arc<dyn Plan
                 "additionalProperties": false,
                 "properties": {
                     "case": {"type": "string", "const": id},
-                    "design": nullable(schema_ref(&design_name)),
+                    "design": nullable(json!({
+                        "anyOf": [
+                            schema_ref(&design_name),
+                            {
+                                "type": "object",
+                                "description": format!(
+                                    "With `tests` of several tests: every input of every test once, \
+                                     test `k`'s named `test{{k}}.<input>` (e.g. `test2.{}`), inside the \
+                                     input's bounds (SI).",
+                                    design_inputs.first().map_or("u1", |i| i.name.as_str())
+                                ),
+                                "minProperties": 2 * design_inputs.len(),
+                                "propertyNames": {"pattern": format!("^test[1-{MAX_TESTS}]\\.")},
+                                "additionalProperties": {"type": "number"},
+                            },
+                        ],
+                    })),
+                    "tests": prop("tests"),
                     "design_id": prop("design_id"),
                     "runs_per_scenario": {
                         "type": ["integer", "null"],
@@ -441,10 +459,16 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig, plants: &[Arc<dyn Plan
         training_mapping.insert(id.into(), json!(format!("#/components/schemas/{name}")));
         training_branches.push(schema_ref(&name));
 
+        // a classifier of several tests takes Σ Nsp samples: at most MAX_TESTS tests of the
+        // case's own test or its dynamic one
+        let per_test = spec
+            .test
+            .samples()
+            .max(cases::dynamic_test(id).map_or(0, |t| t.samples()));
         let shape = json!({
             "type": "array",
             "minItems": spec.test.samples(),
-            "maxItems": spec.test.samples(),
+            "maxItems": MAX_TESTS * per_test,
             "items": {
                 "type": "array",
                 "minItems": spec.outputs.len(),
@@ -452,7 +476,9 @@ fn per_case_requests(doc: &mut Value, config: &DocConfig, plants: &[Arc<dyn Plan
                 "items": {"type": "number"},
             },
             "description": format!(
-                "{} samples, each the outputs {} in this order (SI)",
+                "{} samples (or, for a classifier of several tests, their samples test after \
+                 test: the layout `GET /cases/{{case}}` states in `measurement`), each the outputs \
+                 {} in this order (SI)",
                 spec.test.samples(),
                 spec.outputs.iter().map(|o| o.name.as_str()).collect::<Vec<_>>().join(", ")
             ),

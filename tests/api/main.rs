@@ -18,3 +18,4 @@ mod paths;
 mod persistence;
 mod shutdown;
 mod store_v1;
+mod tests_per_diagnosis;

@@ -10,7 +10,7 @@ use super::knn::{Index, Neighbour, Scratch, nearest, vote};
 use super::monitor::{ClassStatistics, Monitor};
 use super::params::ValidTrainingParams;
 use super::pca::Pca;
-use crate::model::NamedValue;
+use crate::model::{NamedValue, PlantSpec, TestSpec};
 
 /// Version of the serialised classifier format.
 pub const CLASSIFIER_FORMAT_VERSION: u32 = 1;
@@ -24,17 +24,72 @@ pub struct ClassInfo {
     pub name: String,
 }
 
-/// What a diagnosis takes: `samples` measurements of each of `outputs`, in that order.
+/// What a diagnosis takes: `samples` measurements of each of `outputs`, in that order. With
+/// several tests, test 1's samples come first, then test 2's, … (see [`Self::tests`]); the
+/// classifier's features are the samples in that order, each sample's outputs in output order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MeasurementLayout {
-    /// Number of samples (`Nsp`).
+    /// Number of samples (`Nsp`; over all tests, `Σ Nsp`).
     pub samples: usize,
     /// Output names, in the order each sample lists them.
     pub outputs: Vec<String>,
     /// Output units.
     pub units: Vec<String>,
-    /// Sampling times of a dynamic test \[s\] (empty for a steady-state test).
+    /// Sampling times of a dynamic test \[s\] (empty for a steady-state test; with several
+    /// tests, those of the first).
     pub sample_times_s: Vec<f64>,
+    /// With several tests (`Ntest` > 1), where each test's samples lie, in order; empty (and
+    /// left out when written) for one test.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tests: Vec<TestLayout>,
+}
+
+/// One test's part of a measurement of several tests.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TestLayout {
+    /// `"steady"` or `"dynamic"`.
+    pub kind: String,
+    /// Index of the test's first sample in the measurement.
+    pub first_sample: usize,
+    /// Samples of the test (`Nsp`).
+    pub samples: usize,
+    /// Sampling times of a dynamic test \[s\], from its own t = 0 (empty for a steady test).
+    pub sample_times_s: Vec<f64>,
+}
+
+impl MeasurementLayout {
+    /// The layout of the case `spec`'s tests: test after test, sample after sample, each
+    /// sample every output.
+    pub fn of(spec: &PlantSpec) -> Self {
+        let times = |t: &TestSpec| match t {
+            TestSpec::Steady { .. } => Vec::new(),
+            TestSpec::Dynamic(d) => d.sample_times_s.clone(),
+        };
+        let mut first = 0;
+        let tests = if spec.n_tests() > 1 {
+            spec.tests()
+                .map(|t| {
+                    let part = TestLayout {
+                        kind: t.mode().into(),
+                        first_sample: first,
+                        samples: t.samples(),
+                        sample_times_s: times(t),
+                    };
+                    first += t.samples();
+                    part
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self {
+            samples: spec.total_samples(),
+            outputs: spec.outputs.iter().map(|o| o.name.clone()).collect(),
+            units: spec.outputs.iter().map(|o| o.unit.clone()).collect(),
+            sample_times_s: times(&spec.test),
+            tests,
+        }
+    }
 }
 
 /// A trained PCA + k-NN classifier for one case at one design.
@@ -307,6 +362,16 @@ impl Classifier {
         let p = &self.pca;
         if dim == 0 || p.dim != dim || p.centre.len() != dim || p.scale.len() != dim {
             return bad("PCA dimensions do not match the measurement layout");
+        }
+        let mut first = 0;
+        for t in &self.layout.tests {
+            if t.first_sample != first || t.samples == 0 {
+                return bad("the tests of the measurement layout do not follow one another");
+            }
+            first += t.samples;
+        }
+        if !self.layout.tests.is_empty() && first != self.layout.samples {
+            return bad("the tests of the measurement layout do not add up to its samples");
         }
         if p.n_components == 0 || p.components.len() != p.n_components * dim {
             return bad("PCA components have the wrong shape");

@@ -245,19 +245,16 @@ pub fn train<P: Plant + ?Sized>(
     assessment.monitoring = Some(monitor.assess(&test.rows, &test.labels));
     progress.report(1.0);
 
-    let layout = MeasurementLayout {
-        samples: spec.test.samples(),
-        outputs: spec.outputs.iter().map(|o| o.name.clone()).collect(),
-        units: spec.outputs.iter().map(|o| o.unit.clone()).collect(),
-        sample_times_s: match &spec.test {
-            TestSpec::Steady { .. } => Vec::new(),
-            TestSpec::Dynamic(d) => d.sample_times_s.clone(),
-        },
-    };
+    let layout = MeasurementLayout::of(spec);
     Ok(Classifier {
         format_version: CLASSIFIER_FORMAT_VERSION,
         case: spec.id.clone(),
-        mode: spec.test.mode().into(),
+        // with several tests, their modes joined (`steady+dynamic`)
+        mode: spec
+            .tests()
+            .map(TestSpec::mode)
+            .collect::<Vec<_>>()
+            .join("+"),
         design: spec.named_design(u),
         layout,
         classes: spec

@@ -249,7 +249,10 @@ mod tests {
         let ra = run_test(one.as_ref(), &a, &xi, Fidelity::MonteCarlo).expect("runs");
         let rb = run_test(one.as_ref(), &b, &xi, Fidelity::MonteCarlo).expect("runs");
         // layout: test 1's samples (each every output), then test 2's
-        assert_eq!(run.samples, [ra.samples.clone(), rb.samples.clone()].concat());
+        assert_eq!(
+            run.samples,
+            [ra.samples.clone(), rb.samples.clone()].concat()
+        );
         assert_ne!(ra.samples, rb.samples);
         for i in 0..3 {
             assert_eq!(run.state_min[i], ra.state_min[i].min(rb.state_min[i]));
@@ -283,7 +286,14 @@ mod tests {
         let names: Vec<String> = spec.design_inputs().into_iter().map(|i| i.name).collect();
         assert_eq!(
             names,
-            ["test1.u1", "test1.u2", "test2.u1[1]", "test2.u2[1]", "test2.u1[2]", "test2.u2[2]"]
+            [
+                "test1.u1",
+                "test1.u2",
+                "test2.u1[1]",
+                "test2.u2[1]",
+                "test2.u1[2]",
+                "test2.u2[2]"
+            ]
         );
         assert_eq!(spec.levels(), 3);
         let u = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];

@@ -14,12 +14,15 @@ use utoipa::{IntoParams, ToSchema};
 use uuid::Uuid;
 
 use crate::service::cases::{Added, Case, CaseError, Source};
-use crate::service::dto::{ComponentsView, CriterionId, DesignValues};
+use crate::service::dto::{
+    ComponentsView, CriterionId, DesignValues, TestLayoutView, test_layouts,
+};
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::service::jobs::JobKind;
 use crate::service::state::AppState;
 use afdi_core::design::criteria::{Criterion, Sense};
+use afdi_core::diagnosis::classifier::MeasurementLayout;
 use afdi_core::diagnosis::params::MIN_RUNS_PER_SCENARIO;
 use afdi_core::model::user::UserPlant;
 use afdi_core::model::user::definition::ModelDefinition;
@@ -150,8 +153,12 @@ pub struct MeasurementView {
     pub outputs: Vec<String>,
     /// Their units.
     pub units: Vec<String>,
-    /// Sampling times [s] (dynamic tests).
+    /// Sampling times [s] (dynamic tests; with several tests, the first's).
     pub sample_times_s: Vec<f64>,
+    /// With several tests (the active classifier's): where each test's samples lie in
+    /// `samples`, test 1's first, each sample every output; left out for one test.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tests: Vec<TestLayoutView>,
 }
 
 /// A design criterion.
@@ -239,8 +246,12 @@ pub struct CaseView {
     pub states: Vec<StateView>,
     /// Scenarios; the first is fault-free.
     pub scenarios: Vec<ScenarioView>,
-    /// The measurement layout `POST /diagnose` expects.
+    /// The measurement layout `POST /diagnose` expects: that of the active classifier when
+    /// there is one (of several tests if it was trained so), else of the case's test.
     pub measurement: MeasurementView,
+    /// The test kinds a diagnosis of this case may use in `tests` of `POST /designs` and
+    /// `POST /trainings`.
+    pub test_kinds: Vec<String>,
     /// The criteria `POST /designs` accepts.
     pub criteria: Vec<CriterionView>,
     /// Default classifier settings.
@@ -249,6 +260,18 @@ pub struct CaseView {
     pub training_limits: TrainingLimitsView,
     /// The classifier `POST /diagnose` uses for this case; null until one is trained.
     pub active_classifier_id: Option<Uuid>,
+}
+
+/// The kinds of test a [`TestPlan`](afdi_core::model::multi_test::TestPlan) may ask of the
+/// case: its own, steady (any plant has a steady state), and dynamic where it has one.
+fn test_kinds(spec: &afdi_core::model::PlantSpec) -> Vec<String> {
+    let dynamic = matches!(spec.test, TestSpec::Dynamic(_))
+        || afdi_core::model::cases::dynamic_test(&spec.id).is_some();
+    let mut kinds = vec!["steady".to_string()];
+    if dynamic {
+        kinds.push("dynamic".into());
+    }
+    kinds
 }
 
 /// All cases.
@@ -358,12 +381,25 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
                     .collect(),
             })
             .collect(),
-        measurement: MeasurementView {
-            samples: spec.test.samples(),
-            outputs: spec.outputs.iter().map(|o| o.name.clone()).collect(),
-            units: spec.outputs.iter().map(|o| o.unit.clone()).collect(),
-            sample_times_s,
+        // the active classifier's layout (which may be of several tests), else the case's
+        measurement: {
+            let layout = state
+                .classifiers
+                .active_id(&spec.id)
+                .and_then(|id| state.classifiers.get(id))
+                .map_or_else(
+                    || MeasurementLayout::of(spec),
+                    |c| c.classifier.layout.clone(),
+                );
+            MeasurementView {
+                samples: layout.samples,
+                tests: test_layouts(&layout),
+                outputs: layout.outputs,
+                units: layout.units,
+                sample_times_s: layout.sample_times_s,
+            }
         },
+        test_kinds: test_kinds(spec),
         criteria: Criterion::ALL
             .iter()
             .map(|&c| CriterionView {

@@ -9,7 +9,9 @@ use uuid::Uuid;
 
 use crate::service::classifiers::StoredClassifier;
 use crate::service::clock::rfc3339 as timestamp;
-use crate::service::dto::{AssessmentView, CaseId, DesignValues, design_values};
+use crate::service::dto::{
+    AssessmentView, CaseId, DesignValues, TestLayoutView, design_values, test_layouts,
+};
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::ApiPath;
 use crate::service::state::AppState;
@@ -63,6 +65,9 @@ pub struct LayoutView {
     pub units: Vec<String>,
     /// Sampling times [s] (dynamic tests).
     pub sample_times_s: Vec<f64>,
+    /// With several tests: where each test's samples lie (test 1's first); left out for one.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tests: Vec<TestLayoutView>,
 }
 
 /// The validation score of one (components, k) tried.
@@ -182,6 +187,7 @@ pub async fn get_classifier(
             outputs: k.layout.outputs.clone(),
             units: k.layout.units.clone(),
             sample_times_s: k.layout.sample_times_s.clone(),
+            tests: test_layouts(&k.layout),
         },
         standardised: k.pca.standardised,
         seed: k.options.seed,

@@ -21,13 +21,13 @@ use crate::service::dto::{
     AssessmentView, CaseId, ComponentsView, DesignValues, Tests, TrainingResultView,
     TrainingSettings, design_values,
 };
-use afdi_core::model::multi_test::TestPlan;
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::{ApiJson, ApiPath};
 use crate::service::jobs::{JobKind, JobOutput, JobRecord, JobSpec, JobStatus, TrainingOutput};
 use crate::service::routes::job_views::{self, JobHeader, JobView};
 use crate::service::state::AppState;
 use afdi_core::diagnosis::params::{ParamError, TrainingParams};
+use afdi_core::model::multi_test::TestPlan;
 use afdi_core::model::{Components, Plant};
 
 /// A training request: the case, and either `design` or `design_id`. Unset options take the
@@ -132,11 +132,7 @@ fn design_vector(plant: &dyn Plant, values: &DesignValues) -> ApiResult<Vec<f64>
 }
 
 /// The design of a design job, checked against the training's case.
-fn design_of_job(
-    state: &AppState,
-    id: Uuid,
-    case: &str,
-) -> ApiResult<(DesignValues, TestPlan)> {
+fn design_of_job(state: &AppState, id: Uuid, case: &str) -> ApiResult<(DesignValues, TestPlan)> {
     let record = state
         .jobs
         .get(id)
