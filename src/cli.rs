@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use afdi_core::design::constraints::ConstraintMode;
 use afdi_core::design::criteria::Criterion;
 use afdi_core::design::information::{PriorKind, PriorMode};
-use afdi_core::design::optimize::{DesignOptions, optimize};
+use afdi_core::design::optimize::{DesignOptions, evaluate_design, optimize};
 use afdi_core::design::params::DesignParams;
 use afdi_core::diagnosis::params::TrainingParams;
 use afdi_core::diagnosis::training::train;
@@ -100,6 +100,10 @@ enum Command {
         /// Seed of the random starts (default 2019).
         #[arg(long)]
         seed: Option<u64>,
+        /// Evaluate the criterion at this design (comma-separated, in the design's order, as
+        /// `afdi design` prints it) instead of optimising.
+        #[arg(long, value_delimiter = ',')]
+        at: Option<Vec<f64>>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -558,6 +562,7 @@ fn run(cli: Cli) -> Result<(), String> {
             constraint,
             prior,
             seed,
+            at,
             json,
         } => {
             let plant = case.plant()?;
@@ -579,12 +584,19 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             .check()
             .map_err(|e| e.to_string())?;
-            let result = optimize(plant.as_ref(), &options, &StderrProgress::new("design"))
-                .map_err(|e| e.to_string())?;
+            let result = match &at {
+                Some(u) => evaluate_design(plant.as_ref(), u, &options),
+                None => optimize(plant.as_ref(), &options, &StderrProgress::new("design")),
+            }
+            .map_err(|e| e.to_string())?;
             if json {
                 write_json(&result)
             } else {
-                println!("{} {}-optimal design:", result.case, criterion.id());
+                if at.is_some() {
+                    println!("{} design evaluated by {}:", result.case, criterion.id());
+                } else {
+                    println!("{} {}-optimal design:", result.case, criterion.id());
+                }
                 for v in &result.design {
                     println!("  {} = {:.6e} {}", v.name, v.value, v.unit);
                 }
