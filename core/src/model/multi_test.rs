@@ -330,4 +330,45 @@ mod tests {
             assert!((gap - &prior).amax() <= 1e-12 * scale);
         }
     }
+
+    #[test]
+    fn the_joint_design_of_two_tests_is_at_least_the_best_single_test_repeated() {
+        use crate::design::criteria::Criterion;
+        use crate::design::optimize::{DesignOptions, evaluate_design, optimize};
+        use crate::progress::Silent;
+        let one: Arc<dyn Plant> = Arc::new(ThreeTank::steady());
+        let single = optimize(
+            one.as_ref(),
+            &DesignOptions::new(Criterion::Ds),
+            &Silent,
+        )
+        .expect("one test");
+        let options = DesignOptions {
+            tests: TestPlan::Count(2),
+            ..DesignOptions::new(Criterion::Ds)
+        };
+        let two = TestPlan::Count(2).apply(one.clone()).expect("two tests");
+        let joint = optimize(two.as_ref(), &options, &Silent).expect("two tests");
+        let u: Vec<f64> = single.design.iter().map(|v| v.value).collect();
+        let repeated = evaluate_design(two.as_ref(), &[u.clone(), u].concat(), &options)
+            .expect("repeated");
+        let score =
+            |r: &crate::design::optimize::DesignResult| r.value.score().unwrap_or(f64::NAN);
+        assert!(joint.feasible && repeated.feasible);
+        assert!(
+            score(&joint) >= score(&repeated) - 1e-9,
+            "joint {:?} < repeated {:?}",
+            joint.value,
+            repeated.value
+        );
+        assert!(score(&repeated) > score(&single));
+        // the budgets grew with the design variables: more evaluations than one test's
+        assert!(joint.evaluations > single.evaluations);
+        // options for two tests on a one-test plant are refused, naming the field
+        let e = optimize(one.as_ref(), &options, &Silent).expect_err("refused");
+        assert!(matches!(
+            e,
+            crate::design::optimize::DesignError::InvalidOption { field: "tests", .. }
+        ));
+    }
 }
