@@ -228,4 +228,38 @@ mod tests {
         assert!((mean - 0.8).abs() < 3.0 * 0.05 / (n as f64).sqrt());
         assert!((var.sqrt() - 0.05).abs() < 3.0 * 0.05 / (2.0 * n as f64).sqrt());
     }
+
+    #[test]
+    fn a_run_of_several_tests_draws_one_xi_and_lays_out_test_after_test() {
+        use crate::model::multi_test::TestPlan;
+        use std::sync::Arc;
+        let one: Arc<dyn Plant> = Arc::new(ThreeTank::steady());
+        let two = TestPlan::Count(2).apply(one.clone()).expect("two tests");
+        let (a, b) = ([8e-5, 0.0], [2e-5, 6e-5]);
+        let u = [a, b].concat();
+        let data = simulate_set(two.as_ref(), &u, 4, 11, McSet::Validation, &Silent)
+            .expect("not cancelled");
+        assert_eq!(data.dim, 60);
+        let spec = one.spec();
+        let sd: Vec<f64> = spec.outputs.iter().map(|o| o.noise_sd).collect();
+        for (index, row) in data.rows.chunks(60).enumerate() {
+            let (scenario, run) = (index / 4, index % 4);
+            // the same stream: one ξ, then the noise of test 1's values and test 2's
+            let mut rng = run_rng(11, McSet::Validation, scenario, run);
+            let xi = draw_xi(&spec.scenarios[scenario].xi, &mut rng);
+            let ya = run_test(one.as_ref(), &a, &xi, Fidelity::MonteCarlo).expect("runs");
+            let yb = run_test(one.as_ref(), &b, &xi, Fidelity::MonteCarlo).expect("runs");
+            let expected: Vec<f64> = ya
+                .samples
+                .iter()
+                .chain(&yb.samples)
+                .zip(sd.iter().cycle())
+                .map(|(y, s)| {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    y + s * z
+                })
+                .collect();
+            assert_eq!(row, expected.as_slice(), "run {index}");
+        }
+    }
 }
