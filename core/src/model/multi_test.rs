@@ -337,12 +337,8 @@ mod tests {
         use crate::design::optimize::{DesignOptions, evaluate_design, optimize};
         use crate::progress::Silent;
         let one: Arc<dyn Plant> = Arc::new(ThreeTank::steady());
-        let single = optimize(
-            one.as_ref(),
-            &DesignOptions::new(Criterion::Ds),
-            &Silent,
-        )
-        .expect("one test");
+        let single =
+            optimize(one.as_ref(), &DesignOptions::new(Criterion::Ds), &Silent).expect("one test");
         let options = DesignOptions {
             tests: TestPlan::Count(2),
             ..DesignOptions::new(Criterion::Ds)
@@ -350,10 +346,9 @@ mod tests {
         let two = TestPlan::Count(2).apply(one.clone()).expect("two tests");
         let joint = optimize(two.as_ref(), &options, &Silent).expect("two tests");
         let u: Vec<f64> = single.design.iter().map(|v| v.value).collect();
-        let repeated = evaluate_design(two.as_ref(), &[u.clone(), u].concat(), &options)
-            .expect("repeated");
-        let score =
-            |r: &crate::design::optimize::DesignResult| r.value.score().unwrap_or(f64::NAN);
+        let repeated =
+            evaluate_design(two.as_ref(), &[u.clone(), u].concat(), &options).expect("repeated");
+        let score = |r: &crate::design::optimize::DesignResult| r.value.score().unwrap_or(f64::NAN);
         assert!(joint.feasible && repeated.feasible);
         assert!(
             score(&joint) >= score(&repeated) - 1e-9,

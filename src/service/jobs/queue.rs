@@ -765,6 +765,7 @@ mod tests {
             grid_points: 4,
             local_starts: 0,
             max_local_evaluations: d.max_local_evaluations,
+            tests: d.tests,
         })
     }
 
