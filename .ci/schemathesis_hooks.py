@@ -33,7 +33,8 @@ the server then compiles, checks and reports a real definition (201, or 200/409 
 taken). Negative requests still exercise every refusal.
 
 And `tests` (several tests per diagnosis) in `POST /designs` and `POST /trainings`: a kind
-`dynamic` is valid only for a case whose `test_kinds` (from `GET /cases/{case}`) lists it, and a
+`dynamic` is valid only for a case whose own test is dynamic (`test.kind` of `GET /cases/{case}`)
+or that has a dynamic test of its own kind (the built-in `three-tank`), and a
 training's `design` must name the inputs of its tests (`test{k}.<input>` with several, the case's
 inputs with one), rules across members. For positive requests the hooks replace a list of kinds
 the case cannot run by as many copies of its own test, and give a training with `design` the
@@ -91,7 +92,9 @@ def _runnable_tests(body, view):
     """`tests` of a positive body made runnable for the case: a list of kinds with one the case
     has no test of becomes that many copies of its own test. Returns the number of tests."""
     tests = body.get("tests")
-    kinds = (view or {}).get("test_kinds") or ["steady"]
+    own = ((view or {}).get("test") or {}).get("kind")
+    dynamic = own == "dynamic" or (view or {}).get("id") == "three-tank"
+    kinds = ["steady", "dynamic"] if dynamic else ["steady"]
     if isinstance(tests, list):
         if not all(k in kinds for k in tests):
             body["tests"] = len(tests)

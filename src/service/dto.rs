@@ -219,8 +219,8 @@ impl From<PacPairs> for Pac {
 }
 
 /// The tests of a diagnosis, each with its own design (`Ntest`): a count of the case's test
-/// (`2`), or the kinds in order (`["steady", "dynamic"]`; `dynamic` where the case has a dynamic
-/// test, see the case's `test_kinds`). The design then names test `k`'s inputs `test{k}.<input>`
+/// (`2`), or the kinds in order (`["steady", "dynamic"]`; `dynamic` for a case whose own test is
+/// dynamic, and for `three-tank`). The design then names test `k`'s inputs `test{k}.<input>`
 /// and the measurement is test 1's samples, then test 2's, … (see `GET /cases/{case}`).
 /// Default 1: the case's own test.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
@@ -239,9 +239,10 @@ impl PartialSchema for Tests {
         OneOfBuilder::new()
             .description(Some(format!(
                 "The tests of the diagnosis, each with its own design: a count of the case's \
-                 test (1 to {max}), or 1 to {max} kinds in order (`dynamic` only for a case whose \
-                 `test_kinds` lists it). Test `k`'s inputs are named `test{{k}}.<input>` when \
-                 there are several; the measurement is test 1's samples, then test 2's, …"
+                 test (1 to {max}), or 1 to {max} kinds in order (`steady` for any case; \
+                 `dynamic` for a case whose own test is dynamic, and for `three-tank`). Test \
+                 `k`'s inputs are named `test{{k}}.<input>` when there are several; the \
+                 measurement is test 1's samples, then test 2's, …"
             )))
             .item(
                 ObjectBuilder::new()

@@ -249,9 +249,6 @@ pub struct CaseView {
     /// The measurement layout `POST /diagnose` expects: that of the active classifier when
     /// there is one (of several tests if it was trained so), else of the case's test.
     pub measurement: MeasurementView,
-    /// The test kinds a diagnosis of this case may use in `tests` of `POST /designs` and
-    /// `POST /trainings`.
-    pub test_kinds: Vec<String>,
     /// The criteria `POST /designs` accepts.
     pub criteria: Vec<CriterionView>,
     /// Default classifier settings.
@@ -260,18 +257,6 @@ pub struct CaseView {
     pub training_limits: TrainingLimitsView,
     /// The classifier `POST /diagnose` uses for this case; null until one is trained.
     pub active_classifier_id: Option<Uuid>,
-}
-
-/// The kinds of test a [`TestPlan`](afdi_core::model::multi_test::TestPlan) may ask of the
-/// case: its own, steady (any plant has a steady state), and dynamic where it has one.
-fn test_kinds(spec: &afdi_core::model::PlantSpec) -> Vec<String> {
-    let dynamic = matches!(spec.test, TestSpec::Dynamic(_))
-        || afdi_core::model::cases::dynamic_test(&spec.id).is_some();
-    let mut kinds = vec!["steady".to_string()];
-    if dynamic {
-        kinds.push("dynamic".into());
-    }
-    kinds
 }
 
 /// All cases.
@@ -399,7 +384,6 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
                 sample_times_s: layout.sample_times_s,
             }
         },
-        test_kinds: test_kinds(spec),
         criteria: Criterion::ALL
             .iter()
             .map(|&c| CriterionView {
