@@ -124,9 +124,13 @@ def _design_for_tests(body):
         body["tests"] = n
     nominal = view.get("nominal_design") or {}
     if n == 1:
-        body["design"] = dict(nominal)
+        wanted = dict(nominal)
     else:
-        body["design"] = {f"test{k}.{name}": v for k in range(1, n + 1) for name, v in nominal.items()}
+        wanted = {f"test{k}.{name}": v for k in range(1, n + 1) for name, v in nominal.items()}
+    # a one-test design of the case's inputs keeps its generated (schema-bounded) values; the
+    # schema does not bound a multi-test design's values, so those take the nominal inputs
+    if n > 1 or set(body["design"]) != set(wanted):
+        body["design"] = wanted
 
 
 @schemathesis.hook("map_case").apply_to(name="POST /trainings")
