@@ -99,7 +99,10 @@ def _runnable_tests(body, view):
         if not all(k in kinds for k in tests):
             body["tests"] = len(tests)
         return len(tests)
-    return tests if isinstance(tests, int) and not isinstance(tests, bool) else 1
+    # JSON Schema's integers include 3.0, which the server reads as 3
+    if _number(tests) and float(tests).is_integer():
+        return int(tests)
+    return 1
 
 
 @schemathesis.hook("map_case").apply_to(name="POST /designs")
