@@ -12,11 +12,12 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use afdi_core::design::constraints::ConstraintMode;
 use afdi_core::design::criteria::Criterion;
 use afdi_core::design::information::{PriorKind, PriorMode};
-use afdi_core::design::optimize::{DesignOptions, optimize};
+use afdi_core::design::optimize::{DesignOptions, evaluate_design, optimize};
 use afdi_core::design::params::DesignParams;
 use afdi_core::diagnosis::params::TrainingParams;
 use afdi_core::diagnosis::training::train;
 use afdi_core::model::diesel::{DieselOptions, DriftUnit};
+use afdi_core::model::multi_test::{TestKind, TestPlan};
 use afdi_core::model::user::UserPlant;
 use afdi_core::model::user::definition::ModelDefinition;
 use afdi_core::model::{Components, InitialState, Plant, PlantSpec, cases};
@@ -124,6 +125,10 @@ enum Command {
         /// Seed of the random starts (default 2019).
         #[arg(long)]
         seed: Option<u64>,
+        /// Evaluate the criterion at this design (comma-separated, in the design's order, as
+        /// `afdi design` prints it) instead of optimising.
+        #[arg(long, value_delimiter = ',')]
+        at: Option<Vec<f64>>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -215,6 +220,12 @@ struct ModelArgs {
     /// then has 2 × steps values, u1[1], u2[1], u1[2], …
     #[arg(long)]
     steps: Option<usize>,
+    /// Tests per diagnosis, each with its own design (`Ntest`): a count of the case's test
+    /// (`2`) or kinds in order (`steady,dynamic`; a dynamic test where the case has one). The
+    /// design then has test1.u1, …, test2.u1, …; the measurement is test 1's samples, then
+    /// test 2's.
+    #[arg(long)]
+    tests: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -302,9 +313,49 @@ fn user_plant(path: &Path) -> Result<UserPlant, String> {
     UserPlant::new(definition).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// `--tests`: a count or comma-separated kinds.
+fn parse_tests(text: &str) -> Result<TestPlan, String> {
+    if let Ok(n) = text.trim().parse::<usize>() {
+        return Ok(TestPlan::Count(n));
+    }
+    text.split(',')
+        .map(|k| match k.trim() {
+            "steady" => Ok(TestKind::Steady),
+            "dynamic" => Ok(TestKind::Dynamic),
+            other => Err(format!(
+                "--tests {text:?}: {other:?} is neither a count nor steady or dynamic"
+            )),
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map(TestPlan::Kinds)
+}
+
 impl ModelArgs {
-    /// The built-in case `case` with these choices, or the model in `file`.
+    /// The test plan of `--tests` (the case's one test without it).
+    fn test_plan(&self) -> Result<TestPlan, String> {
+        let plan = match &self.tests {
+            None => TestPlan::default(),
+            Some(text) => parse_tests(text)?,
+        };
+        plan.check().map_err(|e| format!("--tests: {e}"))?;
+        Ok(plan)
+    }
+
+    /// The built-in case `case` with these choices, or the model in `file`, with the tests of
+    /// `--tests`.
     fn load(
+        &self,
+        case: Option<&str>,
+        file: Option<&Path>,
+        dynamic: bool,
+    ) -> Result<Arc<dyn Plant>, String> {
+        let plant = self.load_case(case, file, dynamic)?;
+        self.test_plan()?
+            .apply(plant)
+            .map_err(|e| format!("--tests: {e}"))
+    }
+
+    fn load_case(
         &self,
         case: Option<&str>,
         file: Option<&Path>,
@@ -536,6 +587,7 @@ fn run(cli: Cli) -> Result<(), String> {
             constraint,
             prior,
             seed,
+            at,
             json,
         } => {
             let plant = case.plant()?;
@@ -552,16 +604,24 @@ fn run(cli: Cli) -> Result<(), String> {
                 }),
                 prior: Some(prior.mode()),
                 seed,
+                tests: Some(case.model.test_plan()?),
                 ..DesignParams::new(criterion)
             }
             .check()
             .map_err(|e| e.to_string())?;
-            let result = optimize(plant.as_ref(), &options, &StderrProgress::new("design"))
-                .map_err(|e| e.to_string())?;
+            let result = match &at {
+                Some(u) => evaluate_design(plant.as_ref(), u, &options),
+                None => optimize(plant.as_ref(), &options, &StderrProgress::new("design")),
+            }
+            .map_err(|e| e.to_string())?;
             if json {
                 write_json(&result)
             } else {
-                println!("{} {}-optimal design:", result.case, criterion.id());
+                if at.is_some() {
+                    println!("{} design evaluated by {}:", result.case, criterion.id());
+                } else {
+                    println!("{} {}-optimal design:", result.case, criterion.id());
+                }
                 for v in &result.design {
                     println!("  {} = {:.6e} {}", v.name, v.value, v.unit);
                 }
@@ -660,6 +720,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
             let design = DesignOptions {
                 prior: prior.mode(),
+                tests: model.test_plan()?,
                 ..DesignOptions::new(Criterion::D)
             };
             let r = reproduce(

@@ -644,6 +644,8 @@ function staircaseChart(caseId, design) {
     if (!inputs.some((x) => x.name === base(i.name))) inputs.push({ name: base(i.name), unit: i.unit, lower: i.lower, upper: i.upper, nominal: i.nominal });
   }
   const level = (name, j) => design[c.test.steps > 1 ? `${name}[${j + 1}]` : name];
+  // a design of several tests names its inputs test by test (`test1.u1`): no single staircase
+  if (inputs.some((inp) => times.slice(0, -1).some((_, j) => typeof level(inp.name, j) !== "number"))) return null;
   const share = (inp, v) => (inp.upper > inp.lower ? (v - inp.lower) / (inp.upper - inp.lower) : 0);
   const desc = inputs.map((inp) => `${inp.name}: nominal ${fmtNum(inp.nominal)} until ${fmtNum(c.test.switch_time_s)} s, then ` +
     times.slice(0, -1).map((t, j) => `${fmtNum(level(inp.name, j))} from ${fmtNum(t)} s`).join(", ")).join("; ");

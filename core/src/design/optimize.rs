@@ -454,18 +454,35 @@ pub fn optimize_all<P: Plant + ?Sized>(
     options: &[DesignOptions],
     progress: &dyn Progress,
 ) -> Vec<Result<DesignResult, DesignError>> {
-    // a test of Nstep levels has Nstep times the design variables: the random starts and each
-    // local search get Nstep times their budgets (the grid keeps its total, per_axis below)
-    let steps = plant.spec().steps();
+    // tests of Σ Nstep levels in all have Σ Nstep times one level's design variables: the
+    // random starts and each local search get Σ Nstep times their budgets (the grid keeps its
+    // total, per_axis below)
+    let levels = plant.spec().levels();
     let options: &[DesignOptions] = &options
         .iter()
-        .map(|o| o.scaled_to_steps(steps))
+        .map(|o| o.scaled_to_steps(levels))
         .collect::<Vec<_>>();
     let mut results: Vec<Option<Result<DesignResult, DesignError>>> =
         (0..options.len()).map(|_| None).collect();
+    let spec = plant.spec();
+    for (i, o) in options.iter().enumerate() {
+        if !o.tests.matches(spec) {
+            results[i] = Some(Err(DesignError::InvalidOption {
+                field: "tests",
+                message: format!(
+                    "the options ask for {} tests, the plant has {} (apply the plan first)",
+                    o.tests.len(),
+                    spec.n_tests()
+                ),
+            }));
+        }
+    }
     // groups of valid sets sharing their global stage, in order of first appearance
     let mut groups: Vec<Vec<usize>> = Vec::new();
     for (i, o) in options.iter().enumerate() {
+        if results[i].is_some() {
+            continue;
+        }
         if let Err(e) = o.validate() {
             results[i] = Some(Err(e.into()));
             continue;
