@@ -377,7 +377,9 @@ mod tests {
             created_ms: 1,
         };
         store.write("three-tank-user", &stored).expect("written");
-        let broken = store.path_of(Collection::Cases, "broken");
+        let broken = store
+            .file_path(Collection::Cases, "broken")
+            .expect("a data directory");
         std::fs::write(&broken, b"{\"hash\": \"sha256:").expect("written");
         let cases = Cases::load(store);
         assert!(cases.get("three-tank-user").is_some());

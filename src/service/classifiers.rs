@@ -199,7 +199,7 @@ impl Classifiers {
                 }
             }
         }
-        let file = match store.read_singleton::<ActiveFile>("active") {
+        let file = match store.read_one::<ActiveFile>("active") {
             Ok(f) => f.unwrap_or_default(),
             Err(e) => {
                 tracing::warn!(error = %e, "ignoring the active-classifier file; the newest classifier of each case is active");
@@ -289,31 +289,37 @@ impl Classifiers {
     }
 
     /// Writes a new classifier (blocking) and makes it its case's active one when `activate`
-    /// is set or the case has none; returns it and whether it became active.
+    /// is set or the case has none; returns it and whether it became active. The classifier
+    /// and the new active choice are written together: in one transaction in PostgreSQL, the
+    /// classifier first in the data directory.
     ///
     /// # Errors
-    /// [`StoreError`] when the classifier file cannot be written (nothing changes then). A
-    /// failure to write `active.json` is logged only: the classifier is kept, and after a
-    /// restart the active one is what `active.json` last recorded (or, for a case it names no
-    /// classifier of, the newest).
+    /// [`StoreError`] when they cannot be written (nothing changes in memory then; in the data
+    /// directory a classifier file written before a failed `active.json` is loaded at the next
+    /// start, and its case's active one stays what `active.json` last recorded).
     pub fn add(
         &self,
         stored: StoredClassifier,
         activate: bool,
     ) -> Result<(Arc<StoredClassifier>, bool), StoreError> {
-        self.store.write(&stored.id.to_string(), &stored)?;
         let stored = Arc::new(stored);
-        let activated = {
+        let mut activated = false;
+        self.store.write_batch(|batch| {
+            batch.write(&stored.id.to_string(), stored.as_ref())?;
+            let mut file = self.read().active_file();
+            activated = activate || !file.active.contains_key(&stored.case);
+            if activated {
+                file.active.insert(stored.case.clone(), stored.id);
+                batch.write("active", &file)?;
+            }
+            Ok(())
+        })?;
+        {
             let mut index = self.write();
             index.by_id.insert(stored.id, stored.clone());
-            let activated = activate || !index.active.contains_key(&stored.case);
             if activated {
                 index.active.insert(stored.case.clone(), stored.id);
             }
-            activated
-        };
-        if activated && let Err(e) = self.write_active() {
-            tracing::error!(error = %e, "cannot write the active-classifier file");
         }
         Ok((stored, activated))
     }

@@ -10,6 +10,8 @@ use std::time::Duration;
 
 use clap::Args;
 
+use crate::service::store::Location;
+
 use afdi_core::diagnosis::params::{MAX_RUNS_PER_SCENARIO, MIN_RUNS_PER_SCENARIO, TrainingLimits};
 
 /// `afdi serve`: the HTTP service.
@@ -21,6 +23,10 @@ pub struct ServeArgs {
     /// Directory of the classifiers and job records (created if missing).
     #[arg(long, env = "AFDI_DATA_DIR", default_value = "./afdi-data")]
     pub data_dir: PathBuf,
+    /// A PostgreSQL database to keep them in instead (`postgres://user:password@host:port/db`),
+    /// shared by every replica given the same URL; without it, the data directory.
+    #[arg(long = "store", env = "AFDI_STORE", value_name = "URL", value_parser = parse_store_url)]
+    pub store: Option<String>,
     /// Limits.
     #[command(flatten)]
     pub limits: Limits,
@@ -280,12 +286,30 @@ impl Security {
     }
 }
 
+/// Accepts a PostgreSQL URL only.
+fn parse_store_url(s: &str) -> Result<String, String> {
+    if crate::service::store::postgres::is_url(s) {
+        Ok(s.to_string())
+    } else {
+        Err("a PostgreSQL URL, postgres://user:password@host:port/database (without --store, the data directory is used)".into())
+    }
+}
+
 impl ServeArgs {
+    /// Where the store is: [`Self::store`], else [`Self::data_dir`].
+    pub fn store_location(&self) -> Location {
+        match &self.store {
+            Some(url) => Location::Postgres(url.clone()),
+            None => Location::Directory(self.data_dir.clone()),
+        }
+    }
+
     /// Defaults (as `afdi serve` without flags or environment) with another data directory.
     pub fn with_data_dir(data_dir: impl Into<PathBuf>) -> Self {
         Self {
             addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: data_dir.into(),
+            store: None,
             limits: Limits::default(),
             security: Security::default(),
         }

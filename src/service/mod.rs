@@ -229,12 +229,11 @@ async fn stop_signal() {
 /// # Errors
 /// When the server cannot start or fails.
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let data_dir = args.data_dir.clone();
     let limits = args.limits.clone();
     let server = start(args).await?;
     let state = server.state();
     tracing::info!(
-        data_dir = %data_dir.display(),
+        store = %state.store.describe(),
         classifiers = state.classifiers.len(),
         cases = state.cases.ids().len(),
         max_running_jobs = limits.max_running_jobs,

@@ -14,7 +14,7 @@ use super::config::ServeArgs;
 use super::error::ApiError;
 use super::jobs::{JobContext, JobLimits, Jobs};
 use super::metrics::Metrics;
-use super::store::Store;
+use super::store::{Location, Store};
 use afdi_core::model::Plant;
 
 /// Everything the handlers share.
@@ -23,7 +23,7 @@ pub struct AppInner {
     pub config: ServeArgs,
     /// The built-in and user cases.
     pub cases: Arc<Cases>,
-    /// The data directory.
+    /// The store (data directory or PostgreSQL).
     pub store: Arc<Store>,
     /// Design and training jobs.
     pub jobs: Arc<Jobs>,
@@ -58,8 +58,10 @@ impl AppState {
     /// When the data directory cannot be created or listed. Bad files in it are logged and
     /// skipped, never fatal.
     pub fn load(config: ServeArgs) -> anyhow::Result<Self> {
-        let store = Arc::new(Store::open(&config.data_dir).with_context(|| {
-            format!("opening the data directory {}", config.data_dir.display())
+        let location = config.store_location();
+        let store = Arc::new(Store::at(&location).with_context(|| match &location {
+            Location::Directory(dir) => format!("opening the data directory {}", dir.display()),
+            Location::Postgres(_) => "opening the PostgreSQL store".to_string(),
         })?);
         let cases = Arc::new(Cases::load(store.clone()));
         let classifiers = Arc::new(Classifiers::load(store.clone(), &cases));

@@ -1,74 +1,50 @@
-//! Files in the data directory: atomic, versioned, checksummed.
+//! The store: user cases, classifiers, job records and the active classifier of each case,
+//! kept as versioned JSON payloads by collection and name.
 //!
-//! Layout:
-//! ```text
-//! <data-dir>/classifiers/<uuid>.json   one trained classifier each (version 1)
-//! <data-dir>/jobs/<uuid>.json          one design or training job record each (version 2;
-//!                                      version 1, whose outputs were API views, still read)
-//! <data-dir>/active.json               the active classifier of each case (version 1)
-//! ```
-//! Every file is one JSON envelope
-//! `{"format":"afdi-store","version":1,"kind":"classifier","written_at":"…","length":N,
-//! "checksum":"crc32:…","payload":{…}}` whose `checksum` and `length` cover the exact bytes of
-//! `payload` as written (kept verbatim with `serde_json::value::RawValue`).
+//! One typed layer ([`Store`]) over one [`Backend`] trait with two implementations, chosen at
+//! start: the data directory ([`files`], the default: atomic, checksummed files, one server
+//! per directory) and a PostgreSQL database ([`postgres`], `--store postgres://…`: shared by
+//! replicas, transactions, change notifications). Nothing above this module knows which.
 //!
 //! Every kind is stored the same way: its owner implements [`Stored`] for its payload type,
-//! which names the kind's [`Collection`], the payload version this build writes (the envelope's
-//! `version`) and how each version it still reads is decoded. The payloads are records of
-//! library values (a classifier, a design result), never the API's views.
-//!
-//! A write goes to a temporary file in the same directory (`.tmp-*`), is fsynced, renamed over
-//! the target, and the directory is fsynced: a reader sees the old file or the new one, never a
-//! mix. Temporary files left by a crash are removed at start. A file that cannot be read,
-//! parsed or verified is logged and skipped; it never stops the server. Writes are serialised by
-//! one lock, and [`Store::write_latest`] takes its snapshot under that lock so that the last
-//! write of a record is always its latest state.
-//!
-//! **Fault injection (tests only).** When the environment variable
-//! [`PAUSE_BEFORE_RENAME_ENV`] is set when the store is opened, to a comma-separated list of
-//! kinds (`classifier`, `job`, `active`), every write of those kinds stops after its
-//! temporary file is written and fsynced and before the rename, logs
-//! `fault injection: paused before renaming <tmp> over <target>`, and sleeps for an hour: the
-//! crash-safety test kills the process in exactly the window where a file is half-way to
-//! existing. Unset (always, outside that test), the store never reads it again and behaves as
-//! described above.
+//! which names the kind's [`Collection`], the payload version this build writes and how each
+//! version it still reads is decoded. The payloads are records of library values (a
+//! classifier, a design result), never the API's views. A record that cannot be read,
+//! verified or decoded is logged and skipped; it never stops the server. Writes are serialised
+//! by one lock, and [`Store::write_latest`] takes its snapshot under that lock so that the
+//! last write of a record is always its latest state.
 
-use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+pub mod backend;
+pub mod files;
+pub mod postgres;
+
+use std::path::PathBuf;
 use std::sync::Mutex;
 
-use serde::{Deserialize, Serialize};
-use serde_json::value::RawValue;
+use serde::Serialize;
 
-use super::clock;
+pub use backend::{Backend, Change, RawRecord, RawWrite};
+pub use files::{LOCK_FILE, PAUSE_BEFORE_RENAME_ENV, STORE_FORMAT};
 
-/// The `format` member of every file.
-pub const STORE_FORMAT: &str = "afdi-store";
-/// Prefix of temporary files.
-const TMP_PREFIX: &str = ".tmp-";
-/// The file in the data directory whose lock marks it as in use by one server (it holds that
-/// server's process id; the operating system releases the lock when the process ends, however
-/// it ends, so a crash leaves nothing to repair).
-pub const LOCK_FILE: &str = "lock";
-/// The fault-injection variable (see the module documentation).
-pub const PAUSE_BEFORE_RENAME_ENV: &str = "AFDI_TEST_PAUSE_BEFORE_RENAME";
-
-/// A kind of file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// A kind of record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Collection {
-    /// `cases/<id>.json`: user-defined cases.
+    /// User-defined cases (`cases/<id>.json`, table `cases`).
     Cases,
-    /// `classifiers/<id>.json`.
+    /// Trained classifiers (`classifiers/<uuid>.json`, table `classifiers`).
     Classifiers,
-    /// `jobs/<id>.json`.
+    /// Design and training job records (`jobs/<uuid>.json`, table `jobs`).
     Jobs,
-    /// `active.json`.
+    /// The active classifier of each case (`active.json`, table `active`).
     Active,
 }
 
 impl Collection {
-    fn kind(self) -> &'static str {
+    /// Every collection.
+    pub const ALL: [Self; 4] = [Self::Cases, Self::Classifiers, Self::Jobs, Self::Active];
+
+    /// The kind's name (a file envelope's `kind`).
+    pub fn kind(self) -> &'static str {
         match self {
             Self::Cases => "case",
             Self::Classifiers => "classifier",
@@ -76,30 +52,21 @@ impl Collection {
             Self::Active => "active",
         }
     }
-
-    fn dir(self) -> Option<&'static str> {
-        match self {
-            Self::Cases => Some("cases"),
-            Self::Classifiers => Some("classifiers"),
-            Self::Jobs => Some("jobs"),
-            Self::Active => None,
-        }
-    }
 }
 
-/// A kind of file: its payload type, where its files are, and the payload versions this build
+/// A kind of record: its payload type, its collection, and the payload versions this build
 /// writes and reads.
 pub trait Stored: Serialize {
-    /// Where the files are (and the envelope's `kind`).
+    /// Where the records are.
     const COLLECTION: Collection;
-    /// The payload version this build writes (the envelope's `version`).
+    /// The payload version this build writes.
     const VERSION: u32;
     /// The oldest payload version this build still reads.
     const OLDEST_VERSION: u32 = Self::VERSION;
-    /// What reading a file gives: `Self`, or a form that older versions still need completed.
+    /// What reading a record gives: `Self`, or a form that older versions still need completed.
     type Read;
 
-    /// Decodes the payload of a file of `version` (between [`Self::OLDEST_VERSION`] and
+    /// Decodes the payload of a record of `version` (between [`Self::OLDEST_VERSION`] and
     /// [`Self::VERSION`]).
     ///
     /// # Errors
@@ -107,7 +74,7 @@ pub trait Stored: Serialize {
     fn decode(version: u32, payload: &str) -> Result<Self::Read, serde_json::Error>;
 }
 
-/// Why a file could not be written or read.
+/// Why a record could not be written or read.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     /// The file system failed.
@@ -128,247 +95,167 @@ pub enum StoreError {
         /// Who holds it, as far as the lock file says (`process 1234`).
         holder: String,
     },
-    /// The file is not a valid store file.
-    #[error("{path}: {reason}")]
+    /// The record is not a valid one of its kind.
+    #[error("{location}: {reason}")]
     Invalid {
-        /// The file.
-        path: PathBuf,
+        /// Where it is (a file, or `postgres:<table>/<name>`).
+        location: String,
         /// What is wrong.
         reason: String,
     },
-}
-
-#[derive(Serialize)]
-struct EnvelopeOut<'a> {
-    format: &'static str,
-    version: u32,
-    kind: &'static str,
-    written_at: String,
-    length: usize,
-    checksum: String,
-    payload: &'a RawValue,
-}
-
-#[derive(Deserialize)]
-struct EnvelopeIn {
-    format: String,
-    version: u32,
-    kind: String,
-    length: usize,
-    checksum: String,
-    payload: Box<RawValue>,
-}
-
-/// How long opening waits for another holder of the lock to let go.
-const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
-
-/// Takes the data directory's lock (an advisory `flock` on [`LOCK_FILE`]) and writes this
-/// process's id into it; fails with [`StoreError::Locked`] when another process (or another
-/// open store) still holds it after [`LOCK_WAIT`].
-fn lock_directory(root: &Path) -> Result<fs::File, StoreError> {
-    let path = root.join(LOCK_FILE);
-    let io = |source| StoreError::Io {
-        path: path.clone(),
-        source,
-    };
-    let mut file = fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(io)?;
-    // a predecessor may still be exiting (a restart): wait a little before giving up
-    let deadline = std::time::Instant::now() + LOCK_WAIT;
-    let locked = loop {
-        match file.try_lock() {
-            Err(fs::TryLockError::WouldBlock) if std::time::Instant::now() < deadline => {
-                std::thread::sleep(std::time::Duration::from_millis(20));
-            }
-            other => break other,
-        }
-    };
-    match locked {
-        Ok(()) => {}
-        Err(fs::TryLockError::WouldBlock) => {
-            let holder = fs::read_to_string(&path)
-                .ok()
-                .and_then(|s| s.trim().parse::<u32>().ok())
-                .map_or_else(
-                    || "unknown process".to_string(),
-                    |pid| format!("process {pid}"),
-                );
-            return Err(StoreError::Locked { path, holder });
-        }
-        Err(fs::TryLockError::Error(e)) => return Err(io(e)),
-    }
-    file.set_len(0).map_err(io)?;
-    writeln!(file, "{}", std::process::id()).map_err(io)?;
-    Ok(file)
-}
-
-fn checksum(bytes: &[u8]) -> String {
-    format!("crc32:{:08x}", crc32fast::hash(bytes))
-}
-
-/// The data directory.
-#[derive(Debug)]
-pub struct Store {
-    root: PathBuf,
-    /// Held (locked) for as long as the store is open.
-    _lock: fs::File,
-    write_lock: Mutex<()>,
-    /// Kinds whose writes pause before the rename (fault injection; empty in production).
-    pause_before_rename: Vec<String>,
+    /// The database could not be reached, or refused a statement.
+    #[error("PostgreSQL {database}: {reason}")]
+    Database {
+        /// Which (`host:port/dbname`, never the password).
+        database: String,
+        /// What it said.
+        reason: String,
+    },
 }
 
 /// What loading a collection found.
 #[derive(Debug)]
 pub struct Loaded<T> {
-    /// Valid files: (file stem, payload).
+    /// Valid records: (name, payload).
     pub items: Vec<(String, T)>,
-    /// Files skipped, with the reason (already logged).
+    /// Records skipped, with the reason (already logged).
     pub skipped: Vec<StoreError>,
 }
 
-impl Store {
-    /// Opens (creating if needed) the data directory and removes temporary files left by a
-    /// crash.
+/// Where the store is: `--store` (env `AFDI_STORE`) names a PostgreSQL database; without it,
+/// the data directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Location {
+    /// The data directory.
+    Directory(PathBuf),
+    /// A PostgreSQL URL.
+    Postgres(String),
+}
+
+/// Several writes made together ([`Store::write_batch`]): one transaction in PostgreSQL.
+#[derive(Debug, Default)]
+pub struct Batch {
+    writes: Vec<RawWrite>,
+}
+
+impl Batch {
+    /// Adds the write of `payload` as `name` of its collection.
     ///
     /// # Errors
-    /// [`StoreError::Io`] when a directory cannot be created or read.
+    /// [`StoreError::Invalid`] when it cannot be encoded.
+    pub fn write<T: Stored>(&mut self, name: &str, payload: &T) -> Result<(), StoreError> {
+        self.writes.push(encode(name, payload)?);
+        Ok(())
+    }
+}
+
+fn encode<T: Stored>(name: &str, payload: &T) -> Result<RawWrite, StoreError> {
+    let text = serde_json::to_string(payload).map_err(|e| StoreError::Invalid {
+        location: format!("{}/{name}", T::COLLECTION.kind()),
+        reason: e.to_string(),
+    })?;
+    Ok(RawWrite {
+        collection: T::COLLECTION,
+        name: name.to_string(),
+        version: T::VERSION,
+        payload: text,
+    })
+}
+
+/// Checks a record's version and decodes it.
+fn decode<T: Stored>(raw: &RawRecord) -> Result<T::Read, StoreError> {
+    let invalid = |reason: String| StoreError::Invalid {
+        location: raw.location.clone(),
+        reason,
+    };
+    if !(T::OLDEST_VERSION..=T::VERSION).contains(&raw.version) {
+        let reads = if T::OLDEST_VERSION == T::VERSION {
+            T::VERSION.to_string()
+        } else {
+            format!("{} to {}", T::OLDEST_VERSION, T::VERSION)
+        };
+        return Err(invalid(format!(
+            "store version {} (this build reads {reads})",
+            raw.version
+        )));
+    }
+    T::decode(raw.version, &raw.payload).map_err(|e| invalid(format!("payload: {e}")))
+}
+
+/// The store.
+#[derive(Debug)]
+pub struct Store {
+    backend: Box<dyn Backend>,
+    write_lock: Mutex<()>,
+    /// The data directory, when that is the backend (for tests and `afdi store import`).
+    root: Option<PathBuf>,
+}
+
+impl Store {
+    /// Opens (creating if needed) the data directory, taking its lock.
+    ///
+    /// # Errors
+    /// [`StoreError::Io`] when a directory cannot be created or read, [`StoreError::Locked`]
+    /// when another server has it.
     pub fn open(root: impl Into<PathBuf>) -> Result<Self, StoreError> {
-        let root = root.into();
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| StoreError::Io { path, source }
-        };
-        fs::create_dir_all(&root).map_err(io(&root))?;
-        let lock = lock_directory(&root)?;
-        for collection in [Collection::Cases, Collection::Classifiers, Collection::Jobs] {
-            if let Some(dir) = collection.dir() {
-                let path = root.join(dir);
-                fs::create_dir_all(&path).map_err(io(&path))?;
-            }
-        }
-        let pause_before_rename: Vec<String> = std::env::var(PAUSE_BEFORE_RENAME_ENV)
-            .map(|v| {
-                v.split(',')
-                    .map(|k| k.trim().to_string())
-                    .filter(|k| !k.is_empty())
-                    .collect()
-            })
-            .unwrap_or_default();
-        if !pause_before_rename.is_empty() {
-            tracing::warn!(
-                kinds = %pause_before_rename.join(","),
-                "fault injection on: writes of these kinds will pause before their rename ({PAUSE_BEFORE_RENAME_ENV})"
-            );
-        }
-        let store = Self {
-            root,
-            _lock: lock,
+        let files = files::Files::open(root)?;
+        let root = files.root().to_path_buf();
+        Ok(Self {
+            backend: Box::new(files),
             write_lock: Mutex::new(()),
-            pause_before_rename,
-        };
-        for dir in [
-            store.root.clone(),
-            store.root.join("classifiers"),
-            store.root.join("jobs"),
-        ] {
-            store.remove_temporaries(&dir);
+            root: Some(root),
+        })
+    }
+
+    /// Connects to the PostgreSQL database of `url` and migrates its schema.
+    ///
+    /// # Errors
+    /// [`StoreError::Database`] when it cannot be reached or migrated.
+    pub fn connect(url: &str) -> Result<Self, StoreError> {
+        Ok(Self {
+            backend: Box::new(postgres::Postgres::connect(url)?),
+            write_lock: Mutex::new(()),
+            root: None,
+        })
+    }
+
+    /// Opens the store at `location`.
+    ///
+    /// # Errors
+    /// As [`Store::open`] or [`Store::connect`].
+    pub fn at(location: &Location) -> Result<Self, StoreError> {
+        match location {
+            Location::Directory(dir) => Self::open(dir),
+            Location::Postgres(url) => Self::connect(url),
         }
-        Ok(store)
     }
 
-    /// The data directory.
-    pub fn root(&self) -> &Path {
-        &self.root
+    /// What it is, for logs.
+    pub fn describe(&self) -> String {
+        self.backend.describe()
     }
 
-    fn dir_of(&self, collection: Collection) -> PathBuf {
-        match collection.dir() {
-            Some(d) => self.root.join(d),
-            None => self.root.clone(),
-        }
+    /// Whether other servers share it (PostgreSQL).
+    pub fn shared(&self) -> bool {
+        self.backend.shared()
     }
 
-    /// The path of one file.
-    pub fn path_of(&self, collection: Collection, name: &str) -> PathBuf {
-        self.dir_of(collection).join(format!("{name}.json"))
-    }
-
-    fn remove_temporaries(&self, dir: &Path) {
-        let Ok(entries) = fs::read_dir(dir) else {
-            return;
-        };
-        for entry in entries.flatten() {
-            let name = entry.file_name();
-            if name.to_string_lossy().starts_with(TMP_PREFIX) {
-                let path = entry.path();
-                match fs::remove_file(&path) {
-                    Ok(()) => {
-                        tracing::warn!(path = %path.display(), "removed a partial write left by a crash")
-                    }
-                    Err(e) => {
-                        tracing::warn!(path = %path.display(), error = %e, "cannot remove a partial write")
-                    }
-                }
+    /// The path of one file, when the store is a data directory.
+    pub fn file_path(&self, collection: Collection, name: &str) -> Option<PathBuf> {
+        let root = self.root.as_ref()?;
+        Some(
+            match collection {
+                Collection::Cases => root.join("cases"),
+                Collection::Classifiers => root.join("classifiers"),
+                Collection::Jobs => root.join("jobs"),
+                Collection::Active => root.clone(),
             }
-        }
+            .join(format!("{name}.json")),
+        )
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, ()> {
         self.write_lock.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    fn encode<T: Stored>(payload: &T) -> Result<Vec<u8>, String> {
-        let text = serde_json::to_string(payload).map_err(|e| e.to_string())?;
-        let raw = RawValue::from_string(text).map_err(|e| e.to_string())?;
-        let envelope = EnvelopeOut {
-            format: STORE_FORMAT,
-            version: T::VERSION,
-            kind: T::COLLECTION.kind(),
-            written_at: clock::rfc3339(clock::now_ms()),
-            length: raw.get().len(),
-            checksum: checksum(raw.get().as_bytes()),
-            payload: &raw,
-        };
-        serde_json::to_vec(&envelope).map_err(|e| e.to_string())
-    }
-
-    fn write_bytes(
-        &self,
-        collection: Collection,
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(), StoreError> {
-        let dir = path.parent().unwrap_or(&self.root);
-        let io = |source| StoreError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut tmp = tempfile::Builder::new()
-            .prefix(TMP_PREFIX)
-            .tempfile_in(dir)
-            .map_err(io)?;
-        tmp.write_all(bytes).map_err(io)?;
-        tmp.as_file().sync_all().map_err(io)?;
-        if !self.pause_before_rename.is_empty()
-            && self
-                .pause_before_rename
-                .iter()
-                .any(|k| k == collection.kind())
-        {
-            tracing::warn!(
-                "fault injection: paused before renaming {} over {}",
-                tmp.path().display(),
-                path.display()
-            );
-            std::thread::sleep(std::time::Duration::from_secs(3600));
-        }
-        tmp.persist(path).map_err(|e| io(e.error))?;
-        sync_dir(dir).map_err(io)
     }
 
     /// Writes `payload` as `name` of its collection, atomically.
@@ -376,13 +263,25 @@ impl Store {
     /// # Errors
     /// [`StoreError`] when it cannot be encoded or written.
     pub fn write<T: Stored>(&self, name: &str, payload: &T) -> Result<(), StoreError> {
-        let path = self.path_of(T::COLLECTION, name);
-        let bytes = Self::encode(payload).map_err(|reason| StoreError::Invalid {
-            path: path.clone(),
-            reason,
-        })?;
+        let write = encode(name, payload)?;
         let _guard = self.lock();
-        self.write_bytes(T::COLLECTION, &path, &bytes)
+        self.backend.write(std::slice::from_ref(&write))
+    }
+
+    /// Writes what `build` adds to a [`Batch`], under the write lock (so `build` may take
+    /// snapshots as [`Store::write_latest`] does): one transaction in PostgreSQL, in order in
+    /// the data directory.
+    ///
+    /// # Errors
+    /// What `build` returns, or [`StoreError`] when a write fails.
+    pub fn write_batch(
+        &self,
+        build: impl FnOnce(&mut Batch) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        let _guard = self.lock();
+        let mut batch = Batch::default();
+        build(&mut batch)?;
+        self.backend.write(&batch.writes)
     }
 
     /// Writes the latest state of a record: `snapshot` is called under the write lock, so of two
@@ -396,129 +295,34 @@ impl Store {
         name: &str,
         snapshot: impl FnOnce() -> Option<T>,
     ) -> Result<(), StoreError> {
-        let path = self.path_of(T::COLLECTION, name);
         let _guard = self.lock();
         let Some(payload) = snapshot() else {
             return Ok(());
         };
-        let bytes = Self::encode(&payload).map_err(|reason| StoreError::Invalid {
-            path: path.clone(),
-            reason,
-        })?;
-        self.write_bytes(T::COLLECTION, &path, &bytes)
+        let write = encode(name, &payload)?;
+        self.backend.write(std::slice::from_ref(&write))
     }
 
-    /// Removes a file (no error if it is already gone).
+    /// Removes a record (no error if it is already gone).
     ///
     /// # Errors
-    /// [`StoreError::Io`] when it exists and cannot be removed.
+    /// [`StoreError`] when it exists and cannot be removed.
     pub fn remove(&self, collection: Collection, name: &str) -> Result<(), StoreError> {
-        let path = self.path_of(collection, name);
         let _guard = self.lock();
-        match fs::remove_file(&path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-            Err(source) => return Err(StoreError::Io { path, source }),
-        }
-        sync_dir(&self.dir_of(collection)).map_err(|source| StoreError::Io { path, source })
+        self.backend.remove(collection, name)
     }
 
-    /// Reads, verifies and decodes one file of `T`'s collection.
-    ///
-    /// # Errors
-    /// [`StoreError`] when it cannot be read, is not a store file of this kind, is of a version
-    /// this build does not read, fails its checksum, or its payload does not parse.
-    pub fn read<T: Stored>(&self, path: &Path) -> Result<T::Read, StoreError> {
-        let collection = T::COLLECTION;
-        let invalid = |reason: String| StoreError::Invalid {
-            path: path.to_path_buf(),
-            reason,
-        };
-        let bytes = fs::read(path).map_err(|source| StoreError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let envelope: EnvelopeIn = serde_json::from_slice(&bytes)
-            .map_err(|e| invalid(format!("not a store envelope ({e}); truncated or corrupt")))?;
-        if envelope.format != STORE_FORMAT {
-            return Err(invalid(format!(
-                "format {:?} is not {STORE_FORMAT:?}",
-                envelope.format
-            )));
-        }
-        if !(T::OLDEST_VERSION..=T::VERSION).contains(&envelope.version) {
-            let reads = if T::OLDEST_VERSION == T::VERSION {
-                T::VERSION.to_string()
-            } else {
-                format!("{} to {}", T::OLDEST_VERSION, T::VERSION)
-            };
-            return Err(invalid(format!(
-                "store version {} (this build reads {reads})",
-                envelope.version
-            )));
-        }
-        if envelope.kind != collection.kind() {
-            return Err(invalid(format!(
-                "kind {:?}, expected {:?}",
-                envelope.kind,
-                collection.kind()
-            )));
-        }
-        let payload = envelope.payload.get().as_bytes();
-        if payload.len() != envelope.length {
-            return Err(invalid(format!(
-                "payload has {} bytes, the envelope says {}",
-                payload.len(),
-                envelope.length
-            )));
-        }
-        let actual = checksum(payload);
-        if actual != envelope.checksum {
-            return Err(invalid(format!(
-                "checksum {actual} does not match {}",
-                envelope.checksum
-            )));
-        }
-        T::decode(envelope.version, envelope.payload.get())
-            .map_err(|e| invalid(format!("payload: {e}")))
-    }
-
-    /// Reads every `*.json` file of `T`'s collection directory; bad files are logged and
-    /// skipped.
+    /// Reads every record of `T`'s collection; bad ones are logged and skipped.
     pub fn load_all<T: Stored>(&self) -> Loaded<T::Read> {
-        let dir = self.dir_of(T::COLLECTION);
         let mut loaded = Loaded {
             items: Vec::new(),
             skipped: Vec::new(),
         };
-        let entries = match fs::read_dir(&dir) {
-            Ok(e) => e,
-            Err(source) => {
-                let e = StoreError::Io { path: dir, source };
-                tracing::warn!(error = %e, "cannot list the data directory");
-                loaded.skipped.push(e);
-                return loaded;
-            }
-        };
-        let mut paths: Vec<PathBuf> = entries
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                p.extension().is_some_and(|x| x == "json")
-                    && !p
-                        .file_name()
-                        .is_some_and(|n| n.to_string_lossy().starts_with(TMP_PREFIX))
-            })
-            .collect();
-        paths.sort();
-        for path in paths {
-            let Some(stem) = path.file_stem().map(|s| s.to_string_lossy().into_owned()) else {
-                continue;
-            };
-            match self.read::<T>(&path) {
-                Ok(value) => loaded.items.push((stem, value)),
+        for entry in self.backend.list(T::COLLECTION) {
+            match entry.and_then(|(name, raw)| decode::<T>(&raw).map(|v| (name, v))) {
+                Ok(item) => loaded.items.push(item),
                 Err(e) => {
-                    tracing::warn!(error = %e, "skipping an unreadable file in the data directory");
+                    tracing::warn!(error = %e, "skipping an unreadable record of the store");
                     loaded.skipped.push(e);
                 }
             }
@@ -526,31 +330,25 @@ impl Store {
         loaded
     }
 
-    /// Reads one singleton file (e.g. `active.json`); `Ok(None)` when it does not exist.
+    /// Reads one record (e.g. `active`); `Ok(None)` when it does not exist.
     ///
     /// # Errors
-    /// As [`Store::read`].
-    pub fn read_singleton<T: Stored>(&self, name: &str) -> Result<Option<T::Read>, StoreError> {
-        let path = self.path_of(T::COLLECTION, name);
-        if !path.exists() {
-            return Ok(None);
+    /// [`StoreError`] when it cannot be read, is of a version this build does not read, or
+    /// does not decode.
+    pub fn read_one<T: Stored>(&self, name: &str) -> Result<Option<T::Read>, StoreError> {
+        match self.backend.read(T::COLLECTION, name)? {
+            None => Ok(None),
+            Some(raw) => decode::<T>(&raw).map(Some),
         }
-        self.read::<T>(&path).map(Some)
     }
-}
-
-#[cfg(unix)]
-fn sync_dir(dir: &Path) -> std::io::Result<()> {
-    fs::File::open(dir)?.sync_all()
-}
-
-#[cfg(not(unix))]
-fn sync_dir(_dir: &Path) -> std::io::Result<()> {
-    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
+    use std::fs;
+
+    use serde::Deserialize;
+
     use super::*;
 
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -570,7 +368,7 @@ mod tests {
 
     /// A thing of another kind: `classifier`.
     #[derive(Debug, Serialize)]
-    struct OtherThing;
+    struct OtherThing(Thing);
 
     impl Stored for OtherThing {
         const COLLECTION: Collection = Collection::Classifiers;
@@ -609,9 +407,225 @@ mod tests {
     fn thing() -> Thing {
         Thing {
             id: "a".into(),
-            values: vec![0.1, 1e-300, -2.5, std::f64::consts::PI],
+            values: vec![
+                0.1,
+                1e-300,
+                -2.5,
+                std::f64::consts::PI,
+                5e-324,
+                1.7976931348623157e308,
+            ],
         }
     }
+
+    /// A fresh store of each backend: a data directory, and a new database on the PostgreSQL
+    /// server of `AFDI_TEST_PG` (a test without it fails, loudly).
+    fn stores() -> Vec<(tempfile::TempDir, Store)> {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let files = Store::open(dir.path()).expect("open");
+        let pg = Store::connect(&postgres::test_database()).expect("connect");
+        vec![(dir, files), (tempfile::tempdir().expect("tempdir"), pg)]
+    }
+
+    // ---- the suite every backend passes ----
+
+    #[test]
+    fn round_trip_is_exact_and_a_write_replaces() {
+        for (_dir, store) in stores() {
+            let what = store.describe();
+            store.write("a", &thing()).expect("write");
+            let loaded = store.load_all::<Thing>();
+            assert_eq!(loaded.items, vec![("a".to_string(), thing())], "{what}");
+            assert!(loaded.skipped.is_empty(), "{what}");
+            let mut other = thing();
+            other.values.push(-0.0);
+            store.write("a", &other).expect("rewrite");
+            store.write("b", &thing()).expect("write");
+            let loaded = store.load_all::<Thing>();
+            assert_eq!(
+                loaded.items,
+                vec![("a".to_string(), other.clone()), ("b".to_string(), thing())],
+                "{what}"
+            );
+            assert_eq!(
+                store.read_one::<Thing>("a").expect("read"),
+                Some(other),
+                "{what}"
+            );
+            assert_eq!(store.read_one::<Thing>("zz").expect("read"), None, "{what}");
+            // collections are apart
+            assert!(store.load_all::<OtherThing>().items.is_empty(), "{what}");
+        }
+    }
+
+    #[test]
+    fn older_versions_decode_and_newer_ones_are_skipped() {
+        #[derive(Serialize)]
+        struct V1 {
+            id: &'static str,
+            v: Vec<f64>,
+        }
+        impl Stored for V1 {
+            const COLLECTION: Collection = Collection::Jobs;
+            const VERSION: u32 = 1;
+            type Read = ();
+            fn decode(_version: u32, _payload: &str) -> Result<(), serde_json::Error> {
+                Ok(())
+            }
+        }
+        for (_dir, store) in stores() {
+            let what = store.describe();
+            let old = V1 {
+                id: "a",
+                v: thing().values,
+            };
+            store.write("old", &old).expect("write");
+            store.write("new", &Thing2(thing())).expect("write");
+            // version 2 reads both
+            let loaded = store.load_all::<Thing2>();
+            assert_eq!(
+                loaded.items,
+                vec![("new".to_string(), thing()), ("old".to_string(), thing())],
+                "{what}"
+            );
+            // a build that reads version 1 only skips the newer record, saying which it reads
+            store.remove(Collection::Jobs, "old").expect("remove");
+            let loaded = store.load_all::<Thing>();
+            assert!(loaded.items.is_empty(), "{what}");
+            assert!(
+                matches!(
+                    &loaded.skipped[..],
+                    [StoreError::Invalid { reason, .. }] if reason == "store version 2 (this build reads 1)"
+                ),
+                "{what}: {:?}",
+                loaded.skipped
+            );
+        }
+    }
+
+    #[test]
+    fn remove_is_idempotent_and_write_latest_skips_vanished_records() {
+        for (_dir, store) in stores() {
+            let what = store.describe();
+            store.write("a", &thing()).expect("write");
+            store.remove(Collection::Jobs, "a").expect("remove");
+            store.remove(Collection::Jobs, "a").expect("remove again");
+            assert_eq!(store.read_one::<Thing>("a").expect("read"), None, "{what}");
+            store.write_latest::<Thing>("gone", || None).expect("no-op");
+            assert!(store.load_all::<Thing>().items.is_empty(), "{what}");
+            store.write_latest("b", || Some(thing())).expect("write");
+            assert_eq!(
+                store.read_one::<Thing>("b").expect("read"),
+                Some(thing()),
+                "{what}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_batch_writes_every_record_of_several_collections() {
+        for (_dir, store) in stores() {
+            let what = store.describe();
+            store
+                .write_batch(|batch| {
+                    batch.write("c", &OtherThing(thing()))?;
+                    batch.write("j", &thing())
+                })
+                .expect("batch");
+            assert_eq!(
+                store.read_one::<OtherThing>("c").expect("read"),
+                Some(thing()),
+                "{what}"
+            );
+            assert_eq!(
+                store.read_one::<Thing>("j").expect("read"),
+                Some(thing()),
+                "{what}"
+            );
+            // a batch whose building fails writes nothing
+            let failed = store.write_batch(|batch| {
+                batch.write("k", &thing())?;
+                Err(StoreError::Invalid {
+                    location: "test".into(),
+                    reason: "stop".into(),
+                })
+            });
+            assert!(failed.is_err(), "{what}");
+            assert_eq!(store.read_one::<Thing>("k").expect("read"), None, "{what}");
+        }
+    }
+
+    // ---- PostgreSQL only ----
+
+    #[test]
+    fn a_failing_statement_rolls_the_whole_batch_back() {
+        let store = Store::connect(&postgres::test_database()).expect("connect");
+        store.write("j", &thing()).expect("write");
+        // a payload that is not JSON fails inside the transaction, after the first row was
+        // written: neither row changes
+        let raw_ok = RawWrite {
+            collection: Collection::Classifiers,
+            name: "c".into(),
+            version: 1,
+            payload: serde_json::to_string(&thing()).expect("json"),
+        };
+        let raw_bad = RawWrite {
+            collection: Collection::Jobs,
+            name: "j".into(),
+            version: 1,
+            payload: "{not json".into(),
+        };
+        let e = store
+            .backend
+            .write(&[raw_ok, raw_bad])
+            .expect_err("bad json");
+        assert!(matches!(e, StoreError::Database { .. }), "{e:?}");
+        assert_eq!(store.read_one::<OtherThing>("c").expect("read"), None);
+        assert_eq!(store.read_one::<Thing>("j").expect("read"), Some(thing()));
+    }
+
+    #[test]
+    fn migrations_are_versioned_and_run_once_by_concurrent_replicas() {
+        let url = postgres::test_database();
+        let replicas: Vec<Store> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..3).map(|_| s.spawn(|| Store::connect(&url))).collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("thread").expect("connect"))
+                .collect()
+        });
+        replicas[0].write("a", &thing()).expect("write");
+        assert_eq!(
+            replicas[2].read_one::<Thing>("a").expect("read"),
+            Some(thing())
+        );
+        let config = postgres::parse_config(&url).expect("url");
+        let versions = postgres::off_runtime(move || {
+            let mut client = config.connect(::postgres::NoTls).expect("connect");
+            client
+                .query(
+                    "SELECT version FROM refinery_schema_history ORDER BY version",
+                    &[],
+                )
+                .expect("history")
+                .iter()
+                .map(|r| r.get::<_, i32>(0))
+                .collect::<Vec<_>>()
+        })
+        .expect("thread");
+        assert_eq!(versions, vec![1, 2]);
+    }
+
+    #[test]
+    fn an_unreachable_database_is_an_error_naming_it() {
+        // a port nothing listens on (the test cluster's port plus one is as good as any other)
+        let e = Store::connect("postgres://afdi@127.0.0.1:1/afdi?connect_timeout=2")
+            .expect_err("nothing listens on port 1");
+        let text = e.to_string();
+        assert!(text.starts_with("PostgreSQL 127.0.0.1:1/afdi: "), "{text}");
+    }
+
+    // ---- the data directory only ----
 
     #[test]
     fn one_store_per_directory_and_the_lock_ends_with_it() {
@@ -630,64 +644,12 @@ mod tests {
     }
 
     #[test]
-    fn round_trip_is_exact() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let store = Store::open(dir.path()).expect("open");
-        store.write("a", &thing()).expect("write");
-        let loaded = store.load_all::<Thing>();
-        assert_eq!(loaded.items, vec![("a".to_string(), thing())]);
-        assert!(loaded.skipped.is_empty());
-    }
-
-    #[test]
-    fn older_versions_decode_and_newer_ones_are_skipped() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let store = Store::open(dir.path()).expect("open");
-        #[derive(Serialize)]
-        struct V1 {
-            id: &'static str,
-            v: Vec<f64>,
-        }
-        impl Stored for V1 {
-            const COLLECTION: Collection = Collection::Jobs;
-            const VERSION: u32 = 1;
-            type Read = ();
-            fn decode(_version: u32, _payload: &str) -> Result<(), serde_json::Error> {
-                Ok(())
-            }
-        }
-        store
-            .write(
-                "old",
-                &V1 {
-                    id: "a",
-                    v: thing().values,
-                },
-            )
-            .expect("write");
-        store.write("new", &Thing2(thing())).expect("write");
-        // version 2 reads both
-        let loaded = store.load_all::<Thing2>();
-        assert_eq!(
-            loaded.items,
-            vec![("new".to_string(), thing()), ("old".to_string(), thing())]
-        );
-        // a build that reads version 1 only skips the newer file, saying which it reads
-        std::fs::remove_file(store.path_of(Collection::Jobs, "old")).expect("rm");
-        let loaded = store.load_all::<Thing>();
-        assert!(loaded.items.is_empty());
-        assert!(matches!(
-            &loaded.skipped[..],
-            [StoreError::Invalid { reason, .. }] if reason == "store version 2 (this build reads 1)"
-        ));
-    }
-
-    #[test]
     fn corrupt_truncated_and_tampered_files_are_skipped() {
         let dir = tempfile::tempdir().expect("tempdir");
         let store = Store::open(dir.path()).expect("open");
         store.write("good", &thing()).expect("write");
-        let good = fs::read_to_string(store.path_of(Collection::Jobs, "good")).expect("read");
+        let good = fs::read_to_string(store.file_path(Collection::Jobs, "good").expect("dir"))
+            .expect("read");
         let jobs = dir.path().join("jobs");
         fs::write(jobs.join("garbage.json"), "{not json").expect("write");
         fs::write(jobs.join("truncated.json"), &good[..good.len() / 2]).expect("write");
@@ -696,13 +658,14 @@ mod tests {
         let loaded = store.load_all::<Thing>();
         assert_eq!(loaded.items.len(), 1);
         assert_eq!(loaded.skipped.len(), 4);
-        // a classifier file is not accepted as a job
+        // a job file is not accepted as a classifier
         fs::copy(
             jobs.join("good.json"),
             dir.path().join("classifiers/x.json"),
         )
         .expect("copy");
         assert!(store.load_all::<OtherThing>().items.is_empty());
+        assert_eq!(store.load_all::<OtherThing>().skipped.len(), 1);
     }
 
     #[test]
@@ -713,13 +676,5 @@ mod tests {
         fs::write(&tmp, "partial").expect("write");
         drop(Store::open(dir.path()).expect("open"));
         assert!(!tmp.exists());
-    }
-
-    #[test]
-    fn write_latest_skips_vanished_records() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let store = Store::open(dir.path()).expect("open");
-        store.write_latest::<Thing>("gone", || None).expect("no-op");
-        assert!(!store.path_of(Collection::Jobs, "gone").exists());
     }
 }

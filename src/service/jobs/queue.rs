@@ -978,7 +978,9 @@ mod tests {
         };
         assert_eq!(result.case, "three-tank");
         // the terminal state is on disk a moment after it is in memory
-        let path = store.path_of(Collection::Jobs, &r.id.to_string());
+        let path = store
+            .file_path(Collection::Jobs, &r.id.to_string())
+            .expect("a data directory");
         let mut text = String::new();
         for _ in 0..500 {
             text = std::fs::read_to_string(&path).expect("record file");
