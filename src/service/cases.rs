@@ -279,6 +279,75 @@ impl Cases {
     }
 }
 
+impl Cases {
+    /// Brings user case `id` in memory in step with the store (another replica added or removed
+    /// it): loads it when it is stored and unknown here, forgets it when it is gone.
+    pub fn refresh(&self, id: &str) {
+        if cases::builtin(id).is_some() {
+            return;
+        }
+        match self.store.read_one::<StoredCase>(id) {
+            Ok(Some(stored)) => {
+                if self.get(id).is_some() {
+                    return;
+                }
+                match check(id, &stored) {
+                    Ok(plant) => {
+                        let mut index = self.write();
+                        if !index.by_id.contains_key(id) {
+                            index.insert(Case {
+                                plant,
+                                source: Source::User,
+                                user: Some(stored),
+                            });
+                            self.version.fetch_add(1, Ordering::AcqRel);
+                            tracing::info!(case = id, "user case added by another server");
+                        }
+                    }
+                    Err(reason) => tracing::warn!(case = id, %reason, "skipping a stored case"),
+                }
+            }
+            Ok(None) => {
+                let mut index = self.write();
+                if index
+                    .by_id
+                    .get(id)
+                    .is_some_and(|c| c.source == Source::User)
+                {
+                    index.by_id.remove(id);
+                    index.order.retain(|o| o != id);
+                    self.version.fetch_add(1, Ordering::AcqRel);
+                    tracing::info!(case = id, "user case removed by another server");
+                }
+            }
+            Err(e) => tracing::warn!(case = id, error = %e, "cannot re-read a case"),
+        }
+    }
+
+    /// [`Self::refresh`] of every user case stored or known here.
+    pub fn refresh_all(&self) {
+        let stored = match self.store.names(Collection::Cases) {
+            Ok(names) => names,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot list the stored cases");
+                return;
+            }
+        };
+        let known: Vec<String> = self
+            .list()
+            .iter()
+            .filter(|c| c.source == Source::User)
+            .map(|c| c.plant.spec().id.clone())
+            .collect();
+        for id in stored.iter().filter(|s| !known.contains(s)) {
+            self.refresh(id);
+        }
+        for id in known.iter().filter(|k| !stored.contains(k)) {
+            self.refresh(id);
+        }
+    }
+}
+
 /// A stored case that is consistent: named by its id, hashed as stored, compiling.
 fn check(stem: &str, s: &StoredCase) -> Result<Arc<dyn Plant>, String> {
     if s.definition.id != stem {

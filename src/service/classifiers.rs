@@ -379,6 +379,97 @@ impl Classifiers {
         }
     }
 
+    /// Brings classifier `name` in memory in step with the store (another replica wrote or
+    /// removed it). A new one becomes its case's active one only when the case has none (the
+    /// active choice follows the `active` record, [`Self::refresh_active`]).
+    pub fn refresh(&self, name: &str, cases: &Cases) {
+        let Ok(id) = name.parse::<Uuid>() else {
+            return;
+        };
+        match self.store.read_one::<StoredClassifier>(name) {
+            Ok(Some(stored)) => {
+                if self.get(id).is_some() {
+                    return;
+                }
+                if let Err(reason) = stored.check(name, cases.get(&stored.case).as_deref()) {
+                    tracing::warn!(classifier = name, %reason, "skipping a stored classifier");
+                    return;
+                }
+                let mut index = self.write();
+                if !index.active.contains_key(&stored.case) {
+                    index.active.insert(stored.case.clone(), id);
+                }
+                tracing::info!(classifier = name, case = %stored.case, "classifier added by another server");
+                index.by_id.insert(id, Arc::new(stored));
+            }
+            Ok(None) => {
+                let mut index = self.write();
+                if let Some(c) = index.by_id.remove(&id) {
+                    if index.active.get(&c.case) == Some(&id) {
+                        match index.newest_of(&c.case) {
+                            Some(next) => index.active.insert(c.case.clone(), next),
+                            None => index.active.remove(&c.case),
+                        };
+                    }
+                    tracing::info!(classifier = name, "classifier removed by another server");
+                }
+            }
+            Err(e) => tracing::warn!(classifier = name, error = %e, "cannot re-read a classifier"),
+        }
+    }
+
+    /// Takes the active choice of every case from the store's `active` record (classifiers it
+    /// names that are not loaded yet are read first); a case it names none of keeps its newest.
+    pub fn refresh_active(&self, cases: &Cases) {
+        let file = match self.store.read_one::<ActiveFile>("active") {
+            Ok(f) => f.unwrap_or_default(),
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot re-read the active classifiers");
+                return;
+            }
+        };
+        for id in file.active.values() {
+            if self.get(*id).is_none() {
+                self.refresh(&id.to_string(), cases);
+            }
+        }
+        let mut index = self.write();
+        let mut active = HashMap::new();
+        for (case, id) in file.active {
+            if index.by_id.get(&id).is_some_and(|c| c.case == case) {
+                active.insert(case, id);
+            }
+        }
+        let cases_with_classifiers: Vec<String> =
+            index.by_id.values().map(|c| c.case.clone()).collect();
+        for case in cases_with_classifiers {
+            if !active.contains_key(&case)
+                && let Some(id) = index.newest_of(&case)
+            {
+                active.insert(case, id);
+            }
+        }
+        index.active = active;
+    }
+
+    /// [`Self::refresh`] of every classifier stored or known here, then
+    /// [`Self::refresh_active`].
+    pub fn refresh_all(&self, cases: &Cases) {
+        match self.store.names(Collection::Classifiers) {
+            Ok(stored) => {
+                let known: Vec<String> = self.read().by_id.keys().map(Uuid::to_string).collect();
+                for name in stored.iter().filter(|s| !known.contains(s)) {
+                    self.refresh(name, cases);
+                }
+                for name in known.iter().filter(|k| !stored.contains(k)) {
+                    self.refresh(name, cases);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "cannot list the stored classifiers"),
+        }
+        self.refresh_active(cases);
+    }
+
     /// Removes a classifier (blocking): its file first, so that an acknowledged deletion
     /// survives a crash, then the active role passes to the newest remaining one.
     ///

@@ -33,6 +33,7 @@ mod layers;
 pub mod metrics;
 pub mod openapi;
 pub mod panics;
+pub mod replicas;
 pub mod routes;
 pub mod state;
 pub mod store;

@@ -65,6 +65,9 @@ impl AppState {
         })?);
         let cases = Arc::new(Cases::load(store.clone()));
         let classifiers = Arc::new(Classifiers::load(store.clone(), &cases));
+        if super::replicas::follow(&store, &cases, &classifiers) {
+            tracing::info!(store = %store.describe(), "following the changes of the other replicas");
+        }
         let limits = &config.limits;
         let job_limits = JobLimits {
             max_running: limits.max_running_jobs as usize,

@@ -23,7 +23,7 @@ use std::sync::Mutex;
 
 use serde::Serialize;
 
-pub use backend::{Backend, Change, RawRecord, RawWrite};
+pub use backend::{Backend, Change, Event, Follower, RawRecord, RawWrite};
 pub use files::{LOCK_FILE, PAUSE_BEFORE_RENAME_ENV, STORE_FORMAT};
 
 /// A kind of record.
@@ -238,6 +238,20 @@ impl Store {
     /// Whether other servers share it (PostgreSQL).
     pub fn shared(&self) -> bool {
         self.backend.shared()
+    }
+
+    /// The names of a collection's records, sorted.
+    ///
+    /// # Errors
+    /// [`StoreError`] when they cannot be listed.
+    pub fn names(&self, collection: Collection) -> Result<Vec<String>, StoreError> {
+        self.backend.names(collection)
+    }
+
+    /// Follows the changes of a shared store ([`Backend::follow`]); `false` for the data
+    /// directory, which has one writer.
+    pub fn follow(&self, resync: std::time::Duration, follower: Follower) -> bool {
+        self.backend.follow(resync, follower)
     }
 
     /// The path of one file, when the store is a data directory.

@@ -16,5 +16,6 @@ mod ood;
 mod openapi;
 mod paths;
 mod persistence;
+mod postgres;
 mod shutdown;
 mod store_v1;

@@ -27,15 +27,30 @@ pub struct RawWrite {
     pub payload: String,
 }
 
-/// A change another writer made to the shared store (PostgreSQL only): which collection, and
-/// which record.
+/// A change made to a shared store (by any server, this one included): which record, and
+/// whether it was removed.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Change {
     /// The collection.
     pub collection: Collection,
     /// The record's name.
     pub name: String,
+    /// Whether it was removed (else written).
+    pub removed: bool,
 }
+
+/// What a follower of a shared store is told.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Event {
+    /// One record changed.
+    Changed(Change),
+    /// Changes may have been missed (the first event, after a reconnection, and periodically
+    /// as a fallback): re-read everything.
+    Resync,
+}
+
+/// Called with each event; returns whether to go on following.
+pub type Follower = Box<dyn FnMut(Event) -> bool + Send>;
 
 /// A place to keep records: the data directory or a PostgreSQL database.
 pub trait Backend: Send + Sync + std::fmt::Debug {
@@ -62,12 +77,26 @@ pub trait Backend: Send + Sync + std::fmt::Debug {
     /// [`StoreError`] when it exists and cannot be read.
     fn read(&self, collection: Collection, name: &str) -> Result<Option<RawRecord>, StoreError>;
 
+    /// The names of a collection's records, sorted.
+    ///
+    /// # Errors
+    /// [`StoreError`] when they cannot be listed.
+    fn names(&self, collection: Collection) -> Result<Vec<String>, StoreError>;
+
     /// What it is, for logs (`data directory ./afdi-data`, `PostgreSQL host:port/db`), without
     /// secrets.
     fn describe(&self) -> String;
 
     /// Whether other servers may write to it too (they then notify changes).
     fn shared(&self) -> bool {
+        false
+    }
+
+    /// Follows the changes every writer makes (a shared store), calling `follower` on a thread
+    /// of its own, with a [`Event::Resync`] at least every `resync`; `false` for a store that
+    /// nobody else writes (the data directory).
+    fn follow(&self, resync: std::time::Duration, follower: Follower) -> bool {
+        let _ = (resync, follower);
         false
     }
 }

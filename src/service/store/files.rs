@@ -383,6 +383,21 @@ impl Backend for Files {
         self.read_path(collection, &path).map(Some)
     }
 
+    fn names(&self, collection: Collection) -> Result<Vec<String>, StoreError> {
+        let dir = self.dir_of(collection);
+        let entries = fs::read_dir(&dir).map_err(|source| StoreError::Io { path: dir, source })?;
+        let mut names: Vec<String> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "json"))
+            .filter_map(|p| Some(p.file_stem()?.to_string_lossy().into_owned()))
+            .filter(|n| !n.starts_with(TMP_PREFIX))
+            .filter(|n| collection != Collection::Active || n == "active")
+            .collect();
+        names.sort();
+        Ok(names)
+    }
+
     fn describe(&self) -> String {
         format!("data directory {}", self.root.display())
     }

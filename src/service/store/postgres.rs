@@ -16,9 +16,10 @@ use std::str::FromStr;
 use std::sync::Mutex;
 use std::time::Duration;
 
+use postgres::fallible_iterator::FallibleIterator;
 use postgres::{Client, NoTls};
 
-use super::backend::{Backend, RawRecord, RawWrite};
+use super::backend::{Backend, Change, Event, Follower, RawRecord, RawWrite};
 use super::{Collection, StoreError};
 
 mod embedded {
@@ -81,6 +82,22 @@ impl std::fmt::Debug for Postgres {
         f.debug_struct("Postgres")
             .field("label", &self.label)
             .finish_non_exhaustive()
+    }
+}
+
+impl Drop for Postgres {
+    /// The client closes its connection on its own runtime, which must not happen on a thread
+    /// of the server's runtime (a store dropped in a handler or a test): it closes on a thread
+    /// of its own.
+    fn drop(&mut self) {
+        let client = self
+            .client
+            .get_mut()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+        if let Some(client) = client {
+            off_runtime(move || drop(client));
+        }
     }
 }
 
@@ -214,6 +231,87 @@ impl From<postgres::Error> for Failure {
     }
 }
 
+/// How long the listener waits for a notification before it looks at the clock again.
+const LISTEN_POLL: Duration = Duration::from_millis(250);
+/// How long the listener waits before connecting again after losing its connection.
+const RECONNECT_DELAY: Duration = Duration::from_secs(1);
+
+/// A notification's payload (`<table>/<operation>/<name>`) as a change.
+pub fn parse_notification(payload: &str) -> Option<Change> {
+    let (table, rest) = payload.split_once('/')?;
+    let (operation, name) = rest.split_once('/')?;
+    Some(Change {
+        collection: collection_of(table)?,
+        name: name.to_string(),
+        removed: operation == "DELETE",
+    })
+}
+
+/// The listener's loop (on its own thread): `LISTEN` on a connection of its own, each
+/// notification to `follower`, a resync after every (re)connection and every `resync`; a lost
+/// connection is opened again after [`RECONNECT_DELAY`]. Ends when `follower` says so.
+fn listen(config: &postgres::Config, label: &str, resync: Duration, mut follower: Follower) {
+    let mut warned = false;
+    loop {
+        let mut client = match config.connect(NoTls) {
+            Ok(c) => c,
+            Err(e) => {
+                if !warned {
+                    tracing::warn!(database = %label, error = %describe_error(&e), "cannot follow the store's changes; retrying");
+                    warned = true;
+                }
+                std::thread::sleep(RECONNECT_DELAY);
+                continue;
+            }
+        };
+        if let Err(e) = client.batch_execute(&format!("LISTEN {CHANNEL}")) {
+            tracing::warn!(database = %label, error = %describe_error(&e), "LISTEN failed; retrying");
+            std::thread::sleep(RECONNECT_DELAY);
+            continue;
+        }
+        if std::mem::take(&mut warned) {
+            tracing::info!(database = %label, "following the store's changes again");
+        }
+        // whatever changed while nobody listened
+        if !follower(Event::Resync) {
+            return;
+        }
+        let mut last_resync = std::time::Instant::now();
+        loop {
+            let next = {
+                let mut notifications = client.notifications();
+                notifications.timeout_iter(LISTEN_POLL).next()
+            };
+            match next {
+                Ok(Some(n)) => {
+                    if let Some(change) = parse_notification(n.payload())
+                        && !follower(Event::Changed(change))
+                    {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!(database = %label, error = %describe_error(&e), "lost the connection that follows the store's changes");
+                    warned = true;
+                    break;
+                }
+                Ok(None) => {}
+            }
+            if client.is_closed() {
+                warned = true;
+                break;
+            }
+            if last_resync.elapsed() >= resync {
+                last_resync = std::time::Instant::now();
+                if !follower(Event::Resync) {
+                    return;
+                }
+            }
+        }
+        std::thread::sleep(RECONNECT_DELAY);
+    }
+}
+
 /// Migrates the schema under the advisory lock.
 fn migrate(client: &mut Client) -> Result<(), Failure> {
     client.execute("SELECT pg_advisory_lock($1)", &[&MIGRATION_LOCK])?;
@@ -289,12 +387,33 @@ impl Backend for Postgres {
         Ok(row.map(|row| record(collection, name, row.get(0), row.get(1))))
     }
 
+    fn names(&self, collection: Collection) -> Result<Vec<String>, StoreError> {
+        let statement = format!("SELECT name FROM {} ORDER BY name", table(collection));
+        let rows = self.call(|client| Ok(client.query(statement.as_str(), &[])?))?;
+        Ok(rows.iter().map(|r| r.get(0)).collect())
+    }
+
     fn describe(&self) -> String {
         format!("PostgreSQL {}", self.label)
     }
 
     fn shared(&self) -> bool {
         true
+    }
+
+    fn follow(&self, resync: Duration, follower: Follower) -> bool {
+        let config = self.config.clone();
+        let label = self.label.clone();
+        let spawned = std::thread::Builder::new()
+            .name("afdi-store-listen".into())
+            .spawn(move || listen(&config, &label, resync, follower));
+        match spawned {
+            Ok(_) => true,
+            Err(e) => {
+                tracing::error!(error = %e, "cannot start the thread that follows the store's changes");
+                false
+            }
+        }
     }
 }
 

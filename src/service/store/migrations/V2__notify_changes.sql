@@ -1,8 +1,9 @@
--- Every change of a record is announced on channel afdi_changes as '<table>/<name>', so that
--- every replica re-reads what another one wrote (the notification is sent at commit).
+-- Every change of a record is announced on channel afdi_changes as
+-- '<table>/<INSERT|UPDATE|DELETE>/<name>', so that every replica re-reads what another one
+-- wrote (notifications are sent at commit, in commit order).
 CREATE FUNCTION afdi_notify_change() RETURNS trigger LANGUAGE plpgsql AS $$
 BEGIN
-    PERFORM pg_notify('afdi_changes', TG_TABLE_NAME || '/' ||
+    PERFORM pg_notify('afdi_changes', TG_TABLE_NAME || '/' || TG_OP || '/' ||
         CASE TG_OP WHEN 'DELETE' THEN OLD.name ELSE NEW.name END);
     RETURN NULL;
 END
