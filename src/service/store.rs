@@ -254,6 +254,32 @@ impl Store {
         self.backend.follow(resync, follower)
     }
 
+    /// Takes or renews job record `name`'s lease ([`Backend::claim_job`]).
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    pub fn claim_job(
+        &self,
+        name: &str,
+        owner: &str,
+        lease: std::time::Duration,
+    ) -> Result<bool, StoreError> {
+        self.backend.claim_job(name, owner, lease)
+    }
+
+    /// Renews `owner`'s leases on job records `names` ([`Backend::renew_jobs`]).
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    pub fn renew_jobs(
+        &self,
+        owner: &str,
+        names: &[String],
+        lease: std::time::Duration,
+    ) -> Result<(), StoreError> {
+        self.backend.renew_jobs(owner, names, lease)
+    }
+
     /// The path of one file, when the store is a data directory.
     pub fn file_path(&self, collection: Collection, name: &str) -> Option<PathBuf> {
         let root = self.root.as_ref()?;
@@ -627,7 +653,7 @@ mod tests {
                 .collect::<Vec<_>>()
         })
         .expect("thread");
-        assert_eq!(versions, vec![1, 2]);
+        assert_eq!(versions, vec![1, 2, 3]);
     }
 
     #[test]
@@ -637,6 +663,87 @@ mod tests {
             .expect_err("nothing listens on port 1");
         let text = e.to_string();
         assert!(text.starts_with("PostgreSQL 127.0.0.1:1/afdi: "), "{text}");
+    }
+
+    #[test]
+    fn of_replicas_claiming_one_job_at_once_exactly_one_wins() {
+        let url = postgres::test_database();
+        let replicas: Vec<Store> = (0..2)
+            .map(|_| Store::connect(&url).expect("connect"))
+            .collect();
+        let lease = std::time::Duration::from_secs(30);
+        for round in 0..20 {
+            let name = format!("job-{round}");
+            replicas[0].write(&name, &thing()).expect("write");
+            let barrier = std::sync::Barrier::new(2);
+            let won: Vec<bool> = std::thread::scope(|s| {
+                let handles: Vec<_> = replicas
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| {
+                        let (barrier, name) = (&barrier, &name);
+                        s.spawn(move || {
+                            barrier.wait();
+                            r.claim_job(name, &format!("replica-{i}"), lease)
+                                .expect("claim")
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("thread"))
+                    .collect()
+            });
+            assert_eq!(
+                won.iter().filter(|w| **w).count(),
+                1,
+                "round {round}: {won:?}"
+            );
+            // the winner renews; the other still loses
+            let (winner, loser) = if won[0] { (0, 1) } else { (1, 0) };
+            let w = format!("replica-{winner}");
+            assert!(replicas[winner].claim_job(&name, &w, lease).expect("renew"));
+            replicas[winner]
+                .renew_jobs(&w, &[name.clone()], lease)
+                .expect("renew");
+            assert!(
+                !replicas[loser]
+                    .claim_job(&name, &format!("replica-{loser}"), lease)
+                    .expect("claim")
+            );
+        }
+        // a lease that ran out is taken over
+        replicas[0].write("short", &thing()).expect("write");
+        let short = std::time::Duration::from_millis(100);
+        assert!(
+            replicas[0]
+                .claim_job("short", "replica-0", short)
+                .expect("claim")
+        );
+        assert!(
+            !replicas[1]
+                .claim_job("short", "replica-1", lease)
+                .expect("claim")
+        );
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        assert!(
+            replicas[1]
+                .claim_job("short", "replica-1", lease)
+                .expect("take over")
+        );
+        // a record the job record upsert rewrites keeps its lease
+        replicas[1].write("short", &thing()).expect("rewrite");
+        assert!(
+            !replicas[0]
+                .claim_job("short", "replica-0", lease)
+                .expect("claim")
+        );
+        // no such record: nothing to claim
+        assert!(
+            !replicas[0]
+                .claim_job("none", "replica-0", lease)
+                .expect("claim")
+        );
     }
 
     // ---- the data directory only ----

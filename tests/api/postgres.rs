@@ -139,3 +139,56 @@ async fn replicas_answer_with_what_any_of_them_stored_within_a_second() {
         app.shutdown().await;
     }
 }
+
+#[tokio::test]
+async fn a_replica_starting_leaves_the_running_job_of_another_alone() {
+    use afdi::service::jobs::{JobRecord, JobStatus, ReadRecord};
+    use afdi::service::store::Store;
+
+    let url = test_database();
+    let (_da, a) = replica(&url).await;
+    // long enough to be running while B starts
+    let r = a
+        .post(
+            "/trainings",
+            &json!({"case": "three-tank", "design": {"u1": 8e-5, "u2": 0.0}, "runs_per_scenario": 20000}),
+        )
+        .await;
+    assert_eq!(r.status(), 202);
+    let job: Value = r.json().await.expect("json");
+    let (id, job_url) = (
+        job["id"].as_str().expect("id").to_string(),
+        job["url"].as_str().expect("url").to_string(),
+    );
+    a.wait_running(&job_url, Duration::from_secs(30)).await;
+
+    // B starts on the same database: A holds the job's lease, so B neither closes the record
+    // as interrupted (what a lone server does with unfinished records at start) nor runs it
+    let (_db, b) = replica(&url).await;
+    let stored = {
+        let (url, id) = (url.clone(), id.clone());
+        tokio::task::spawn_blocking(move || {
+            let store = Store::connect(&url).expect("connect");
+            store.read_one::<JobRecord>(&id).expect("read")
+        })
+        .await
+        .expect("thread")
+    };
+    match stored {
+        Some(ReadRecord::Current(r)) => assert_eq!(r.status, JobStatus::Running, "{r:?}"),
+        other => panic!("the stored record: {other:?}"),
+    }
+    assert_ne!(
+        b.get(&job_url).await.status(),
+        200,
+        "B does not show A's job as its own"
+    );
+    assert_eq!(a.get_json(&job_url).await["status"], "running");
+
+    // it ends on A as A ends it
+    assert_eq!(a.cancel(&job_url).await.status(), 202);
+    let done = a.wait_job(&job_url, Duration::from_secs(30)).await;
+    assert_eq!(done["status"], "cancelled", "{done}");
+    a.shutdown().await;
+    b.shutdown().await;
+}

@@ -111,9 +111,15 @@ pub enum RemoveOutcome {
     Unfinished(JobRecord),
 }
 
+/// How long a job's lease lasts on a shared store (renewed every third of it while the job is
+/// queued or running).
+pub const LEASE: Duration = Duration::from_secs(15);
+
 /// The job registry.
 pub struct Jobs {
-    inner: Mutex<Inner>,
+    inner: Arc<Mutex<Inner>>,
+    /// This server's name as a lease holder (a new one at every start).
+    owner: String,
     semaphore: Arc<Semaphore>,
     pool: Option<Arc<rayon::ThreadPool>>,
     store: Arc<Store>,
@@ -138,12 +144,47 @@ fn interrupted() -> JobError {
     }
 }
 
+/// Renews, every third of [`LEASE`], the leases of the unfinished jobs of `inner` (a thread,
+/// for as long as the registry lives).
+fn renew_leases(inner: std::sync::Weak<Mutex<Inner>>, store: Arc<Store>, owner: String) {
+    let spawned = std::thread::Builder::new()
+        .name("afdi-job-leases".into())
+        .spawn(move || {
+            loop {
+                std::thread::sleep(LEASE / 3);
+                let Some(inner) = inner.upgrade() else {
+                    return;
+                };
+                let names: Vec<String> = inner
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .jobs
+                    .values()
+                    .filter(|e| !e.record.status.is_terminal())
+                    .map(|e| e.record.id.to_string())
+                    .collect();
+                drop(inner);
+                if !names.is_empty()
+                    && let Err(e) = store.renew_jobs(&owner, &names, LEASE)
+                {
+                    tracing::warn!(target: LOG_TARGET, error = %e, "cannot renew the leases of the running jobs");
+                }
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::error!(target: LOG_TARGET, error = %e, "cannot start the thread that renews job leases");
+    }
+}
+
 impl Jobs {
     /// Loads the job records of the store; jobs then run with `context`. Records of jobs that
     /// were queued or running become failed (`interrupted`), unless their output was stored
     /// ([`JobSpec::recover`]: then succeeded, and a recovered training's classifier becomes its
     /// case's active one if the training asked for it, [`JobSpec::activates`]); the changed
-    /// records are written back. Records of cases this build
+    /// records are written back. On a shared store (PostgreSQL) only the unfinished jobs whose
+    /// lease this server can take ([`Store::claim_job`]: nobody holds it, or it ran out) are
+    /// closed so; those another live server holds are left to it. This server holds the
+    /// leases of its own unfinished jobs and renews them every third of [`LEASE`]. Records of cases this build
     /// does not know are skipped (and left on disk).
     pub fn load(store: Arc<Store>, limits: JobLimits, context: Arc<JobContext>) -> Self {
         let runner: Arc<dyn Runner> = context.clone();
@@ -158,6 +199,7 @@ impl Jobs {
         runner: Arc<dyn Runner>,
     ) -> Self {
         let loaded = store.load_all::<JobRecord>();
+        let owner = Uuid::new_v4().to_string();
         let mut inner = Inner::default();
         let mut recovered = Vec::new();
         for (stem, read) in loaded.items {
@@ -177,6 +219,18 @@ impl Jobs {
                 }
             };
             if !record.status.is_terminal() {
+                // on a shared store, another live server may be running it: leave it alone
+                match store.claim_job(&stem, &owner, LEASE) {
+                    Ok(true) => {}
+                    Ok(false) => {
+                        tracing::info!(target: LOG_TARGET, job = %record.id, "a job another server holds the lease of; left to it");
+                        continue;
+                    }
+                    Err(e) => {
+                        tracing::warn!(target: LOG_TARGET, job = %record.id, error = %e, "cannot claim an unfinished job; left alone");
+                        continue;
+                    }
+                }
                 let now = clock::now_ms();
                 record.finished_ms = Some(now);
                 match record.spec.recover(record.id, context) {
@@ -207,8 +261,13 @@ impl Jobs {
                 },
             );
         }
+        let inner = Arc::new(Mutex::new(inner));
+        if store.shared() {
+            renew_leases(Arc::downgrade(&inner), store.clone(), owner.clone());
+        }
         let jobs = Self {
-            inner: Mutex::new(inner),
+            inner,
+            owner,
             semaphore: Arc::new(Semaphore::new(limits.max_running)),
             pool: runner::job_pool(limits.threads).map(Arc::new),
             store,
@@ -275,6 +334,19 @@ impl Jobs {
         Ok(())
     }
 
+    /// Writes a new job's record and takes its lease (a shared store), in this order: the
+    /// record exists when another server starting up sees the lease.
+    async fn persist_claimed(self: &Arc<Self>, id: Uuid) -> Result<(), QueueError> {
+        let this = self.clone();
+        tokio::task::spawn_blocking(move || {
+            this.store.write_latest(&id.to_string(), || this.get(id))?;
+            this.store.claim_job(&id.to_string(), &this.owner, LEASE)?;
+            Ok::<(), StoreError>(())
+        })
+        .await??;
+        Ok(())
+    }
+
     /// [`Jobs::persist`] where no request waits for the answer (shutdown): a failure is logged
     /// with the line a request's internal error logs.
     async fn persist_or_log(self: &Arc<Self>, id: Uuid) {
@@ -333,7 +405,7 @@ impl Jobs {
                 },
             );
         }
-        if let Err(e) = self.persist(id).await {
+        if let Err(e) = self.persist_claimed(id).await {
             let mut inner = self.lock();
             inner.jobs.remove(&id);
             inner.active = inner.active.saturating_sub(1);

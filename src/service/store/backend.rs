@@ -83,6 +83,37 @@ pub trait Backend: Send + Sync + std::fmt::Debug {
     /// [`StoreError`] when they cannot be listed.
     fn names(&self, collection: Collection) -> Result<Vec<String>, StoreError>;
 
+    /// Takes job record `name`'s lease for `owner` (one server) for `lease` from now, or renews
+    /// it: true when nobody else holds a live lease on it. Of concurrent claimers exactly one
+    /// wins (PostgreSQL: `SELECT … FOR UPDATE SKIP LOCKED`). The data directory has one server,
+    /// which always wins.
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    fn claim_job(
+        &self,
+        name: &str,
+        owner: &str,
+        lease: std::time::Duration,
+    ) -> Result<bool, StoreError> {
+        let _ = (name, owner, lease);
+        Ok(true)
+    }
+
+    /// Renews the leases `owner` holds on job records `names`.
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    fn renew_jobs(
+        &self,
+        owner: &str,
+        names: &[String],
+        lease: std::time::Duration,
+    ) -> Result<(), StoreError> {
+        let _ = (owner, names, lease);
+        Ok(())
+    }
+
     /// What it is, for logs (`data directory ./afdi-data`, `PostgreSQL host:port/db`), without
     /// secrets.
     fn describe(&self) -> String;

@@ -393,6 +393,34 @@ impl Backend for Postgres {
         Ok(rows.iter().map(|r| r.get(0)).collect())
     }
 
+    fn claim_job(&self, name: &str, owner: &str, lease: Duration) -> Result<bool, StoreError> {
+        let seconds = lease.as_secs_f64();
+        self.call(|client| {
+            let rows = client.query(
+                "WITH candidate AS ( \
+                     SELECT name FROM jobs WHERE name = $1 \
+                     AND (owner IS NULL OR owner = $2 OR lease_until < now()) \
+                     FOR UPDATE SKIP LOCKED) \
+                 UPDATE jobs SET owner = $2, lease_until = now() + make_interval(secs => $3) \
+                 FROM candidate WHERE jobs.name = candidate.name RETURNING jobs.name",
+                &[&name, &owner, &seconds],
+            )?;
+            Ok(!rows.is_empty())
+        })
+    }
+
+    fn renew_jobs(&self, owner: &str, names: &[String], lease: Duration) -> Result<(), StoreError> {
+        let seconds = lease.as_secs_f64();
+        self.call(|client| {
+            client.execute(
+                "UPDATE jobs SET lease_until = now() + make_interval(secs => $3) \
+                 WHERE owner = $1 AND name = ANY($2)",
+                &[&owner, &names, &seconds],
+            )?;
+            Ok(())
+        })
+    }
+
     fn describe(&self) -> String {
         format!("PostgreSQL {}", self.label)
     }
