@@ -1,5 +1,5 @@
-//! The `afdi` command line: `serve`, `design`, `train`, `reproduce`, and `openapi` and
-//! `healthcheck` for the service.
+//! The `afdi` command line: `serve`, `design`, `train`, `reproduce`, and `openapi`,
+//! `healthcheck` and `store import` for the service.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -68,12 +68,31 @@ fn prior_kind_name(kind: PriorKind) -> &'static str {
     }
 }
 
+/// `afdi store …`.
+#[derive(Debug, Subcommand)]
+enum StoreCommand {
+    /// Copy a data directory (cases, classifiers, job records, active classifiers) into a
+    /// PostgreSQL store; the directory's server must be stopped (its lock is taken).
+    Import {
+        /// The data directory.
+        dir: PathBuf,
+        /// The PostgreSQL store (postgres://user:password@host:port/database).
+        #[arg(long = "store", env = "AFDI_STORE", value_name = "URL")]
+        url: String,
+    },
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the HTTP service.
     Serve(crate::service::ServeArgs),
     /// Print the service's OpenAPI document (the committed openapi/openapi.json).
     Openapi,
+    /// Manage the store.
+    Store {
+        #[command(subcommand)]
+        action: StoreCommand,
+    },
     /// Check that a local server answers GET /health (exit status 0 when healthy).
     Healthcheck {
         /// The server's address (0.0.0.0 means loopback).
@@ -489,6 +508,37 @@ fn serve(args: crate::service::ServeArgs) -> Result<(), String> {
         .map_err(|e| format!("{e:#}"))
 }
 
+/// `afdi store import DIR --store URL`.
+fn store_import(dir: &Path, url: &str) -> Result<(), String> {
+    use crate::service::store::{Store, import, postgres};
+    if !postgres::is_url(url) {
+        return Err(
+            "--store: a PostgreSQL URL, postgres://user:password@host:port/database".into(),
+        );
+    }
+    if !dir.is_dir() {
+        return Err(format!("{}: not a directory", dir.display()));
+    }
+    let from = Store::open(dir).map_err(|e| e.to_string())?;
+    let to = Store::connect(url).map_err(|e| e.to_string())?;
+    let imported = import(&from, &to).map_err(|e| e.to_string())?;
+    for reason in &imported.skipped {
+        eprintln!("skipped: {reason}");
+    }
+    let counts: Vec<String> = imported
+        .copied
+        .iter()
+        .map(|(c, n)| format!("{n} {}", c.kind()))
+        .collect();
+    println!(
+        "imported {} into {}: {}",
+        dir.display(),
+        to.describe(),
+        counts.join(", ")
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Serve(args) => serve(args),
@@ -502,6 +552,9 @@ fn run(cli: Cli) -> Result<(), String> {
                 .as_bytes(),
             )
             .map_err(|e| format!("cannot write the document: {e}")),
+        Command::Store {
+            action: StoreCommand::Import { dir, url },
+        } => store_import(&dir, &url),
         Command::Healthcheck { addr } => {
             crate::service::healthcheck(addr, std::time::Duration::from_secs(3))
         }

@@ -383,6 +383,44 @@ impl Store {
     }
 }
 
+/// What [`import`] copied.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Imported {
+    /// Records copied, per collection (in [`Collection::ALL`] order).
+    pub copied: Vec<(Collection, usize)>,
+    /// Records that could not be read and were left behind, with why.
+    pub skipped: Vec<String>,
+}
+
+/// Copies every record of `from` (a data directory) into `to` (a PostgreSQL database), each
+/// as written (its payload version and text unchanged), a collection per transaction;
+/// records of the same name in `to` are replaced. Records that cannot be read (bad files)
+/// are left behind and named.
+///
+/// # Errors
+/// [`StoreError`] when a collection cannot be written.
+pub fn import(from: &Store, to: &Store) -> Result<Imported, StoreError> {
+    let mut imported = Imported::default();
+    for collection in Collection::ALL {
+        let mut writes = Vec::new();
+        for entry in from.backend.list(collection) {
+            match entry {
+                Ok((name, raw)) => writes.push(RawWrite {
+                    collection,
+                    name,
+                    version: raw.version,
+                    payload: raw.payload,
+                }),
+                Err(e) => imported.skipped.push(e.to_string()),
+            }
+        }
+        let _guard = to.lock();
+        to.backend.write(&writes)?;
+        imported.copied.push((collection, writes.len()));
+    }
+    Ok(imported)
+}
+
 #[cfg(test)]
 mod tests {
     use std::fs;
@@ -596,6 +634,41 @@ mod tests {
     }
 
     // ---- PostgreSQL only ----
+
+    #[test]
+    fn a_data_directory_imports_into_postgres_as_written() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let files = Store::open(dir.path()).expect("open");
+        files.write("j1", &Thing2(thing())).expect("write");
+        files.write("c1", &OtherThing(thing())).expect("write");
+        std::fs::write(dir.path().join("jobs/bad.json"), "{").expect("write");
+        let pg = Store::connect(&postgres::test_database()).expect("connect");
+        let imported = import(&files, &pg).expect("import");
+        assert_eq!(
+            imported.copied,
+            vec![
+                (Collection::Cases, 0),
+                (Collection::Classifiers, 1),
+                (Collection::Jobs, 1),
+                (Collection::Active, 0)
+            ]
+        );
+        assert_eq!(imported.skipped.len(), 1, "{:?}", imported.skipped);
+        assert_eq!(
+            pg.load_all::<Thing2>().items,
+            files.load_all::<Thing2>().items
+        );
+        assert_eq!(
+            pg.read_one::<OtherThing>("c1").expect("read"),
+            Some(thing())
+        );
+        // again: the same records, replaced
+        import(&files, &pg).expect("import again");
+        assert_eq!(
+            pg.names(Collection::Jobs).expect("names"),
+            vec!["j1".to_string()]
+        );
+    }
 
     #[test]
     fn a_failing_statement_rolls_the_whole_batch_back() {

@@ -63,6 +63,16 @@ pub async fn spawn_app_with(dir: &Path, configure: impl FnOnce(&mut ServeArgs)) 
 }
 
 impl TestApp {
+    /// A client of a server started elsewhere (a [`Binary`]).
+    pub fn of_url(url: &str) -> Self {
+        TestApp {
+            server: None,
+            url: url.to_string(),
+            client: reqwest::Client::new(),
+            _tmp: None,
+        }
+    }
+
     pub async fn get(&self, path: &str) -> reqwest::Response {
         self.client
             .get(format!("{}{path}", self.url))

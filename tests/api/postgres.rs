@@ -192,3 +192,62 @@ async fn a_replica_starting_leaves_the_running_job_of_another_alone() {
     a.shutdown().await;
     b.shutdown().await;
 }
+
+#[tokio::test]
+async fn afdi_store_import_moves_a_data_directory_to_postgres() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut server = crate::helpers::Binary::start(dir.path(), &[], &[]);
+    let embedded = TestApp::of_url(&server.url);
+    assert_eq!(
+        embedded
+            .post("/cases", &example("three-tank.json"))
+            .await
+            .status(),
+        201
+    );
+    let job = embedded
+        .train_with(json!({"case": "three-tank", "design": {"u1": 8e-5, "u2": 0.0}, "runs_per_scenario": 30}))
+        .await;
+    let (_, before) = diagnose(&embedded).await;
+    let classifier = job["result"]["classifier_id"]
+        .as_str()
+        .expect("id")
+        .to_string();
+    server.terminate();
+    assert!(
+        server
+            .wait_exit(Duration::from_secs(20))
+            .is_some_and(|s| s.success())
+    );
+
+    let url = test_database();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_afdi"))
+        .args(["store", "import"])
+        .arg(dir.path())
+        .args(["--store", &url])
+        .output()
+        .expect("runs the binary");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(
+        stdout.contains("1 case, 1 classifier, 1 job, 1 active"),
+        "{stdout}"
+    );
+
+    let (_d, replica) = replica(&url).await;
+    assert_eq!(diagnose(&replica).await.1, before);
+    assert_eq!(replica.get("/cases/three-tank-user").await.status(), 200);
+    let job_url = job["url"].as_str().expect("url");
+    assert_eq!(replica.get_json(job_url).await["status"], "succeeded");
+    assert_eq!(
+        replica
+            .get_json(&format!("/classifiers/{classifier}"))
+            .await["job_id"],
+        job["id"]
+    );
+    replica.shutdown().await;
+}
