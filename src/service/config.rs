@@ -10,8 +10,6 @@ use std::time::Duration;
 
 use clap::Args;
 
-use crate::service::store::Location;
-
 use afdi_core::diagnosis::params::{MAX_RUNS_PER_SCENARIO, MIN_RUNS_PER_SCENARIO, TrainingLimits};
 
 /// `afdi serve`: the HTTP service.
@@ -286,9 +284,9 @@ impl Security {
     }
 }
 
-/// Accepts a PostgreSQL URL only.
+/// Accepts a PostgreSQL URL only (`postgres://…` or `postgresql://…`).
 fn parse_store_url(s: &str) -> Result<String, String> {
-    if crate::service::store::postgres::is_url(s) {
+    if s.starts_with("postgres://") || s.starts_with("postgresql://") {
         Ok(s.to_string())
     } else {
         Err("a PostgreSQL URL, postgres://user:password@host:port/database (without --store, the data directory is used)".into())
@@ -296,14 +294,6 @@ fn parse_store_url(s: &str) -> Result<String, String> {
 }
 
 impl ServeArgs {
-    /// Where the store is: [`Self::store`], else [`Self::data_dir`].
-    pub fn store_location(&self) -> Location {
-        match &self.store {
-            Some(url) => Location::Postgres(url.clone()),
-            None => Location::Directory(self.data_dir.clone()),
-        }
-    }
-
     /// Defaults (as `afdi serve` without flags or environment) with another data directory.
     pub fn with_data_dir(data_dir: impl Into<PathBuf>) -> Self {
         Self {

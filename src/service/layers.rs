@@ -15,6 +15,7 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("store", &["clock"]),
     ("cases", &["clock", "store"]),
     ("classifiers", &["cases", "store"]),
+    ("replicas", &["cases", "classifiers", "store"]),
     (
         "jobs",
         &["cases", "classifiers", "clock", "dto", "panics", "store"],
@@ -32,6 +33,7 @@ const LAYERS: &[(&str, &[&str])] = &[
             "error",
             "jobs",
             "metrics",
+            "replicas",
             "store",
         ],
     ),

@@ -6,9 +6,10 @@
 //! - foundations: [`clock`], [`config`] (flags and environment, limits), [`panics`], [`dto`]
 //!   (the JSON shapes of library values, and the job settings), [`error`] (the one HTTP error,
 //!   `application/problem+json`) and [`extract`] (request extractors answering it);
-//! - the domain, which knows no HTTP: [`store`] (atomic, versioned, checksummed files in the
-//!   data directory, one style for every kind), [`cases`] (the built-in and user-defined
-//!   cases), [`classifiers`] (trained classifiers per case), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
+//! - the domain, which knows no HTTP: [`store`] (one style for every kind, in the data
+//!   directory's atomic, versioned, checksummed files or in PostgreSQL), [`cases`] (the
+//!   built-in and user-defined cases), [`classifiers`] (trained classifiers per case),
+//!   [`replicas`] (following the changes other replicas make to a shared store), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
 //!   (the Prometheus registry and its middleware); [`auth`] (bearer authentication);
 //! - [`state`]: what the handlers share, and its loading;
 //! - [`routes`]: one file per resource, turning stored library values into views;

@@ -58,7 +58,11 @@ impl AppState {
     /// When the data directory cannot be created or listed. Bad files in it are logged and
     /// skipped, never fatal.
     pub fn load(config: ServeArgs) -> anyhow::Result<Self> {
-        let location = config.store_location();
+        // --store names a PostgreSQL database; without it, the data directory
+        let location = match &config.store {
+            Some(url) => Location::Postgres(url.clone()),
+            None => Location::Directory(config.data_dir.clone()),
+        };
         let store = Arc::new(Store::at(&location).with_context(|| match &location {
             Location::Directory(dir) => format!("opening the data directory {}", dir.display()),
             Location::Postgres(_) => "opening the PostgreSQL store".to_string(),
