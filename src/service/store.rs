@@ -777,7 +777,7 @@ mod tests {
             let w = format!("replica-{winner}");
             assert!(replicas[winner].claim_job(&name, &w, lease).expect("renew"));
             replicas[winner]
-                .renew_jobs(&w, &[name.clone()], lease)
+                .renew_jobs(&w, std::slice::from_ref(&name), lease)
                 .expect("renew");
             assert!(
                 !replicas[loser]
