@@ -206,7 +206,7 @@ impl Classifiers {
                 }
             }
         }
-        let file = match store.read_singleton::<ActiveFile>("active") {
+        let file = match store.read_one::<ActiveFile>("active") {
             Ok(f) => f.unwrap_or_default(),
             Err(e) => {
                 tracing::warn!(error = %e, "ignoring the active-classifier file; the newest classifier of each case is active");
@@ -296,31 +296,37 @@ impl Classifiers {
     }
 
     /// Writes a new classifier (blocking) and makes it its case's active one when `activate`
-    /// is set or the case has none; returns it and whether it became active.
+    /// is set or the case has none; returns it and whether it became active. The classifier
+    /// and the new active choice are written together: in one transaction in PostgreSQL, the
+    /// classifier first in the data directory.
     ///
     /// # Errors
-    /// [`StoreError`] when the classifier file cannot be written (nothing changes then). A
-    /// failure to write `active.json` is logged only: the classifier is kept, and after a
-    /// restart the active one is what `active.json` last recorded (or, for a case it names no
-    /// classifier of, the newest).
+    /// [`StoreError`] when they cannot be written (nothing changes in memory then; in the data
+    /// directory a classifier file written before a failed `active.json` is loaded at the next
+    /// start, and its case's active one stays what `active.json` last recorded).
     pub fn add(
         &self,
         stored: StoredClassifier,
         activate: bool,
     ) -> Result<(Arc<StoredClassifier>, bool), StoreError> {
-        self.store.write(&stored.id.to_string(), &stored)?;
         let stored = Arc::new(stored);
-        let activated = {
+        let mut activated = false;
+        self.store.write_batch(|batch| {
+            batch.write(&stored.id.to_string(), stored.as_ref())?;
+            let mut file = self.read().active_file();
+            activated = activate || !file.active.contains_key(&stored.case);
+            if activated {
+                file.active.insert(stored.case.clone(), stored.id);
+                batch.write("active", &file)?;
+            }
+            Ok(())
+        })?;
+        {
             let mut index = self.write();
             index.by_id.insert(stored.id, stored.clone());
-            let activated = activate || !index.active.contains_key(&stored.case);
             if activated {
                 index.active.insert(stored.case.clone(), stored.id);
             }
-            activated
-        };
-        if activated && let Err(e) = self.write_active() {
-            tracing::error!(error = %e, "cannot write the active-classifier file");
         }
         Ok((stored, activated))
     }
@@ -378,6 +384,97 @@ impl Classifiers {
         if let Err(e) = self.write_active() {
             tracing::error!(error = %e, "cannot write the active-classifier file");
         }
+    }
+
+    /// Brings classifier `name` in memory in step with the store (another replica wrote or
+    /// removed it). A new one becomes its case's active one only when the case has none (the
+    /// active choice follows the `active` record, [`Self::refresh_active`]).
+    pub fn refresh(&self, name: &str, cases: &Cases) {
+        let Ok(id) = name.parse::<Uuid>() else {
+            return;
+        };
+        match self.store.read_one::<StoredClassifier>(name) {
+            Ok(Some(stored)) => {
+                if self.get(id).is_some() {
+                    return;
+                }
+                if let Err(reason) = stored.check(name, cases.get(&stored.case).as_deref()) {
+                    tracing::warn!(classifier = name, %reason, "skipping a stored classifier");
+                    return;
+                }
+                let mut index = self.write();
+                if !index.active.contains_key(&stored.case) {
+                    index.active.insert(stored.case.clone(), id);
+                }
+                tracing::info!(classifier = name, case = %stored.case, "classifier added by another server");
+                index.by_id.insert(id, Arc::new(stored));
+            }
+            Ok(None) => {
+                let mut index = self.write();
+                if let Some(c) = index.by_id.remove(&id) {
+                    if index.active.get(&c.case) == Some(&id) {
+                        match index.newest_of(&c.case) {
+                            Some(next) => index.active.insert(c.case.clone(), next),
+                            None => index.active.remove(&c.case),
+                        };
+                    }
+                    tracing::info!(classifier = name, "classifier removed by another server");
+                }
+            }
+            Err(e) => tracing::warn!(classifier = name, error = %e, "cannot re-read a classifier"),
+        }
+    }
+
+    /// Takes the active choice of every case from the store's `active` record (classifiers it
+    /// names that are not loaded yet are read first); a case it names none of keeps its newest.
+    pub fn refresh_active(&self, cases: &Cases) {
+        let file = match self.store.read_one::<ActiveFile>("active") {
+            Ok(f) => f.unwrap_or_default(),
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot re-read the active classifiers");
+                return;
+            }
+        };
+        for id in file.active.values() {
+            if self.get(*id).is_none() {
+                self.refresh(&id.to_string(), cases);
+            }
+        }
+        let mut index = self.write();
+        let mut active = HashMap::new();
+        for (case, id) in file.active {
+            if index.by_id.get(&id).is_some_and(|c| c.case == case) {
+                active.insert(case, id);
+            }
+        }
+        let cases_with_classifiers: Vec<String> =
+            index.by_id.values().map(|c| c.case.clone()).collect();
+        for case in cases_with_classifiers {
+            if !active.contains_key(&case)
+                && let Some(id) = index.newest_of(&case)
+            {
+                active.insert(case, id);
+            }
+        }
+        index.active = active;
+    }
+
+    /// [`Self::refresh`] of every classifier stored or known here, then
+    /// [`Self::refresh_active`].
+    pub fn refresh_all(&self, cases: &Cases) {
+        match self.store.names(Collection::Classifiers) {
+            Ok(stored) => {
+                let known: Vec<String> = self.read().by_id.keys().map(Uuid::to_string).collect();
+                for name in stored.iter().filter(|s| !known.contains(s)) {
+                    self.refresh(name, cases);
+                }
+                for name in known.iter().filter(|k| !stored.contains(k)) {
+                    self.refresh(name, cases);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "cannot list the stored classifiers"),
+        }
+        self.refresh_active(cases);
     }
 
     /// Removes a classifier (blocking): its file first, so that an acknowledged deletion

@@ -6,9 +6,10 @@
 //! - foundations: [`clock`], [`config`] (flags and environment, limits), [`panics`], [`dto`]
 //!   (the JSON shapes of library values, and the job settings), [`error`] (the one HTTP error,
 //!   `application/problem+json`) and [`extract`] (request extractors answering it);
-//! - the domain, which knows no HTTP: [`store`] (atomic, versioned, checksummed files in the
-//!   data directory, one style for every kind), [`cases`] (the built-in and user-defined
-//!   cases), [`classifiers`] (trained classifiers per case), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
+//! - the domain, which knows no HTTP: [`store`] (one style for every kind, in the data
+//!   directory's atomic, versioned, checksummed files or in PostgreSQL), [`cases`] (the
+//!   built-in and user-defined cases), [`classifiers`] (trained classifiers per case),
+//!   [`replicas`] (following the changes other replicas make to a shared store), [`jobs`] (jobs as data: record, queue, runner, with its own error), [`metrics`]
 //!   (the Prometheus registry and its middleware); [`auth`] (bearer authentication);
 //! - [`state`]: what the handlers share, and its loading;
 //! - [`routes`]: one file per resource, turning stored library values into views;
@@ -33,6 +34,7 @@ mod layers;
 pub mod metrics;
 pub mod openapi;
 pub mod panics;
+pub mod replicas;
 pub mod routes;
 pub mod state;
 pub mod store;
@@ -229,12 +231,11 @@ async fn stop_signal() {
 /// # Errors
 /// When the server cannot start or fails.
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let data_dir = args.data_dir.clone();
     let limits = args.limits.clone();
     let server = start(args).await?;
     let state = server.state();
     tracing::info!(
-        data_dir = %data_dir.display(),
+        store = %state.store.describe(),
         classifiers = state.classifiers.len(),
         cases = state.cases.ids().len(),
         max_running_jobs = limits.max_running_jobs,

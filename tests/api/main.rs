@@ -16,6 +16,7 @@ mod ood;
 mod openapi;
 mod paths;
 mod persistence;
+mod postgres;
 mod shutdown;
 mod store_v1;
 mod tests_per_diagnosis;
