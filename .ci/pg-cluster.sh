@@ -5,6 +5,7 @@
 #                                           free loopback port with its socket in that directory,
 #                                           print the exports: AFDI_TEST_PG (the URL the tests
 #                                           read) and AFDI_PG_CLUSTER (the directory)
+#   bash .ci/pg-cluster.sh start PID         the same, and stop it once process PID has ended
 #   bash .ci/pg-cluster.sh stop              stop it (immediately) and remove the directory
 #   bash .ci/pg-cluster.sh restart           stop and start it again on the same port
 # Trust authentication, on 127.0.0.1 only; fsync off: nothing in it outlives the run.
@@ -36,6 +37,12 @@ case "${1:-}" in
     port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
     echo "$port" >"$dir/port"
     pg_start "$dir" "$port" || { cat "$dir/log" >&2; exit 1; }
+    # with a process id: stop the cluster when that process ends (the tests start their own
+    # cluster this way when AFDI_TEST_PG is unset)
+    if [ -n "${2:-}" ]; then
+      AFDI_PG_CLUSTER=$dir nohup bash -c 'while kill -0 "$1" 2>/dev/null; do sleep 1; done; bash "$2" stop' \
+        watchdog "$2" "$0" </dev/null >/dev/null 2>&1 &
+    fi
     echo "export AFDI_PG_CLUSTER=$dir"
     echo "export AFDI_TEST_PG=postgresql://postgres@127.0.0.1:$port/postgres"
     ;;

@@ -515,21 +515,56 @@ pub fn create_database(url: &str, dbname: &str) -> Result<String, StoreError> {
     }
 }
 
+/// Without [`TEST_URL_ENV`]: one throwaway cluster for this test process, started by
+/// `.ci/pg-cluster.sh start PID` (Debian's PostgreSQL 15) and stopped when the process ends; its
+/// URL, or why it could not start.
+fn test_cluster() -> &'static Result<String, String> {
+    static CLUSTER: std::sync::OnceLock<Result<String, String>> = std::sync::OnceLock::new();
+    CLUSTER.get_or_init(|| {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/.ci/pg-cluster.sh");
+        let out = std::process::Command::new("bash")
+            .arg(script)
+            .arg("start")
+            .arg(std::process::id().to_string())
+            .output()
+            .map_err(|e| format!("bash {script}: {e}"))?;
+        if !out.status.success() {
+            return Err(format!(
+                "{script} start: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            ));
+        }
+        let prefix = format!("export {TEST_URL_ENV}=");
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .find_map(|l| l.strip_prefix(&prefix).map(str::to_string))
+            .ok_or_else(|| format!("{script} start printed no {TEST_URL_ENV}"))
+    })
+}
+
 /// The variable the PostgreSQL tests read the URL of their server from (`.ci/pg-cluster.sh`
 /// starts one and prints it).
 pub const TEST_URL_ENV: &str = "AFDI_TEST_PG";
 
 /// For tests: a new, empty database on the server of [`TEST_URL_ENV`]; its URL.
 ///
+/// Without the variable, a throwaway cluster is started for the test process
+/// ([`test_cluster`]), so that `cargo test --release` needs no set-up where PostgreSQL is
+/// installed.
+///
 /// # Panics
-/// Loudly, when the variable is unset or the server cannot be reached: the PostgreSQL tests
-/// fail then, they are never skipped.
+/// Loudly, when no server can be had or reached: the PostgreSQL tests fail then, they are never
+/// skipped.
 #[doc(hidden)]
 pub fn test_database() -> String {
-    let Ok(url) = std::env::var(TEST_URL_ENV) else {
-        panic!(
-            "{TEST_URL_ENV} is not set: the PostgreSQL tests need a server (`eval \"$(bash .ci/pg-cluster.sh start)\"` starts a throwaway one)"
-        );
+    let url = match std::env::var(TEST_URL_ENV) {
+        Ok(url) => url,
+        Err(_) => match test_cluster() {
+            Ok(url) => url.clone(),
+            Err(e) => panic!(
+                "{TEST_URL_ENV} is not set and no throwaway cluster could be started ({e}): the PostgreSQL tests need a server (Debian's postgresql-15; `eval \"$(bash .ci/pg-cluster.sh start)\"`)"
+            ),
+        },
     };
     let name = format!("afdi_test_{}", uuid::Uuid::new_v4().simple());
     match create_database(&url, &name) {
