@@ -525,7 +525,8 @@ pub struct DesignResultView {
     pub constraint: Constraint,
     /// How the robust parameter points were chosen: every corner of every scenario's ±3σ box
     /// and its mean, or only those that can hold a state's extreme where the states are
-    /// monotone in some elements of ξ; null for results computed before it was reported.
+    /// monotone in some elements of ξ; absent for results computed before it was reported.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub robust_points: Option<PointChoice>,
     /// Whether the prior was added.
     pub prior_used: bool,

@@ -393,8 +393,7 @@ mod tests {
             let object = stored.as_object_mut().expect("object");
             object.remove("kind");
             // members the views gained after version 1, as they read for version-1 outputs:
-            // the only prior then was every element's; no data share, rejections, limits or
-            // robust-point choice
+            // the only prior then was every element's; no data share, rejections or limits
             if let Some(used) = object
                 .get("prior_used")
                 .and_then(serde_json::Value::as_bool)
@@ -402,8 +401,6 @@ mod tests {
                 object.insert("prior".into(), (if used { "all" } else { "none" }).into());
                 object.insert("fault_data_information".into(), serde_json::Value::Null);
                 object.insert("rejected".into(), serde_json::Value::Null);
-                // the robust points were every corner then
-                object.insert("robust_points".into(), serde_json::Value::Null);
             }
             if let Some(a) = object
                 .get_mut("assessment")
