@@ -9,7 +9,7 @@ use serde_json::{Value, json};
 use afdi_core::model::cases;
 use afdi_core::model::multi_test::TestPlan;
 
-use crate::helpers::{problem_at, simulated_samples_of, spawn_app};
+use crate::helpers::{diagnose_three_tank, problem_at, simulated_samples_of, spawn_app};
 
 #[tokio::test]
 async fn two_tests_are_designed_jointly_trained_and_diagnosed_in_the_stated_layout() {
@@ -92,14 +92,7 @@ async fn two_tests_are_designed_jointly_trained_and_diagnosed_in_the_stated_layo
         for run in 0..10 {
             let samples = simulated_samples_of(plant.as_ref(), 424_242, &u, scenario, run);
             assert_eq!(samples.len(), 20);
-            let r = app
-                .post(
-                    "/diagnose",
-                    &json!({"case": "three-tank", "samples": samples}),
-                )
-                .await;
-            assert_eq!(r.status(), 200);
-            let d: Value = r.json().await.expect("json");
+            let d = diagnose_three_tank(&app, &samples).await;
             assert_eq!(d["classifier_id"], classifier_id.as_str());
             if d["majority"] == id {
                 hits += 1;

@@ -67,6 +67,25 @@ impl Margin {
     }
 }
 
+/// Every point that takes one of `choices[i]` for each element `i`, the last element varying
+/// fastest.
+fn every_combination(choices: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let mut points: Vec<Vec<f64>> = vec![Vec::new()];
+    for c in choices {
+        points = points
+            .into_iter()
+            .flat_map(|p| {
+                c.iter().map(move |&v| {
+                    let mut q = p.clone();
+                    q.push(v);
+                    q
+                })
+            })
+            .collect();
+    }
+    points
+}
+
 /// The parameter points at which bounds are checked.
 pub fn parameter_points(spec: &PlantSpec, mode: ConstraintMode) -> Vec<Vec<f64>> {
     match mode {
@@ -85,19 +104,7 @@ pub fn parameter_points(spec: &PlantSpec, mode: ConstraintMode) -> Vec<Vec<f64>>
                         }
                     })
                     .collect();
-                let mut corners: Vec<Vec<f64>> = vec![Vec::new()];
-                for c in &choices {
-                    corners = corners
-                        .into_iter()
-                        .flat_map(|p| {
-                            c.iter().map(move |&v| {
-                                let mut q = p.clone();
-                                q.push(v);
-                                q
-                            })
-                        })
-                        .collect();
-                }
+                let mut corners = every_combination(&choices);
                 corners.push(scenario.xi.iter().map(Distribution::mean).collect());
                 for p in corners {
                     if !points.contains(&p) {
@@ -191,27 +198,19 @@ pub fn robust_points<P: Plant + ?Sized>(plant: &P, mode: ConstraintMode) -> Robu
     for side in [Extreme::High, Extreme::Low] {
         let mut candidates: Vec<Vec<f64>> = Vec::new();
         for scenario in &spec.scenarios {
-            let mut corners: Vec<Vec<f64>> = vec![Vec::new()];
-            for (d, m) in scenario.xi.iter().zip(&directions) {
-                let values = match d {
+            let choices: Vec<Vec<f64>> = scenario
+                .xi
+                .iter()
+                .zip(&directions)
+                .map(|(d, m)| match d {
                     Distribution::Fixed { value } => vec![*value],
                     Distribution::Normal { .. } => {
                         let (lo, hi) = d.interval(ROBUST_BOX_SIGMAS);
                         m.candidates(lo, hi, side)
                     }
-                };
-                corners = corners
-                    .into_iter()
-                    .flat_map(|p| {
-                        values.iter().map(move |&v| {
-                            let mut q = p.clone();
-                            q.push(v);
-                            q
-                        })
-                    })
-                    .collect();
-            }
-            for c in corners {
+                })
+                .collect();
+            for c in every_combination(&choices) {
                 if !candidates.contains(&c) {
                     candidates.push(c);
                 }
