@@ -9,7 +9,7 @@ use serde_json::{Value, json};
 use afdi_core::model::cases;
 use afdi_core::model::multi_test::TestPlan;
 
-use crate::helpers::{diagnose_three_tank, problem_at, simulated_samples_of, spawn_app};
+use crate::helpers::{diagnose_three_tank, simulated_samples_of, spawn_app};
 
 #[tokio::test]
 async fn two_tests_are_designed_jointly_trained_and_diagnosed_in_the_stated_layout() {
@@ -103,9 +103,9 @@ async fn two_tests_are_designed_jointly_trained_and_diagnosed_in_the_stated_layo
 
     // one test's measurement is not this classifier's
     let one = simulated_samples_of(plant.as_ref(), 424_242, &u, 0, 0)[..10].to_vec();
-    problem_at(
-        app.post("/diagnose", &json!({"case": "three-tank", "samples": one}))
-            .await,
+    app.post_problem(
+        "/diagnose",
+        &json!({"case": "three-tank", "samples": one}),
         422,
         "samples",
     )
@@ -121,35 +121,26 @@ async fn tests_outside_the_limits_or_of_a_kind_the_case_has_not_are_refused_nami
         json!([]),
         json!(["steady", "steady", "steady", "steady", "steady"]),
     ] {
-        problem_at(
-            app.post(
-                "/designs",
-                &json!({"case": "three-tank", "criterion": "ds", "tests": tests}),
-            )
-            .await,
+        app.post_problem(
+            "/designs",
+            &json!({"case": "three-tank", "criterion": "ds", "tests": tests}),
             422,
             "tests",
         )
         .await;
     }
     // the diesel case has no dynamic test
-    problem_at(
-        app.post(
-            "/designs",
-            &json!({"case": "diesel", "criterion": "ds", "tests": ["steady", "dynamic"]}),
-        )
-        .await,
+    app.post_problem(
+        "/designs",
+        &json!({"case": "diesel", "criterion": "ds", "tests": ["steady", "dynamic"]}),
         422,
         "tests",
     )
     .await;
     // a one-test design under two tests names the inputs it lacks
-    problem_at(
-        app.post(
-            "/trainings",
-            &json!({"case": "three-tank", "design": {"u1": 8e-5, "u2": 0.0}, "tests": 2}),
-        )
-        .await,
+    app.post_problem(
+        "/trainings",
+        &json!({"case": "three-tank", "design": {"u1": 8e-5, "u2": 0.0}, "tests": 2}),
         422,
         "design.u1",
     )
