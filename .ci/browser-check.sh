@@ -156,13 +156,18 @@ python3 "$checker" active "$id" "$second" "$out/active.html" \
 
 # a user-defined case (the three-tank example under another id) shows its source and report,
 # and the page fits a 1280-pixel window
+post_case() { # EXAMPLE ID STEPS OUTFILE: posts the example under ID (with STEPS levels when not 0), saves GET /cases/ID
+  python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); d["id"]=sys.argv[2]
+if int(sys.argv[3]): d["test"]["steps"]=int(sys.argv[3])
+print(json.dumps(d))' "$root/examples/$1" "$2" "$3" >"$work/$2.json"
+  local status
+  status=$(api POST /cases "$work/posted.json" "@$work/$2.json")
+  [[ $status == 201 ]] || fail "POST /cases ($1 as $2) answered $status: $(cat "$work/posted.json")"
+  status=$(api GET "/cases/$2" "$4")
+  [[ $status == 200 ]] || fail "GET /cases/$2 answered $status"
+}
 user_case=tanks-user
-python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); d["id"]=sys.argv[2]; print(json.dumps(d))' \
-  "$root/examples/three-tank.json" "$user_case" >"$work/user-case.json"
-status=$(api POST /cases "$work/posted.json" "@$work/user-case.json")
-[[ $status == 201 ]] || fail "POST /cases answered $status: $(cat "$work/posted.json")"
-status=$(api GET "/cases/$user_case" "$out/user-case.json")
-[[ $status == 200 ]] || fail "GET /cases/$user_case answered $status"
+post_case three-tank.json "$user_case" 0 "$out/user-case.json"
 browse dom1280 "$base/" "$out/user-case.html"
 python3 "$checker" usercase "$out/user-case.json" "$out/user-case.html" \
   || fail "the page does not show the user case's report, or does not fit 1280 px (DOM in $out/user-case.html)"
@@ -170,12 +175,7 @@ python3 "$checker" usercase "$out/user-case.json" "$out/user-case.html" \
 # a three-level dynamic test (the dynamic example under another id, steps = 3): the classifier's
 # page draws its input profile as a staircase at the trained levels
 steps_case=tanks-steps
-python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); d["id"]=sys.argv[2]; d["test"]["steps"]=3; print(json.dumps(d))' \
-  "$root/examples/three-tank-dynamic.json" "$steps_case" >"$work/steps-case.json"
-status=$(api POST /cases "$work/posted.json" "@$work/steps-case.json")
-[[ $status == 201 ]] || fail "POST /cases (three levels) answered $status: $(cat "$work/posted.json")"
-status=$(api GET "/cases/$steps_case" "$out/steps-case.json")
-[[ $status == 200 ]] || fail "GET /cases/$steps_case answered $status"
+post_case three-tank-dynamic.json "$steps_case" 3 "$out/steps-case.json"
 case_id=$steps_case runs=25 \
   design='{"u1[1]":2e-5,"u2[1]":8e-5,"u1[2]":7e-5,"u2[2]":1e-5,"u1[3]":4e-5,"u2[3]":5e-5}'
 steps_id=$(train 9)

@@ -5,7 +5,9 @@
 use afdi::service::Limits;
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, problem, problem_at, simulated_samples, spawn_app_in};
+use crate::helpers::{
+    TestApp, diagnose_three_tank, problem, problem_at, simulated_samples, spawn_app_in,
+};
 
 /// A small three-tank training at `u1` (`activate` as given, or absent); its classifier id and
 /// the job.
@@ -30,14 +32,7 @@ async fn active_of(app: &TestApp, case: &str) -> Value {
 /// The classifier `/diagnose` uses for the three-tank case.
 async fn diagnosed_by(app: &TestApp) -> Value {
     let samples = simulated_samples(&[8e-5, 0.0], 0, 0);
-    let r = app
-        .post(
-            "/diagnose",
-            &json!({"case": "three-tank", "samples": samples}),
-        )
-        .await;
-    assert_eq!(r.status(), 200);
-    r.json::<Value>().await.expect("json")["classifier_id"].clone()
+    diagnose_three_tank(app, &samples).await["classifier_id"].clone()
 }
 
 /// The ids of the classifiers listed as active.

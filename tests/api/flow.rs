@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use crate::helpers::{design_vector, problem_at, simulated_samples, spawn_app};
+use crate::helpers::{
+    design_vector, diagnose_three_tank, problem_at, simulated_samples, spawn_app,
+};
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-12
@@ -146,14 +148,7 @@ async fn design_train_diagnose() {
         let mut majorities = Vec::new();
         for run in 0..5 {
             let samples = simulated_samples(&u, scenario, run);
-            let r = app
-                .post(
-                    "/diagnose",
-                    &json!({"case": "three-tank", "samples": samples}),
-                )
-                .await;
-            assert_eq!(r.status(), 200);
-            let d: Value = r.json().await.expect("json");
+            let d = diagnose_three_tank(&app, &samples).await;
             assert_eq!(d["classifier_id"], classifier_id.as_str());
             assert_eq!(d["threshold"], 0.5);
             let p = d["probabilities"].as_object().expect("probabilities");

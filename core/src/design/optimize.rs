@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::constraints::{
-    ConstraintMode, Margin, PointChoice, margin_scales, margins, robust_points,
+    ConstraintMode, Margin, PointChoice, RobustPoints, margin_scales, margins, robust_points,
 };
 use super::criteria::{
     Criterion, CriterionValue, MIN_SHARE_OF_NOMINAL, PacPairs, UNINFORMATIVE, evaluate_informed,
@@ -183,7 +183,8 @@ struct Problem<'a, P: ?Sized> {
     /// The least [`fault_data_information`] of an admissible design for PAC
     /// ([`min_fault_information`]).
     min_information: f64,
-    points: Vec<Vec<f64>>,
+    /// The robust parameter points, chosen once for the group ([`robust_points`]).
+    robust: RobustPoints,
     scales: Vec<f64>,
     lower: Vec<f64>,
     upper: Vec<f64>,
@@ -195,6 +196,7 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
         options: &'a DesignOptions,
         prior: Option<(DVector<f64>, PriorKind)>,
         min_information: f64,
+        robust: RobustPoints,
     ) -> Self {
         let spec = plant.spec();
         let inputs = spec.design_inputs();
@@ -203,7 +205,7 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             options,
             prior,
             min_information,
-            points: robust_points(plant, options.constraint).points,
+            robust,
             scales: margin_scales(spec),
             lower: inputs.iter().map(|i| i.lower).collect(),
             upper: inputs.iter().map(|i| i.upper).collect(),
@@ -232,7 +234,7 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
     /// the information (not formed when the model fails for the margins).
     fn measure(&self, z: &[f64]) -> Measured {
         let u = self.design(z);
-        let outcome = margins(self.plant, &u, &self.points)
+        let outcome = margins(self.plant, &u, &self.robust.points)
             .map(|m| {
                 let information = self.information(&u).map_err(|e| e.to_string());
                 (m, information)
@@ -376,7 +378,8 @@ pub fn evaluate_design<P: Plant + ?Sized>(
     let spec = plant.spec();
     spec.check_design(u).map_err(ModelError::from)?;
     let prior = resolve_prior(plant, options.prior, options.sensitivity)?;
-    report(plant, u, options, prior.as_ref(), 1, None)
+    let robust = robust_points(plant, options.constraint);
+    report(plant, u, options, prior.as_ref(), &robust, 1, None)
 }
 
 fn report<P: Plant + ?Sized>(
@@ -384,12 +387,12 @@ fn report<P: Plant + ?Sized>(
     u: &[f64],
     options: &DesignOptions,
     prior: Option<&(DVector<f64>, PriorKind)>,
+    robust: &RobustPoints,
     evaluations: usize,
     rejected: Option<Rejected>,
 ) -> Result<DesignResult, DesignError> {
     let spec = plant.spec();
     let min_information = min_fault_information(plant, options.sensitivity)?;
-    let robust = robust_points(plant, options.constraint);
     let margins = margins(plant, u, &robust.points)?;
     let s = sensitivities(plant, u, options.sensitivity)?;
     let info = Information::new(&s.q, &s.row_sd, spec.n_faults(), prior.map(|p| &p.0))?;
@@ -404,7 +407,7 @@ fn report<P: Plant + ?Sized>(
         feasible: margins.iter().all(Margin::satisfied),
         margins,
         constraint: options.constraint,
-        robust_points: Some(robust.choice),
+        robust_points: Some(robust.choice.clone()),
         prior_used: info.prior_used,
         prior: Some(prior.map_or(PriorKind::None, |p| p.1)),
         pac_pairs: options.pac_pairs,
@@ -536,7 +539,17 @@ fn optimize_group<P: Plant + ?Sized>(
         Ok(m) => m,
         Err(e) => return all(e),
     };
-    let problem_for = |options| Problem::new(plant, options, prior.clone(), min_information);
+    // the group shares its constraint mode (`share_global_stage`), so its robust points
+    let robust = robust_points(plant, lead.constraint);
+    let problem_for = |options| {
+        Problem::new(
+            plant,
+            options,
+            prior.clone(),
+            min_information,
+            robust.clone(),
+        )
+    };
     let problem = problem_for(lead);
 
     // global stage: grid + seeded random starts
@@ -709,6 +722,7 @@ fn local_stage<P: Plant + ?Sized>(
         &u,
         options,
         problem.prior.as_ref(),
+        &problem.robust,
         evaluations,
         rejected,
     )
