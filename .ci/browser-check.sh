@@ -158,7 +158,7 @@ python3 "$checker" active "$id" "$second" "$out/active.html" \
 # and the page fits a 1280-pixel window
 post_case() { # EXAMPLE ID STEPS OUTFILE: posts the example under ID (with STEPS levels when not 0), saves GET /cases/ID
   python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); d["id"]=sys.argv[2]
-if int(sys.argv[3]): d["test"]["steps"]=int(sys.argv[3])
+if int(sys.argv[3]): d["test"]["steps"]=int(sys.argv[3]); d["test"]["switching"]={"min_duration_s": 300}
 print(json.dumps(d))' "$root/examples/$1" "$2" "$3" >"$work/$2.json"
   local status
   status=$(api POST /cases "$work/posted.json" "@$work/$2.json")
@@ -172,12 +172,13 @@ browse dom1280 "$base/" "$out/user-case.html"
 python3 "$checker" usercase "$out/user-case.json" "$out/user-case.html" \
   || fail "the page does not show the user case's report, or does not fit 1280 px (DOM in $out/user-case.html)"
 
-# a three-level dynamic test (the dynamic example under another id, steps = 3): the classifier's
-# page draws its input profile as a staircase at the trained levels
+# a three-level dynamic test (the dynamic example under another id, steps = 3, its switching
+# times free): the classifier's page draws its input profile as a staircase at the trained
+# levels and switching times
 steps_case=tanks-steps
 post_case three-tank-dynamic.json "$steps_case" 3 "$out/steps-case.json"
 case_id=$steps_case runs=25 \
-  design='{"u1[1]":2e-5,"u2[1]":8e-5,"u1[2]":7e-5,"u2[2]":1e-5,"u1[3]":4e-5,"u2[3]":5e-5}'
+  design='{"u1[1]":2e-5,"u2[1]":8e-5,"u1[2]":7e-5,"u2[2]":1e-5,"u1[3]":4e-5,"u2[3]":5e-5,"switch[2]":3600,"switch[3]":5100}'
 steps_id=$(train 9)
 status=$(api GET "/classifiers/$steps_id" "$out/steps-classifier.json")
 [[ $status == 200 ]] || fail "GET /classifiers/$steps_id answered $status"

@@ -320,8 +320,8 @@ def check_usercase(case_path, dom_path):
 
 def check_staircase(case_path, classifier_path, dom_path):
     """A dynamic classifier's page draws each input's levels: the pre-test phase at the nominal,
-    then every level of the design, as a share of the input's range (the page's chart frame:
-    y = 8 + (1 - share) * 222)."""
+    then every level of the design, as a share of the input's range, from its switching time (the
+    page's chart frame: x = 42 + t / t_end * 230, y = 8 + (1 - share) * 222)."""
     case, classifier = load_json(case_path), load_json(classifier_path)
     doc = parse(dom_path)
     problems = []
@@ -330,6 +330,13 @@ def check_staircase(case_path, classifier_path, dom_path):
         return [f"no input staircase on the page of classifier {classifier['id']}"]
     steps = case["test"]["steps"]
     design = classifier["design"]
+    end = case["test"]["sample_times_s"][-1]
+    switch = case["test"]["switch_time_s"]
+    if f"switch[2]" in design:
+        starts = [0.0, switch] + [design[f"switch[{j}]"] for j in range(2, steps + 1)]
+    else:
+        starts = [0.0] + [switch + (end - switch) * j / steps for j in range(steps)]
+    want_x = [round(42 + t / end * 230, 2) for t in starts]
     for name in ("u1", "u2"):
         lines = figures[0].find_all(lambda n: n.tag == "polyline" and n.attrs.get("data-input") == name)
         if len(lines) != 1:
@@ -341,10 +348,13 @@ def check_staircase(case_path, classifier_path, dom_path):
         want_y = [round(8 + (1 - (v - first["lower"]) / span) * 222, 2) for v in want]
         pts = [tuple(float(c) for c in p.split(",")) for p in lines[0].attrs.get("points", "").split()]
         got_y = [pts[2 * k][1] for k in range(len(pts) // 2)]
+        got_x = [pts[2 * k][0] for k in range(len(pts) // 2)]
         if len(got_y) != len(want_y) or any(abs(a - b) > 0.011 for a, b in zip(got_y, want_y)):
             problems.append(f"{name}: levels drawn at y = {got_y}, expected {want_y} (nominal, then {steps} levels)")
+        if len(got_x) != len(want_x) or any(abs(a - b) > 0.011 for a, b in zip(got_x, want_x)):
+            problems.append(f"{name}: levels start at x = {got_x}, expected {want_x} (t = {starts} s)")
     if not problems:
-        print(f"browser-check: classifier {classifier['id']} shows its {steps}-level input staircase")
+        print(f"browser-check: classifier {classifier['id']} shows its {steps}-level input staircase, levels from t = {starts} s")
     return problems
 
 

@@ -60,32 +60,38 @@ impl PriorArg {
     }
 }
 
-/// The prior's name as the API and `--json` spell it.
-/// A dynamic test's input profile as a table, one line a level (nothing for a steady test).
+/// Each dynamic test's input profile as a table, one line a level (nothing for a steady test).
 fn print_staircase(spec: &PlantSpec, u: &[f64]) {
-    let profile = spec.input_profile(u);
-    if profile.is_empty() {
-        return;
-    }
     let header: Vec<String> = spec
         .inputs
         .iter()
         .map(|i| format!("{:>14}", format!("{} [{}]", i.name, i.unit)))
         .collect();
-    println!("  input profile:");
-    println!("    {:>17}  {}", "t [s]", header.join(" "));
-    for level in &profile {
-        let values: Vec<String> = level.inputs.iter().map(|v| format!("{v:>14.6e}")).collect();
-        let span = format!("{:.0} - {:.0}", level.start_s, level.end_s);
-        let note = if level.pre_test {
-            "  (pre-test, nominal)"
+    for k in 0..spec.n_tests() {
+        let profile = spec.test_profile(u, k);
+        if profile.is_empty() {
+            continue;
+        }
+        if spec.n_tests() > 1 {
+            println!("  input profile of test {}:", k + 1);
         } else {
-            ""
-        };
-        println!("    {span:>17}  {}{note}", values.join(" "));
+            println!("  input profile:");
+        }
+        println!("    {:>17}  {}", "t [s]", header.join(" "));
+        for level in &profile {
+            let values: Vec<String> = level.inputs.iter().map(|v| format!("{v:>14.6e}")).collect();
+            let span = format!("{:.0} - {:.0}", level.start_s, level.end_s);
+            let note = if level.pre_test {
+                "  (pre-test, nominal)"
+            } else {
+                ""
+            };
+            println!("    {span:>17}  {}{note}", values.join(" "));
+        }
     }
 }
 
+/// The prior's name as the API and `--json` spell it.
 fn prior_kind_name(kind: PriorKind) -> &'static str {
     match kind {
         PriorKind::None => "none",
@@ -239,6 +245,10 @@ struct ModelArgs {
     /// then has 2 × steps values, u1[1], u2[1], u1[2], …
     #[arg(long)]
     steps: Option<usize>,
+    /// Dynamic three-tank with --steps > 1: the switching times are design variables too
+    /// (switch[2], …, in s), every level lasting at least this many seconds.
+    #[arg(long, value_name = "MIN_S")]
+    switching: Option<f64>,
     /// Tests per diagnosis, each with its own design (`Ntest`): a count of the case's test
     /// (`2`) or kinds in order (`steady,dynamic`; a dynamic test where the case has one). The
     /// design then has test1.u1, …, test2.u1, …; the measurement is test 1's samples, then
@@ -388,10 +398,11 @@ impl ModelArgs {
                     || self.no_fuel_saturation
                     || self.leak_cd.is_some()
                     || self.steps.is_some()
+                    || self.switching.is_some()
                     || dynamic
                 {
                     return Err(
-                        "--nominal, --initial, --steps, --dynamic and the diesel options apply to built-in cases; a model file states its own"
+                        "--nominal, --initial, --steps, --switching, --dynamic and the diesel options apply to built-in cases; a model file states its own"
                             .into(),
                     );
                 }
@@ -442,6 +453,7 @@ impl ModelArgs {
             }),
             diesel,
             steps: self.steps,
+            switching_min_duration_s: self.switching,
         };
         cases::builtin_with(&id, &overrides).map_err(|e| e.to_string())
     }

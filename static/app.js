@@ -404,7 +404,7 @@ function renderDetail(c) {
   const summary = state.classifiers.find((x) => x.id === c.id);
   const active = summary ? summary.active : c.active; // the cached detail may predate a newer choice
   metaRow(dl, "Case", `${c.case}`, " ", active ? h("span", { class: "badge active" }, "active") : makeActiveButton(c));
-  metaRow(dl, "Test design", designList(c.case, c.design), staircaseChart(c.case, c.design));
+  metaRow(dl, "Test design", designList(c.case, c.design), staircaseChart(c.case, c.profiles));
   metaRow(dl, "Accuracy", h("strong", {}, fmtPct(a.accuracy)), ` of ${fmtInt(totalRuns)} test runs`);
   metaRow(dl, h("abbr", { title: "neighbours of the k-NN vote" }, "k"), String(a.k));
   metaRow(dl, h("abbr", { title: "principal components kept" }, "N′"), `${c.components}`, c.standardised ? " (standardised features)" : "");
@@ -416,6 +416,12 @@ function renderDetail(c) {
       return u ? `${o} [${u}]` : o;
     }).join(", ");
     metaRow(dl, "Measurement", `${c.layout.samples} ${c.mode === "dynamic" ? "samples in time" : "samples"} of ${outs}`);
+    // several tests: where each test's samples lie in what POST /diagnose takes
+    if ((c.layout.tests || []).length > 1) {
+      metaRow(dl, "Tests", h("ol", { class: "test-layout", "data-testid": "test-layout" }, c.layout.tests.map((t, k) =>
+        h("li", {}, `test ${k + 1} (${t.kind}): samples ${t.first_sample + 1}–${t.first_sample + t.samples}` +
+          (t.sample_times_s.length ? ` at ${fmtNum(t.sample_times_s[0])}–${fmtNum(t.sample_times_s[t.sample_times_s.length - 1])} s of its own clock` : "")))));
+    }
   }
   if (c.failed_runs) metaRow(dl, "Failed runs", String(c.failed_runs));
   metaRow(dl, "Trained", fmtWhen(c.created_at));
@@ -629,41 +635,52 @@ function lineChart({ title, desc, xLabel, yLabel, series, diagonal, valueName })
 }
 
 /**
- * A dynamic test's input profile at a design, as a staircase: the pre-test phase at the nominal
- * inputs, then each of the case's `steps` levels (`u[1]`, `u[2]`, …), every input drawn as a
- * share of its range [lower, upper]. Null for a steady test.
+ * The input profiles of a design's dynamic tests (the server's `profiles`), as staircases: the
+ * pre-test phase at the nominal inputs, then each level at its switching times, every input drawn
+ * as a share of its range [lower, upper]. Null when no test is dynamic.
  */
-function staircaseChart(caseId, design) {
+function staircaseChart(caseId, profiles) {
   const c = state.caseById.get(caseId);
-  if (!c || c.test.kind !== "dynamic" || !design || !(c.test.step_times_s || []).length) return null;
-  const times = c.test.step_times_s;
-  const end = times[times.length - 1];
-  const base = (name) => name.replace(/\[\d+\]$/, "");
-  const inputs = [];
-  for (const i of c.inputs) {
-    if (!inputs.some((x) => x.name === base(i.name))) inputs.push({ name: base(i.name), unit: i.unit, lower: i.lower, upper: i.upper, nominal: i.nominal });
-  }
-  const level = (name, j) => design[c.test.steps > 1 ? `${name}[${j + 1}]` : name];
-  // a design of several tests names its inputs test by test (`test1.u1`): no single staircase
-  if (inputs.some((inp) => times.slice(0, -1).some((_, j) => typeof level(inp.name, j) !== "number"))) return null;
+  if (!c || !profiles || !profiles.length) return null;
+  // the case's design variables carry level and test marks (`u1[2]`, `test2.u1`): the ranges
+  // are the input's own
+  const base = (name) => name.replace(/^test\d+\./, "").replace(/\[\d+\]$/, "");
+  const range = new Map();
+  for (const i of c.inputs) if (!range.has(base(i.name))) range.set(base(i.name), i);
+  const box = h("div", { class: "staircases" });
+  for (const p of profiles) box.append(profileFigure(p, range, profiles.length > 1));
+  return box;
+}
+
+function profileFigure(p, range, several) {
+  const levels = p.levels;
+  const end = levels[levels.length - 1].end_s;
+  const pre = levels.find((l) => l.pre_test);
+  const switchAt = pre ? pre.end_s : levels[0].start_s;
+  const inputs = p.inputs.map((name) => {
+    const r = range.get(name) || { unit: "", lower: 0, upper: 1 };
+    return { name, unit: r.unit, lower: r.lower, upper: r.upper };
+  });
   const share = (inp, v) => (inp.upper > inp.lower ? (v - inp.lower) / (inp.upper - inp.lower) : 0);
-  const desc = inputs.map((inp) => `${inp.name}: nominal ${fmtNum(inp.nominal)} until ${fmtNum(c.test.switch_time_s)} s, then ` +
-    times.slice(0, -1).map((t, j) => `${fmtNum(level(inp.name, j))} from ${fmtNum(t)} s`).join(", ")).join("; ");
-  const { svg, X, Y } = chartFrame({ title: "Input profile", desc, xLabel: `time / ${fmtNum(end)} s`, yLabel: "share of input range" });
+  const desc = inputs.map((inp, n) => `${inp.name}: ` + levels.map((l) =>
+    `${fmtNum(l.inputs[n])} from ${fmtNum(l.start_s)} s${l.pre_test ? " (pre-test, nominal)" : ""}`).join(", ")).join("; ");
+  const title = several ? `Input profile of test ${p.test}` : "Input profile";
+  const { svg, X, Y } = chartFrame({ title, desc, xLabel: `time / ${fmtNum(end)} s`, yLabel: "share of input range" });
   inputs.forEach((inp, n) => {
-    const pts = [[0, share(inp, inp.nominal)], [c.test.switch_time_s / end, share(inp, inp.nominal)]];
-    times.slice(0, -1).forEach((t, j) => {
-      const y = share(inp, level(inp.name, j));
-      pts.push([t / end, y], [times[j + 1] / end, y]);
-    });
-    svg.append(s("polyline", { class: "curve staircase", "data-input": inp.name, stroke: PALETTE[n % PALETTE.length],
+    const pts = [];
+    for (const l of levels) {
+      const y = share(inp, l.inputs[n]);
+      pts.push([l.start_s / end, y], [l.end_s / end, y]);
+    }
+    svg.append(s("polyline", { class: "curve staircase", "data-input": inp.name, "data-test": String(p.test), stroke: PALETTE[n % PALETTE.length],
       points: pts.map(([x, y]) => `${X(x).toFixed(2)},${Y(y).toFixed(2)}`).join(" ") }, s("title", {}, inp.name)));
   });
-  svg.append(s("line", { class: "chance", x1: X(c.test.switch_time_s / end), y1: Y(0), x2: X(c.test.switch_time_s / end), y2: Y(1) }));
+  svg.append(s("line", { class: "chance", x1: X(switchAt / end), y1: Y(0), x2: X(switchAt / end), y2: Y(1) }));
   const key = h("ul", { class: "design-key" }, inputs.map((inp, n) => h("li", { style: `color: ${PALETTE[n % PALETTE.length]}` },
     `${inp.name} (${fmtNum(inp.lower)} – ${fmtNum(inp.upper)}${inp.unit ? ` ${fmtUnit(inp.unit)}` : ""})`)));
-  const fig = chartFigure("Input profile (staircase; dashed: the switch)", svg);
+  const fig = chartFigure(`${title} (staircase; dashed: the switch)`, svg);
   fig.dataset.testid = "staircase";
+  fig.dataset.test = String(p.test);
   fig.append(key);
   return fig;
 }
@@ -1303,7 +1320,7 @@ function renderDesignResult(record) {
   box.replaceChildren(
     h("h4", {}, `Optimal design for ${record.case} (${k ? criterionLabel(k) : r.criterion})`),
     h("dl", { class: "meta" },
-      h("dt", {}, "Design"), h("dd", {}, designList(record.case, r.design), staircaseChart(record.case, r.design)),
+      h("dt", {}, "Design"), h("dd", {}, designList(record.case, r.design), staircaseChart(record.case, r.profiles)),
       h("dt", {}, "Criterion value"), h("dd", {}, criterionValueText(r.value)),
       h("dt", {}, "Feasible"), h("dd", {}, r.feasible ? "yes" : "no", ` (bounds ${r.constraint})`),
       h("dt", {}, "Prior used"), h("dd", {}, r.prior === "uncertain" ? "uncertain parameters only" : r.prior === "all" ? "every element of ξ" : "none"),

@@ -151,10 +151,31 @@ pub struct ModelReport {
     pub null_space: Vec<Direction>,
     /// The smallest sets of elements the test cannot tell apart.
     pub confounded: Vec<Direction>,
+    /// With several tests (`Ntest` > 1): what each test alone measures, so that a confounding
+    /// that no single test breaks, and the tests together do not either, can be read off.
+    /// Empty (and left out) for one test, which [`Self::confounded`] describes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tests: Vec<TestInformation>,
     /// The rank threshold, relative to the largest eigenvalue.
     pub rank_tolerance: f64,
     /// Warnings.
     pub warnings: Vec<Warning>,
+}
+
+/// What one test of several measures at the report's design: its data information alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
+pub struct TestInformation {
+    /// Which test (1-based, in the measurement's order).
+    pub test: usize,
+    /// `steady` or `dynamic`.
+    pub mode: String,
+    /// Numerical rank of this test's data information.
+    pub rank: usize,
+    /// Its size (the elements of ξ).
+    pub size: usize,
+    /// The smallest sets of elements this test alone cannot tell apart.
+    pub confounded: Vec<Direction>,
 }
 
 /// Why a model is refused.
@@ -551,6 +572,11 @@ pub fn model_report_at(plant: &dyn Plant, u: &[f64]) -> Result<ModelReport, Repo
             ),
         );
     }
+    let tests = if spec.n_tests() > 1 {
+        per_test_information(spec, &exact, &names)?
+    } else {
+        Vec::new()
+    };
     let (mut null_space, mut confounded) = (Vec::new(), Vec::new());
     if let Some((eig, h)) = data_eigen {
         let lambda_max = eig.eigenvalues.iter().fold(0.0f64, |m, v| m.max(*v));
@@ -576,9 +602,49 @@ pub fn model_report_at(plant: &dyn Plant, u: &[f64]) -> Result<ModelReport, Repo
         information,
         null_space,
         confounded,
+        tests,
         rank_tolerance: RANK_TOLERANCE,
         warnings,
     })
+}
+
+/// Each test's data information from its own rows of the stacked sensitivities (test 1's
+/// samples first, see [`PlantSpec::measurement_len`](crate::model::PlantSpec::measurement_len)),
+/// with its rank and confounded sets.
+fn per_test_information(
+    spec: &crate::model::PlantSpec,
+    exact: &Sensitivity,
+    names: &[String],
+) -> Result<Vec<TestInformation>, ReportError> {
+    let ny = spec.outputs.len();
+    let nf = spec.n_faults().max(1);
+    let mut start = 0;
+    let mut out = Vec::with_capacity(spec.n_tests());
+    for (k, test) in spec.tests().enumerate() {
+        let rows = test.samples() * ny;
+        let q = exact.q.rows(start, rows).into_owned();
+        let sd = &exact.row_sd[start..start + rows];
+        start += rows;
+        let info = Information::new(&q, sd, nf, None)
+            .map_err(|e| ReportError::Sensitivities(e.to_string()))?;
+        let h = &info.data_matrix;
+        let rank = numerical_rank(h, RANK_TOLERANCE);
+        let lambda_max =
+            symmetric_eigen(h).map_or(0.0, |e| e.eigenvalues.iter().fold(0.0f64, |m, v| m.max(*v)));
+        let confounded = if lambda_max > 0.0 {
+            confounded_sets(h, names, lambda_max, rank)
+        } else {
+            Vec::new()
+        };
+        out.push(TestInformation {
+            test: k + 1,
+            mode: test.mode().into(),
+            rank,
+            size: h.nrows(),
+            confounded,
+        });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

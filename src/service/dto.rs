@@ -24,7 +24,7 @@ use afdi_core::diagnosis::assessment::{Assessment, RocCurve, RocPoint};
 use afdi_core::diagnosis::classifier::MeasurementLayout;
 use afdi_core::diagnosis::params::ValidTrainingParams;
 use afdi_core::model::multi_test::{MAX_TESTS, TestKind, TestPlan};
-use afdi_core::model::{Components, DesignVectorError, NamedValue, PlantSpec, cases};
+use afdi_core::model::{Components, DesignVectorError, NamedValue, PlantSpec, TestProfile, cases};
 
 /// A design: input name → value (SI units, see the case's inputs).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
@@ -546,6 +546,55 @@ pub struct DesignResultView {
     /// not inform the faults (`fault_data_information` below `min_fault_data_information`); null for other
     /// criteria.
     pub rejected: Option<RejectedView>,
+    /// The input profile of every dynamic test at the design (pre-test phase, then each level
+    /// with its switching times); left out for steady tests.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub profiles: Vec<TestProfileView>,
+}
+
+/// One dynamic test's input profile at a design: the staircase a page draws.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct TestProfileView {
+    /// Which test (1-based, in the measurement's order).
+    pub test: usize,
+    /// The inputs' names, in the order of each level's `inputs`.
+    pub inputs: Vec<String>,
+    /// The pre-test phase at the nominal inputs from the test's t = 0, then each level.
+    pub levels: Vec<InputLevelView>,
+}
+
+/// One level of a test's input profile.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct InputLevelView {
+    /// When the level starts [s] (from the test's t = 0).
+    pub start_s: f64,
+    /// When it ends [s].
+    pub end_s: f64,
+    /// The inputs held (SI), in the profile's `inputs` order.
+    pub inputs: Vec<f64>,
+    /// Whether this is the pre-test phase (the nominal inputs, whatever the design).
+    pub pre_test: bool,
+}
+
+/// The views of a design's input profiles.
+pub fn profile_views(profiles: &[TestProfile]) -> Vec<TestProfileView> {
+    profiles
+        .iter()
+        .map(|p| TestProfileView {
+            test: p.test,
+            inputs: p.inputs.clone(),
+            levels: p
+                .levels
+                .iter()
+                .map(|l| InputLevelView {
+                    start_s: l.start_s,
+                    end_s: l.end_s,
+                    inputs: l.inputs.clone(),
+                    pre_test: l.pre_test,
+                })
+                .collect(),
+        })
+        .collect()
 }
 
 /// Candidate designs rejected as uninformative.
@@ -580,6 +629,7 @@ impl From<&DesignResult> for DesignResultView {
                 count: x.count,
                 designs: x.designs.clone(),
             }),
+            profiles: profile_views(&r.profiles),
         }
     }
 }

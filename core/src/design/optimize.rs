@@ -30,7 +30,7 @@ use super::information::{
 pub use super::params::DesignOptions;
 use super::params::ParamError;
 use super::sensitivity::{SensitivityMethod, sensitivities};
-use crate::model::{ModelError, NamedValue, Plant};
+use crate::model::{ModelError, NamedValue, Plant, TestProfile};
 use crate::progress::{Progress, Scaled};
 
 /// Failures of a design computation.
@@ -122,6 +122,10 @@ pub struct DesignResult {
     /// the candidate designs the optimiser rejected because the data did not inform the faults.
     #[serde(default)]
     pub rejected: Option<Rejected>,
+    /// The input profile of every dynamic test at the design (the staircases, with their
+    /// switching times); empty (and left out) for steady tests and results written before it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub profiles: Vec<TestProfile>,
 }
 
 /// Candidate designs rejected because the test would not inform the faults
@@ -185,7 +189,10 @@ struct Problem<'a, P: ?Sized> {
     min_information: f64,
     /// The robust parameter points, chosen once for the group ([`robust_points`]).
     robust: RobustPoints,
+    /// The scales of the state margins, then of the switching-time constraints.
     scales: Vec<f64>,
+    /// How many of [`Self::scales`] are state margins.
+    n_state_margins: usize,
     lower: Vec<f64>,
     upper: Vec<f64>,
 }
@@ -200,13 +207,18 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
     ) -> Self {
         let spec = plant.spec();
         let inputs = spec.design_inputs();
+        let mut scales = margin_scales(spec);
+        let n_state_margins = scales.len();
+        let nominal = spec.nominal_design();
+        scales.extend(spec.switch_order_slacks(&nominal).iter().map(|s| s.scale_s));
         Self {
             plant,
             options,
             prior,
             min_information,
             robust,
-            scales: margin_scales(spec),
+            scales,
+            n_state_margins,
             lower: inputs.iter().map(|i| i.lower).collect(),
             upper: inputs.iter().map(|i| i.upper).collect(),
         }
@@ -234,6 +246,18 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
     /// the information (not formed when the model fails for the margins).
     fn measure(&self, z: &[f64]) -> Measured {
         let u = self.design(z);
+        let order = self.switch_margins(&u);
+        if let Some(k) = order.iter().position(|&m| m < 0.0) {
+            // levels out of order are not a test: the model is not run
+            return Measured {
+                z: z.to_vec(),
+                order,
+                outcome: Err(format!(
+                    "switching time {} is out of order",
+                    self.plant.spec().switch_order_slacks(&u)[k].name
+                )),
+            };
+        }
         let outcome = margins(self.plant, &u, &self.robust.points)
             .map(|m| {
                 let information = self.information(&u).map_err(|e| e.to_string());
@@ -242,8 +266,19 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             .map_err(|e| e.to_string());
         Measured {
             z: z.to_vec(),
+            order,
             outcome,
         }
+    }
+
+    /// The switching-time constraints at `u`, divided by their scales (≥ 0 admissible).
+    fn switch_margins(&self, u: &[f64]) -> Vec<f64> {
+        self.plant
+            .spec()
+            .switch_order_slacks(u)
+            .iter()
+            .map(|s| s.slack_s / s.scale_s)
+            .collect()
     }
 
     /// The point a measurement gives under this problem's criterion.
@@ -252,22 +287,25 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
         let (m, information) = match &measured.outcome {
             Ok(pair) => pair,
             Err(reason) => {
+                let mut scaled_margins = vec![-1.0; self.n_state_margins];
+                scaled_margins.extend(&measured.order);
                 return Point {
                     z: z.clone(),
                     feasible: false,
                     score: f64::NEG_INFINITY,
-                    scaled_margins: vec![-1.0; self.scales.len()],
+                    scaled_margins,
                     singular: Some(reason.clone()),
                     rejected: false,
                 };
             }
         };
-        let scaled: Vec<f64> = m
+        let mut scaled: Vec<f64> = m
             .iter()
             .zip(&self.scales)
             .map(|(m, s)| m.margin / s)
             .collect();
-        let feasible = m.iter().all(Margin::satisfied);
+        scaled.extend(&measured.order);
+        let feasible = m.iter().all(Margin::satisfied) && measured.order.iter().all(|&o| o >= 0.0);
         let (score, singular) = match information {
             Ok(info) => match evaluate_informed(
                 self.options.criterion,
@@ -305,6 +343,8 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
 /// computes once for every criterion that shares it.
 struct Measured {
     z: Vec<f64>,
+    /// The switching-time constraints, scaled ([`Problem::switch_margins`]).
+    order: Vec<f64>,
     /// The margins and the information (or why it could not be formed), or why the model failed.
     outcome: Result<(Vec<Margin>, Result<Information, String>), String>,
 }
@@ -414,6 +454,7 @@ fn report<P: Plant + ?Sized>(
         sensitivity: options.sensitivity,
         evaluations,
         seed: options.seed,
+        profiles: spec.profiles(u),
     })
 }
 
@@ -457,17 +498,21 @@ pub fn optimize_all<P: Plant + ?Sized>(
     options: &[DesignOptions],
     progress: &dyn Progress,
 ) -> Vec<Result<DesignResult, DesignError>> {
-    // tests of Σ Nstep levels in all have Σ Nstep times one level's design variables: the
-    // random starts and each local search get Σ Nstep times their budgets (the grid keeps its
-    // total, per_axis below)
-    let levels = plant.spec().levels();
+    // the budgets grow with the design variables, in units of one level's (`Nup`): Σ Nstep
+    // levels, plus the free switching times rounded up to whole levels; the random starts and
+    // each local search get that many times their budgets (the grid keeps its total, per_axis
+    // below)
+    let spec = plant.spec();
+    let levels = spec
+        .design_inputs()
+        .len()
+        .div_ceil(spec.inputs.len().max(1));
     let options: &[DesignOptions] = &options
         .iter()
         .map(|o| o.scaled_to_steps(levels))
         .collect::<Vec<_>>();
     let mut results: Vec<Option<Result<DesignResult, DesignError>>> =
         (0..options.len()).map(|_| None).collect();
-    let spec = plant.spec();
     for (i, o) in options.iter().enumerate() {
         if !o.tests.matches(spec) {
             results[i] = Some(Err(DesignError::InvalidOption {
@@ -926,6 +971,38 @@ mod tests {
             value(&r, "u2")
         );
         assert!((0.0..1e-4).contains(&upper_margin(&r, "h1")));
+    }
+
+    #[test]
+    fn free_switching_times_come_out_in_order_with_the_shortest_level_kept() {
+        // a small search over 3 levels and 2 free switching times (8 variables): whatever it
+        // finds must keep switch[3] at least 600 s after switch[2], the constraint COBYLA sees
+        let plant = ThreeTank::dynamic()
+            .with_steps(3)
+            .and_then(|p| p.with_switching(600.0))
+            .expect("free switching");
+        let options = DesignOptions {
+            random_starts: 8,
+            grid_points: 64,
+            local_starts: 2,
+            max_local_evaluations: 40,
+            ..DesignOptions::new(Criterion::D)
+        };
+        let r = optimize(&plant, &options, &Silent).expect("design");
+        let switch = |j: usize| value(&r, &format!("switch[{j}]"));
+        assert!(
+            switch(3) - switch(2) >= 600.0 - 1e-9,
+            "{} then {}",
+            switch(2),
+            switch(3)
+        );
+        assert!(switch(2) >= 3600.0 && switch(3) <= 5400.0);
+        let u: Vec<f64> = r.design.iter().map(|v| v.value).collect();
+        assert_eq!(plant.spec().check_design(&u), Ok(()));
+        assert!(r.feasible);
+        // the result draws its levels at those times
+        let starts: Vec<f64> = r.profiles[0].levels.iter().map(|l| l.start_s).collect();
+        assert_eq!(starts, vec![0.0, 3000.0, switch(2), switch(3)]);
     }
 
     #[test]

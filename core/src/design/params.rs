@@ -77,10 +77,11 @@ pub struct DesignOptions {
 }
 
 impl DesignOptions {
-    /// The budgets for tests of `steps` input levels in all (`Σ Nstep` over the tests): the
-    /// random starts and each local search's evaluations grow with the design variables,
-    /// `steps` times the one-level budgets; the grid keeps its total (fewer points per axis).
-    /// One level (one steady or one-step test): unchanged.
+    /// The budgets for `steps` levels' worth of design variables (`Σ Nstep` over the tests, plus
+    /// free switching times rounded up to whole levels of `Nup` variables): the random starts and
+    /// each local search's evaluations grow with the design variables, `steps` times the
+    /// one-level budgets; the grid keeps its total (fewer points per axis). One level (one steady
+    /// or one-step test): unchanged.
     pub fn scaled_to_steps(&self, steps: usize) -> Self {
         let steps = steps.max(1);
         Self {

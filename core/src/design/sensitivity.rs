@@ -254,6 +254,61 @@ mod tests {
     }
 
     #[test]
+    fn sensitivities_through_free_switching_times_are_exact() {
+        use crate::numerics::ode::OdeOptions;
+        let tight = OdeOptions::new(1e-11, 1e-13);
+        let plant = ThreeTank::dynamic()
+            .with_tolerances(tight.clone(), tight)
+            .with_steps(3)
+            .and_then(|p| p.with_switching(300.0))
+            .expect("three levels, free switching times");
+        let names: Vec<String> = plant
+            .spec()
+            .design_inputs()
+            .into_iter()
+            .map(|i| i.name)
+            .collect();
+        assert_eq!(names[6..], ["switch[2]", "switch[3]"]);
+        let xi = plant.spec().anticipated();
+        // uneven levels: 3000-3400 s, 3400-5300 s, 5300-6000 s (a switch between samples)
+        let u = [6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5, 3450.0, 5300.0];
+        let staggered = exact(&plant, &u, &xi).expect("staggered");
+        let dual = exact_by_dual_runs(&plant, &u, &xi).expect("dual");
+        assert_agree(&staggered, &dual, 1e-7);
+        let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
+        assert_agree(&staggered, &fd, 1e-6);
+    }
+
+    #[test]
+    fn free_switching_times_at_the_equal_times_are_the_equal_levels() {
+        use crate::numerics::ode::OdeOptions;
+        let tight = OdeOptions::new(1e-11, 1e-13);
+        let equal = ThreeTank::dynamic()
+            .with_tolerances(tight.clone(), tight)
+            .with_steps(3)
+            .expect("three levels");
+        let free = equal.clone().with_switching(300.0).expect("free");
+        let xi = equal.spec().anticipated();
+        let levels = [6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5];
+        let mut u = levels.to_vec();
+        u.extend([4000.0, 5000.0]);
+        assert_eq!(free.spec().nominal_design()[6..], [4000.0, 5000.0]);
+        let a = exact(&equal, &levels, &xi).expect("equal levels");
+        let b = exact(&free, &u, &xi).expect("free at the equal times");
+        assert_eq!(a.outputs, b.outputs);
+        assert_eq!(a.q, b.q);
+        // moved switching times change what is measured
+        u[6] = 3500.0;
+        let c = exact(&free, &u, &xi).expect("moved");
+        assert!(
+            a.outputs
+                .iter()
+                .zip(&c.outputs)
+                .any(|(x, y)| (x - y).abs() > 1e-6)
+        );
+    }
+
+    #[test]
     fn equal_levels_are_the_one_step_test() {
         use crate::numerics::ode::OdeOptions;
         let tight = OdeOptions::new(1e-11, 1e-13);

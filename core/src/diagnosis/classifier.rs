@@ -10,7 +10,7 @@ use super::knn::{Index, Neighbour, Scratch, nearest, vote};
 use super::monitor::{ClassStatistics, Monitor};
 use super::params::ValidTrainingParams;
 use super::pca::Pca;
-use crate::model::{NamedValue, PlantSpec, TestSpec};
+use crate::model::{NamedValue, PlantSpec, TestProfile, TestSpec};
 
 /// Version of the serialised classifier format.
 pub const CLASSIFIER_FORMAT_VERSION: u32 = 1;
@@ -131,6 +131,11 @@ pub struct Classifier {
     /// existed, whose diagnoses then report no limits and never answer out of distribution.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub monitor: Option<Monitor>,
+    /// The input profile of every dynamic test at the design (see
+    /// [`PlantSpec::profiles`](crate::model::PlantSpec::profiles)); empty for steady tests and
+    /// in classifiers written before it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub profiles: Vec<TestProfile>,
 }
 
 /// The lazily built [`Index`] of a classifier's training points.

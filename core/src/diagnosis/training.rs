@@ -256,6 +256,7 @@ pub fn train<P: Plant + ?Sized>(
             .collect::<Vec<_>>()
             .join("+"),
         design: spec.named_design(u),
+        profiles: spec.profiles(u),
         layout,
         classes: spec
             .scenarios

@@ -44,6 +44,8 @@ pub struct CaseOverrides {
     pub diesel: Option<DieselOptions>,
     /// Input levels of a dynamic test (`Nstep`).
     pub steps: Option<usize>,
+    /// A dynamic test's switching times as design variables, with this shortest level \[s\].
+    pub switching_min_duration_s: Option<f64>,
 }
 
 /// The built-in case with this id, with the given overrides.
@@ -70,6 +72,11 @@ pub fn builtin_with(id: &str, overrides: &CaseOverrides) -> Result<Arc<dyn Plant
             "{id} has no input levels to set (it is not a dynamic test)"
         ));
     }
+    if overrides.switching_min_duration_s.is_some() && id != "three-tank-dynamic" {
+        return invalid(format!(
+            "{id} has no switching times to free (it is not a dynamic test)"
+        ));
+    }
     if overrides.initial_state.is_some() && id != "three-tank-dynamic" {
         return invalid(format!(
             "{id} has no initial state to set (it is not a dynamic test)"
@@ -90,6 +97,9 @@ pub fn builtin_with(id: &str, overrides: &CaseOverrides) -> Result<Arc<dyn Plant
             }
             if let Some(steps) = overrides.steps {
                 plant = plant.with_steps(steps)?;
+            }
+            if let Some(min) = overrides.switching_min_duration_s {
+                plant = plant.with_switching(min)?;
             }
             Ok(Arc::new(plant))
         }

@@ -118,6 +118,22 @@ pub enum DesignVectorError {
         /// Upper bound (SI).
         upper: f64,
     },
+    /// A free switching time too close to (or before) the previous one.
+    #[error(
+        "{name} = {value} s must be at least {min_duration_s} s after {previous} = {previous_value} s"
+    )]
+    SwitchOrder {
+        /// The later switching time.
+        name: String,
+        /// Its value \[s\].
+        value: f64,
+        /// The earlier switching time.
+        previous: String,
+        /// Its value \[s\].
+        previous_value: f64,
+        /// The shortest level \[s\].
+        min_duration_s: f64,
+    },
 }
 
 impl DesignVectorError {
@@ -129,7 +145,8 @@ impl DesignVectorError {
             | Self::Duplicate { name }
             | Self::Missing { name }
             | Self::NotFinite { name }
-            | Self::OutOfBounds { name, .. } => Some(name),
+            | Self::OutOfBounds { name, .. }
+            | Self::SwitchOrder { name, .. } => Some(name),
         }
     }
 }
@@ -287,6 +304,10 @@ pub struct DynamicTest {
     /// `Nup × Nstep` values, step by step.
     #[serde(default = "one_step", skip_serializing_if = "is_one_step")]
     pub steps: usize,
+    /// When set (and `steps` > 1), the times at which levels 2…`Nstep` start are design
+    /// variables too, after the levels; otherwise the levels have equal durations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switching: Option<FreeSwitching>,
     /// Sampling times, strictly increasing and after the switch \[s\].
     pub sample_times_s: Vec<f64>,
     /// The state at t = 0.
@@ -307,15 +328,64 @@ fn is_one_step(n: &usize) -> bool {
     *n == 1
 }
 
+/// Switching times as design variables (method notes §2): level `j` of a dynamic test starts at
+/// the design variable `switch[j]` (j = 2…`Nstep`), each bounded so that every level lasts at
+/// least `min_duration_s`, and in increasing order with that gap (a constraint of the design).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct FreeSwitching {
+    /// Shortest duration of a level \[s\] (> 0).
+    pub min_duration_s: f64,
+}
+
 impl DynamicTest {
+    /// The end of the test: its last sample \[s\].
+    pub fn end_s(&self) -> f64 {
+        self.sample_times_s
+            .last()
+            .copied()
+            .unwrap_or(self.switch_time_s)
+    }
+
+    /// Number of switching times among the design variables: `Nstep − 1` when they are free
+    /// ([`Self::switching`]), otherwise 0.
+    pub fn free_switches(&self) -> usize {
+        match self.switching {
+            Some(_) => self.steps.max(1) - 1,
+            None => 0,
+        }
+    }
+
+    /// The bounds of switching time `switch[j]` (j = 2…`Nstep`): every level before and after
+    /// it lasts at least the minimum duration \[s\].
+    pub fn switch_bounds(&self, j: usize) -> (f64, f64) {
+        let min = self.switching.map_or(0.0, |s| s.min_duration_s);
+        let steps = self.steps.max(1) as f64;
+        let j = j as f64;
+        (
+            self.switch_time_s + (j - 1.0) * min,
+            self.end_s() - (steps - j + 1.0) * min,
+        )
+    }
+
+    /// The level boundaries at this test's design `u` (its levels, then its free switching
+    /// times, see [`PlantSpec::test_design`]): [`Self::step_times`] with the free switching times
+    /// in place of the equally spaced ones \[s\].
+    pub fn step_times_at(&self, u: &[f64], n_inputs: usize) -> Vec<f64> {
+        let mut times = self.step_times();
+        let free = self.free_switches();
+        let start = self.steps.max(1) * n_inputs;
+        if free > 0 && u.len() >= start + free {
+            times[1..=free].copy_from_slice(&u[start..start + free]);
+        }
+        times
+    }
+
     /// The times at which the input levels change: the switch, then `steps - 1` equally spaced
     /// times before the last sample, then the last sample \[s\] (`steps + 1` values).
     pub fn step_times(&self) -> Vec<f64> {
-        let end = self
-            .sample_times_s
-            .last()
-            .copied()
-            .unwrap_or(self.switch_time_s);
+        let end = self.end_s();
         let steps = self.steps.max(1);
         (0..=steps)
             .map(|j| {
@@ -329,6 +399,25 @@ impl DynamicTest {
     }
 }
 
+/// The name of a free switching time among the design variables: `switch[j]`, when level `j`
+/// starts (see [`FreeSwitching`]).
+pub const SWITCH_NAME: &str = "switch";
+
+/// One switching-time constraint of a design (see [`PlantSpec::switch_order_slacks`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwitchSlack {
+    /// The later switching time's name, e.g. `switch[3]`.
+    pub name: String,
+    /// The earlier one's name, e.g. `switch[2]`.
+    pub previous: String,
+    /// `later − earlier − min_duration_s` \[s\]: ≥ 0 when admissible.
+    pub slack_s: f64,
+    /// The test's duration after its switch \[s\], to scale the slack.
+    pub scale_s: f64,
+    /// The shortest level \[s\].
+    pub min_duration_s: f64,
+}
+
 /// One level of a dynamic test's input profile: the inputs held from `start_s` to `end_s`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InputLevel {
@@ -340,6 +429,17 @@ pub struct InputLevel {
     pub inputs: Vec<f64>,
     /// Whether this is the pre-test phase (the nominal inputs, whatever the design).
     pub pre_test: bool,
+}
+
+/// One dynamic test's input profile (see [`PlantSpec::profiles`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TestProfile {
+    /// Which test (1-based).
+    pub test: usize,
+    /// The inputs' names, in the order of each level's values.
+    pub inputs: Vec<String>,
+    /// The pre-test phase, then each level.
+    pub levels: Vec<InputLevel>,
 }
 
 /// The test whose measurements are used for diagnosis.
@@ -369,6 +469,15 @@ impl TestSpec {
         match self {
             Self::Steady { .. } => 1,
             Self::Dynamic(d) => d.steps.max(1),
+        }
+    }
+
+    /// This test's design variables with `n_inputs` inputs: `Nup × Nstep` levels, plus the free
+    /// switching times of a dynamic test ([`DynamicTest::free_switches`]).
+    pub fn design_len(&self, n_inputs: usize) -> usize {
+        match self {
+            Self::Steady { .. } => n_inputs,
+            Self::Dynamic(d) => d.steps.max(1) * n_inputs + d.free_switches(),
         }
     }
 
@@ -474,38 +583,97 @@ impl PlantSpec {
     pub fn design_inputs(&self) -> Vec<InputSpec> {
         let several = self.n_tests() > 1;
         let ntests = self.n_tests();
-        self.tests()
-            .enumerate()
-            .flat_map(|(k, test)| {
-                let steps = test.steps();
-                (1..=steps).flat_map(move |j| {
-                    self.inputs.iter().map(move |i| {
-                        let mut name = i.name.clone();
-                        let mut description = i.description.clone();
-                        if steps > 1 {
-                            name = format!("{name}[{j}]");
-                            description = format!("{description} (level {j} of {steps})");
-                        }
-                        if several {
-                            name = format!("test{}.{name}", k + 1);
-                            description = format!("{description} (test {} of {ntests})", k + 1);
-                        }
-                        InputSpec {
-                            name,
-                            description,
-                            ..i.clone()
-                        }
-                    })
-                })
-            })
-            .collect()
+        let prefixed = |k: usize, name: String, description: String| {
+            if several {
+                (
+                    format!("test{}.{name}", k + 1),
+                    format!("{description} (test {} of {ntests})", k + 1),
+                )
+            } else {
+                (name, description)
+            }
+        };
+        let mut out = Vec::new();
+        for (k, test) in self.tests().enumerate() {
+            let steps = test.steps();
+            for j in 1..=steps {
+                for i in &self.inputs {
+                    let (mut name, mut description) = (i.name.clone(), i.description.clone());
+                    if steps > 1 {
+                        name = format!("{name}[{j}]");
+                        description = format!("{description} (level {j} of {steps})");
+                    }
+                    let (name, description) = prefixed(k, name, description);
+                    out.push(InputSpec {
+                        name,
+                        description,
+                        ..i.clone()
+                    });
+                }
+            }
+            if let TestSpec::Dynamic(d) = test {
+                let nominal = d.step_times();
+                for j in 2..=d.free_switches() + 1 {
+                    let (lower, upper) = d.switch_bounds(j);
+                    let (name, description) = prefixed(
+                        k,
+                        format!("{SWITCH_NAME}[{j}]"),
+                        format!("start of input level {j} of {steps}"),
+                    );
+                    out.push(InputSpec {
+                        name,
+                        unit: "s".into(),
+                        description,
+                        lower,
+                        upper,
+                        nominal: nominal[j - 1].clamp(lower, upper),
+                    });
+                }
+            }
+        }
+        out
     }
 
-    /// Test `k`'s (0-based) part of design vector `u`: its `Nup × Nstep` values.
+    /// The switching-time constraints of design `u`: for each pair of consecutive free switching
+    /// times `switch[j]`, `switch[j+1]` of a test, the later's name and the slack
+    /// `switch[j+1] − switch[j] − min_duration_s` \[s\] (≥ 0 when admissible), with the test's
+    /// duration after its switch as the slack's scale. The bounds of each switching time
+    /// ([`DynamicTest::switch_bounds`]) already keep the first and last levels long enough.
+    pub fn switch_order_slacks(&self, u: &[f64]) -> Vec<SwitchSlack> {
+        let mut out = Vec::new();
+        let mut start = 0;
+        let inputs = self.design_inputs();
+        for test in self.tests() {
+            let len = test.design_len(self.inputs.len());
+            if let TestSpec::Dynamic(d) = test
+                && let Some(switching) = d.switching
+            {
+                let first = start + d.steps.max(1) * self.inputs.len();
+                let free = d.free_switches();
+                for j in 1..free {
+                    let (a, b) = (first + j - 1, first + j);
+                    if b < u.len() {
+                        out.push(SwitchSlack {
+                            name: inputs[b].name.clone(),
+                            previous: inputs[a].name.clone(),
+                            slack_s: u[b] - u[a] - switching.min_duration_s,
+                            scale_s: (d.end_s() - d.switch_time_s).max(f64::MIN_POSITIVE),
+                            min_duration_s: switching.min_duration_s,
+                        });
+                    }
+                }
+            }
+            start += len;
+        }
+        out
+    }
+
+    /// Test `k`'s (0-based) part of design vector `u`: its `Nup × Nstep` values, then its free
+    /// switching times (see [`TestSpec::design_len`]).
     pub fn test_design<'a>(&self, u: &'a [f64], k: usize) -> &'a [f64] {
         let n = self.inputs.len();
-        let start: usize = self.tests().take(k).map(|t| t.steps() * n).sum();
-        let len = self.tests().nth(k).map_or(0, |t| t.steps() * n);
+        let start: usize = self.tests().take(k).map(|t| t.design_len(n)).sum();
+        let len = self.tests().nth(k).map_or(0, |t| t.design_len(n));
         let start = start.min(u.len());
         &u[start..(start + len).min(u.len())]
     }
@@ -518,13 +686,35 @@ impl PlantSpec {
         &u[start..(start + n).min(u.len())]
     }
 
-    /// A dynamic test's input profile at design `u` (the staircase): the pre-test phase at the
-    /// nominal inputs from t = 0, then each of the `Nstep` levels; empty for a steady test.
+    /// The input profile of every dynamic test at design `u`, in test order (none for steady
+    /// tests): what a page or a report draws as staircases.
+    pub fn profiles(&self, u: &[f64]) -> Vec<TestProfile> {
+        (0..self.n_tests())
+            .filter_map(|k| {
+                let levels = self.test_profile(u, k);
+                (!levels.is_empty()).then(|| TestProfile {
+                    test: k + 1,
+                    inputs: self.inputs.iter().map(|i| i.name.clone()).collect(),
+                    levels,
+                })
+            })
+            .collect()
+    }
+
+    /// The first test's input profile at design `u` (see [`Self::test_profile`]).
     pub fn input_profile(&self, u: &[f64]) -> Vec<InputLevel> {
-        let TestSpec::Dynamic(test) = &self.test else {
+        self.test_profile(u, 0)
+    }
+
+    /// Test `k`'s (0-based) input profile at design `u` (the staircase), when it is dynamic: the
+    /// pre-test phase at the nominal inputs from the test's t = 0, then each of its `Nstep`
+    /// levels, at their free switching times if it has them; empty for a steady test.
+    pub fn test_profile(&self, u: &[f64], k: usize) -> Vec<InputLevel> {
+        let Some(TestSpec::Dynamic(test)) = self.tests().nth(k) else {
             return Vec::new();
         };
-        let times = test.step_times();
+        let own = self.test_design(u, k);
+        let times = test.step_times_at(own, self.inputs.len());
         let mut out = vec![InputLevel {
             start_s: 0.0,
             end_s: test.switch_time_s,
@@ -534,7 +724,7 @@ impl PlantSpec {
         out.extend(times.windows(2).enumerate().map(|(j, w)| InputLevel {
             start_s: w[0],
             end_s: w[1],
-            inputs: self.step_inputs(u, j).to_vec(),
+            inputs: self.step_inputs(own, j).to_vec(),
             pre_test: false,
         }));
         out
@@ -590,6 +780,12 @@ impl PlantSpec {
         for test in self.tests() {
             self.validate_test(test)?;
         }
+        let names = self.design_inputs();
+        for (k, i) in names.iter().enumerate() {
+            if names[..k].iter().any(|j| j.name == i.name) {
+                return bad(format!("design variable {} is named twice", i.name));
+            }
+        }
         Ok(())
     }
 
@@ -613,6 +809,19 @@ impl PlantSpec {
             }
             if d.steps == 0 {
                 return bad("a dynamic test has at least one input level".into());
+            }
+            if let Some(switching) = d.switching {
+                let min = switching.min_duration_s;
+                let room = d.end_s() - d.switch_time_s;
+                if !(min.is_finite() && min > 0.0) {
+                    return bad("the shortest input level must last more than 0 s".into());
+                }
+                if d.steps as f64 * min > room {
+                    return bad(format!(
+                        "{} levels of at least {min} s do not fit in the {room} s after the switch",
+                        d.steps
+                    ));
+                }
             }
         }
         Ok(())
@@ -645,6 +854,25 @@ impl PlantSpec {
                     upper: i.upper,
                 });
             }
+        }
+        if let Some(s) = self
+            .switch_order_slacks(u)
+            .into_iter()
+            .find(|s| s.slack_s < 0.0)
+        {
+            let value = |name: &str| {
+                inputs
+                    .iter()
+                    .position(|i| i.name == name)
+                    .map_or(f64::NAN, |k| u[k])
+            };
+            return Err(DesignVectorError::SwitchOrder {
+                value: value(&s.name),
+                previous_value: value(&s.previous),
+                name: s.name,
+                previous: s.previous,
+                min_duration_s: s.min_duration_s,
+            });
         }
         Ok(())
     }
@@ -872,6 +1100,53 @@ mod tests {
 
     /// Three levels of the dynamic three-tank: the pre-test phase at the nominal (1e-5, 4e-5),
     /// then 1000 s per level from the switch at 3000 s to the last sample at 6000 s.
+    #[test]
+    fn free_switching_times_are_bounded_ordered_and_named_in_errors() {
+        use crate::model::three_tank::ThreeTank;
+        let plant = ThreeTank::dynamic()
+            .with_steps(3)
+            .and_then(|p| p.with_switching(500.0))
+            .expect("free switching");
+        let spec = plant.spec();
+        let inputs = spec.design_inputs();
+        assert_eq!(inputs.len(), 8);
+        // 3000 s switch, last sample 6000 s, levels of at least 500 s
+        assert_eq!((inputs[6].lower, inputs[6].upper), (3500.0, 5000.0));
+        assert_eq!((inputs[7].lower, inputs[7].upper), (4000.0, 5500.0));
+        assert_eq!(inputs[7].unit, "s");
+        let mut u = vec![1e-5; 6];
+        u.extend([4000.0, 4400.0]);
+        assert_eq!(
+            spec.check_design(&u),
+            Err(DesignVectorError::SwitchOrder {
+                name: "switch[3]".into(),
+                value: 4400.0,
+                previous: "switch[2]".into(),
+                previous_value: 4000.0,
+                min_duration_s: 500.0,
+            })
+        );
+        assert_eq!(
+            spec.check_design(&u).unwrap_err().input(),
+            Some("switch[3]")
+        );
+        u[7] = 4500.0;
+        assert_eq!(spec.check_design(&u), Ok(()));
+        let slacks = spec.switch_order_slacks(&u);
+        assert_eq!(slacks.len(), 1);
+        assert_eq!((slacks[0].slack_s, slacks[0].scale_s), (0.0, 3000.0));
+        let profile = spec.input_profile(&u);
+        let starts: Vec<f64> = profile.iter().map(|l| l.start_s).collect();
+        assert_eq!(starts, vec![0.0, 3000.0, 4000.0, 4500.0]);
+        // levels that cannot fit are refused
+        assert!(
+            ThreeTank::dynamic()
+                .with_steps(4)
+                .and_then(|p| p.with_switching(1000.0))
+                .is_err()
+        );
+    }
+
     #[test]
     fn input_profile_is_the_pre_test_phase_then_each_level() {
         use crate::model::three_tank::ThreeTank;

@@ -67,8 +67,12 @@ impl TestPlan {
         *self == Self::Count(1)
     }
 
-    /// Whether `spec` has the tests of this plan (their number, and their kinds for a list).
+    /// Whether `spec` has the tests of this plan (their number, and their kinds for a list); the
+    /// default plan matches any case (its own tests, one or several).
     pub fn matches(&self, spec: &PlantSpec) -> bool {
+        if self.is_default() {
+            return true;
+        }
         match self {
             Self::Count(n) => spec.n_tests() == *n,
             Self::Kinds(kinds) => {
@@ -97,7 +101,9 @@ impl TestPlan {
         }
     }
 
-    /// The plant with these tests: the plant itself for the default plan; otherwise its test
+    /// The plant with these tests: the plant itself for the default plan, or for a plan that
+    /// matches the tests a case states itself (several; no other plan applies to it); otherwise
+    /// its test
     /// repeated, or per kind its own test when of that kind, a steady test with as many samples
     /// when it is dynamic, or `dynamic` (the case's dynamic test where there is one, see
     /// [`cases::dynamic_test`](super::cases::dynamic_test)).
@@ -106,6 +112,17 @@ impl TestPlan {
     /// [`ModelError::InvalidArgument`] for a bad count or a kind the case has no test of.
     pub fn apply(&self, plant: Arc<dyn Plant>) -> Result<Arc<dyn Plant>, ModelError> {
         self.check().map_err(ModelError::InvalidArgument)?;
+        let own = plant.spec().n_tests();
+        if self.is_default() || (own > 1 && self.matches(plant.spec())) {
+            return Ok(plant);
+        }
+        if own > 1 {
+            // a case that states several tests of its own (a model file's `extra_tests`)
+            return Err(ModelError::InvalidArgument(format!(
+                "case {} states its own {own} tests; leave tests out or give {own}",
+                plant.spec().id
+            )));
+        }
         match self {
             Self::Count(n) => repeated(plant, *n),
             Self::Kinds(kinds) => {

@@ -124,7 +124,10 @@ fn run_one<D: PlantScalar, P: Plant + ?Sized>(
             let mut y = vec![D::constant(0.0); ny];
             let mut state_min = vec![f64::INFINITY; n];
             let mut state_max = vec![f64::NEG_INFINITY; n];
-            for (j, step) in step_plan(test).iter().enumerate() {
+            for (j, step) in step_plan(test, &test.step_times_at(u, spec.inputs.len()))
+                .iter()
+                .enumerate()
+            {
                 let uj = spec.step_inputs(u, j);
                 let run = integrate(
                     &Problem::new(plant, uj, xi),
@@ -167,10 +170,10 @@ struct Step {
     sampled: Vec<bool>,
 }
 
-/// The levels of a dynamic test (see [`DynamicTest::step_times`]). A sample at a level's end
-/// is taken before the inputs change. With one level, the integration is the one-step test's.
-fn step_plan(test: &DynamicTest) -> Vec<Step> {
-    let bounds = test.step_times();
+/// The levels of a dynamic test between the level boundaries `bounds` (see
+/// [`DynamicTest::step_times_at`]). A sample at a level's end is taken before the inputs change.
+/// With one level, the integration is the one-step test's.
+fn step_plan(test: &DynamicTest, bounds: &[f64]) -> Vec<Step> {
     let mut next = 0;
     let mut plan = Vec::with_capacity(bounds.len().saturating_sub(1));
     for w in bounds.windows(2) {
@@ -314,7 +317,10 @@ fn sensitivities_one<P: Plant + ?Sized>(
             let (mut x, mut sens) = (x_switch, s_switch);
             // the states and their sensitivities are continuous through each switch (the
             // levels are designed, not differentiated), so each level starts where the last ended
-            for (j, step) in step_plan(test).iter().enumerate() {
+            for (j, step) in step_plan(test, &test.step_times_at(u, spec.inputs.len()))
+                .iter()
+                .enumerate()
+            {
                 let uj = spec.step_inputs(u, j);
                 let run = integrate_with_sensitivities(
                     &Problem::new(plant, uj, xi),
@@ -365,6 +371,7 @@ mod tests {
 
     fn test(steps: usize, samples: Vec<f64>) -> DynamicTest {
         DynamicTest {
+            switching: None,
             switch_time_s: 10.0,
             steps,
             sample_times_s: samples,
@@ -374,9 +381,36 @@ mod tests {
         }
     }
 
+    fn equal_plan(test: &DynamicTest) -> Vec<Step> {
+        step_plan(test, &test.step_times())
+    }
+
+    #[test]
+    fn free_switching_times_move_the_levels_and_are_bounded_by_the_shortest_level() {
+        let mut t = test(3, vec![12.0, 15.0, 18.0, 20.0]);
+        t.switching = Some(crate::model::FreeSwitching {
+            min_duration_s: 1.0,
+        });
+        assert_eq!(t.free_switches(), 2);
+        assert_eq!(t.switch_bounds(2), (11.0, 18.0));
+        assert_eq!(t.switch_bounds(3), (12.0, 19.0));
+        // one input: the levels, then switch[2] = 11 s and switch[3] = 18 s
+        let u = [0.1, 0.2, 0.3, 11.0, 18.0];
+        let times = t.step_times_at(&u, 1);
+        assert_eq!(times, vec![10.0, 11.0, 18.0, 20.0]);
+        let plan = step_plan(&t, &times);
+        assert_eq!(plan[0].times, vec![11.0]);
+        assert_eq!(plan[0].sampled, vec![false]);
+        assert_eq!(plan[1].times, vec![12.0, 15.0, 18.0]);
+        assert_eq!(plan[2].times, vec![20.0]);
+        // without free switching the same design vector's levels are equal
+        t.switching = None;
+        assert_eq!(t.step_times_at(&u[..3], 1), t.step_times());
+    }
+
     #[test]
     fn one_level_integrates_through_the_samples_as_before() {
-        let plan = step_plan(&test(1, vec![12.0, 15.0, 20.0]));
+        let plan = equal_plan(&test(1, vec![12.0, 15.0, 20.0]));
         assert_eq!(plan.len(), 1);
         assert_eq!(
             (plan[0].start, plan[0].times.clone()),
@@ -387,7 +421,7 @@ mod tests {
 
     #[test]
     fn levels_split_the_test_equally_and_a_sample_at_a_switch_takes_the_level_before() {
-        let plan = step_plan(&test(2, vec![12.0, 15.0, 18.0, 20.0]));
+        let plan = equal_plan(&test(2, vec![12.0, 15.0, 18.0, 20.0]));
         assert_eq!(test(2, vec![20.0]).step_times(), vec![10.0, 15.0, 20.0]);
         assert_eq!(plan.len(), 2);
         assert_eq!(plan[0].times, vec![12.0, 15.0]);
@@ -396,7 +430,7 @@ mod tests {
             (plan[1].start, plan[1].times.clone()),
             (15.0, vec![18.0, 20.0])
         );
-        let plan = step_plan(&test(4, vec![20.0]));
+        let plan = equal_plan(&test(4, vec![20.0]));
         let ends: Vec<f64> = plan.iter().map(|s| *s.times.last().expect("end")).collect();
         assert_eq!(ends, vec![12.5, 15.0, 17.5, 20.0]);
         assert_eq!(

@@ -22,6 +22,7 @@ impl Decay {
     pub fn new(dynamic: bool, upper_bound: f64) -> Self {
         let test = if dynamic {
             TestSpec::Dynamic(DynamicTest {
+                switching: None,
                 switch_time_s: 1.0,
                 steps: 1,
                 sample_times_s: vec![2.0, 3.0, 4.0],

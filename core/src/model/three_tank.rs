@@ -26,8 +26,9 @@ use num_dual::Dual64;
 
 use crate::Scalar;
 use crate::model::{
-    Components, DiagnosisDefaults, Distribution, DynamicTest, InitialState, InputSpec, ModelError,
-    OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
+    Components, DiagnosisDefaults, Distribution, DynamicTest, FreeSwitching, InitialState,
+    InputSpec, ModelError, OutputSpec, Plant, PlantSpec, Role, Scenario, StateSpec, TestSpec,
+    XiSpec,
 };
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::OdeOptions;
@@ -66,6 +67,7 @@ impl ThreeTank {
         Self::build(
             "three-tank-dynamic",
             TestSpec::Dynamic(DynamicTest {
+                switching: None,
                 switch_time_s: 3000.0,
                 steps: 1,
                 sample_times_s: (1..=10).map(|i| 3000.0 + 300.0 * i as f64).collect(),
@@ -128,6 +130,24 @@ impl ThreeTank {
             TestSpec::Steady { .. } => {
                 return Err(ModelError::InvalidArgument(
                     "a steady-state test has one input level".into(),
+                ));
+            }
+        }
+        self.spec.validate()?;
+        Ok(self)
+    }
+
+    /// The dynamic test with its switching times as design variables, each level lasting at
+    /// least `min_duration_s` (see [`FreeSwitching`]; with one level there is nothing to move).
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidArgument`] for a steady test or levels that cannot fit.
+    pub fn with_switching(mut self, min_duration_s: f64) -> Result<Self, ModelError> {
+        match &mut self.spec.test {
+            TestSpec::Dynamic(d) => d.switching = Some(FreeSwitching { min_duration_s }),
+            TestSpec::Steady { .. } => {
+                return Err(ModelError::InvalidArgument(
+                    "a steady-state test has no switching times".into(),
                 ));
             }
         }

@@ -267,6 +267,8 @@ impl DesignV1 {
             },
             // version-1 records predate the monotone reduction: all corners
             robust_points: None,
+            // nor did they record the input profile
+            profiles: Vec::new(),
             prior_used: self.prior_used,
             // version-1 records predate the uncertain-only prior: theirs covered every element
             prior: None,

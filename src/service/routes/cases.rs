@@ -146,8 +146,17 @@ pub struct TestView {
     /// `u[1] … u[Nstep]` for each input `u`.
     pub steps: usize,
     /// When the levels change [s]: the switch, each later level's start, then the last sample
-    /// (`steps + 1` values; empty for steady tests).
+    /// (`steps + 1` values; empty for steady tests). With free switching times these are their
+    /// nominal values (equal levels).
     pub step_times_s: Vec<f64>,
+    /// When set, the switching times are design variables (`switch[2]` … `switch[steps]`, in
+    /// s), each level lasting at least this long [s]; null for equal levels.
+    pub switching_min_duration_s: Option<f64>,
+    /// Tests 2, 3, … when the case states several (a model file's `extra_tests`); the design
+    /// then names its variables `test1.u1`, `test2.u1`, …. Left out for one test.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[schema(no_recursion)]
+    pub extra_tests: Vec<TestView>,
 }
 
 /// What `POST /diagnose` expects in `samples`.
@@ -272,18 +281,32 @@ pub struct CaseList {
     pub items: Vec<CaseView>,
 }
 
-fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
-    let plant = case.plant.as_ref();
-    let spec = plant.spec();
-    let user = case.user.as_ref();
-    let (switch_time_s, sample_times_s, step_times_s) = match &spec.test {
-        TestSpec::Steady { .. } => (None, Vec::new(), Vec::new()),
+fn test_view(test: &TestSpec) -> TestView {
+    let (switch_time_s, sample_times_s, step_times_s, switching) = match test {
+        TestSpec::Steady { .. } => (None, Vec::new(), Vec::new(), None),
         TestSpec::Dynamic(d) => (
             Some(d.switch_time_s),
             d.sample_times_s.clone(),
             d.step_times(),
+            d.switching.map(|s| s.min_duration_s),
         ),
     };
+    TestView {
+        kind: test.mode().into(),
+        samples: test.samples(),
+        switch_time_s,
+        sample_times_s,
+        steps: test.steps(),
+        step_times_s,
+        switching_min_duration_s: switching,
+        extra_tests: Vec::new(),
+    }
+}
+
+fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
+    let plant = case.plant.as_ref();
+    let spec = plant.spec();
+    let user = case.user.as_ref();
     CaseView {
         id: spec.id.clone(),
         title: spec.title.clone(),
@@ -295,12 +318,8 @@ fn view(state: &AppState, case: &Case, detailed: bool) -> CaseView {
         definition: user.filter(|_| detailed).map(|u| u.definition.clone()),
         report: user.filter(|_| detailed).map(|u| u.report.clone()),
         test: TestView {
-            kind: spec.test.mode().into(),
-            samples: spec.test.samples(),
-            switch_time_s,
-            sample_times_s: sample_times_s.clone(),
-            steps: spec.steps(),
-            step_times_s,
+            extra_tests: spec.extra_tests.iter().map(test_view).collect(),
+            ..test_view(&spec.test)
         },
         inputs: spec
             .design_inputs()

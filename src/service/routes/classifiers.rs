@@ -10,7 +10,8 @@ use uuid::Uuid;
 use crate::service::classifiers::StoredClassifier;
 use crate::service::clock::rfc3339 as timestamp;
 use crate::service::dto::{
-    AssessmentView, CaseId, DesignValues, TestLayoutView, design_values, test_layouts,
+    AssessmentView, CaseId, DesignValues, TestLayoutView, TestProfileView, design_values,
+    profile_views, test_layouts,
 };
 use crate::service::error::{ApiError, ApiResult, Problem};
 use crate::service::extract::ApiPath;
@@ -105,6 +106,10 @@ pub struct ClassifierView {
     pub assessment: AssessmentView,
     /// Validation scores of every (components, k) tried.
     pub validation: Vec<ValidationView>,
+    /// The input profile of every dynamic test at the design it was trained at; left out for
+    /// steady tests (and classifiers trained before it was recorded).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub profiles: Vec<TestProfileView>,
 }
 
 /// All classifiers, newest first.
@@ -203,6 +208,7 @@ pub async fn get_classifier(
                 accuracy: v.accuracy,
             })
             .collect(),
+        profiles: profile_views(&k.profiles),
     }))
 }
 

@@ -11,9 +11,10 @@ use serde::{Deserialize, Serialize};
 
 use super::expr::{Expr, is_reserved, is_valid_name, parse};
 use super::tape::{CompileError, Symbol, Tape};
+use crate::model::multi_test::MAX_TESTS;
 use crate::model::{
-    Components, DiagnosisDefaults, Distribution, DynamicTest, InitialState, InputSpec, OutputSpec,
-    PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
+    Components, DiagnosisDefaults, Distribution, DynamicTest, FreeSwitching, InitialState,
+    InputSpec, OutputSpec, PlantSpec, Role, Scenario, StateSpec, TestSpec, XiSpec,
 };
 use crate::numerics::ode::OdeOptions;
 
@@ -253,6 +254,11 @@ pub enum TestDefinition {
         #[serde(default = "one", skip_serializing_if = "is_one")]
         #[cfg_attr(feature = "schema", schema(minimum = 1, maximum = 10))]
         steps: usize,
+        /// With `steps` > 1: the levels' switching times are design variables too
+        /// (`switch[2]` … `switch[steps]`, in s), each level lasting at least
+        /// `min_duration_s`; left out, the levels have equal durations.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        switching: Option<FreeSwitching>,
     },
 }
 
@@ -300,6 +306,10 @@ pub struct ModelDefinition {
     pub scenarios: Vec<ScenarioDefinition>,
     /// The test.
     pub test: TestDefinition,
+    /// Tests 2, 3, … of a diagnosis by several tests (`Ntest` > 1, at most 4 in all), each with
+    /// its own design (`test2.u1`, …); the measurement is test 1's samples, then test 2's, ….
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_tests: Vec<TestDefinition>,
     /// Default classifier settings.
     pub diagnosis: DiagnosisDefinition,
 }
@@ -555,6 +565,102 @@ impl ModelDefinition {
     }
 
     /// The case as a [`PlantSpec`], with every number checked.
+    /// One test of the definition as the model states it (`field` names it in errors:
+    /// `test` or `extra_tests[k]`).
+    fn compile_test(
+        &self,
+        test: &TestDefinition,
+        field: &str,
+    ) -> Result<TestSpec, DefinitionError> {
+        Ok(match test {
+            TestDefinition::Steady { samples } => {
+                check_count(&format!("{field}.samples"), *samples, 1, LIMITS.max_samples)?;
+                TestSpec::Steady { samples: *samples }
+            }
+            TestDefinition::Dynamic {
+                switch_time_s,
+                sample_times_s,
+                initial,
+                tolerances,
+                design_tolerances,
+                steps,
+                switching,
+            } => {
+                check_finite(format!("{field}.switch_time_s"), *switch_time_s)?;
+                check_count(&format!("{field}.steps"), *steps, 1, LIMITS.max_steps)?;
+                if *steps * self.inputs.len() > LIMITS.max_design_variables {
+                    return error(
+                        format!("{field}.steps"),
+                        format!(
+                            "{} inputs × {steps} steps is over {} design variables",
+                            self.inputs.len(),
+                            LIMITS.max_design_variables
+                        ),
+                    );
+                }
+                if *switch_time_s < 0.0 {
+                    return error(format!("{field}.switch_time_s"), "must be ≥ 0");
+                }
+                check_count(
+                    &format!("{field}.sample_times_s"),
+                    sample_times_s.len(),
+                    1,
+                    LIMITS.max_samples,
+                )?;
+                let mut previous = *switch_time_s;
+                for (i, &t) in sample_times_s.iter().enumerate() {
+                    if !(t.is_finite() && t > previous) {
+                        return error(
+                            format!("{field}.sample_times_s[{i}]"),
+                            "sample times must increase and follow the switch",
+                        );
+                    }
+                    previous = t;
+                }
+                let ode = |field: &str, t: Option<Tolerances>, default: (f64, f64)| {
+                    let (rtol, atol) = t.map_or(default, |t| (t.rtol, t.atol));
+                    if !(rtol > 0.0 && rtol < 1.0 && atol > 0.0 && atol.is_finite()) {
+                        return error(field, "need 0 < rtol < 1 and atol > 0");
+                    }
+                    Ok(OdeOptions::new(rtol, atol))
+                };
+                if let Some(FreeSwitching { min_duration_s }) = switching {
+                    let end = sample_times_s.last().copied().unwrap_or(*switch_time_s);
+                    if !(min_duration_s.is_finite() && *min_duration_s > 0.0) {
+                        return error(format!("{field}.switching.min_duration_s"), "must be > 0");
+                    }
+                    if *steps as f64 * min_duration_s > end - switch_time_s {
+                        return error(
+                            format!("{field}.switching.min_duration_s"),
+                            format!(
+                                "{steps} levels of at least {min_duration_s} s do not fit in the {} s from the switch to the last sample",
+                                end - switch_time_s
+                            ),
+                        );
+                    }
+                }
+                TestSpec::Dynamic(DynamicTest {
+                    switch_time_s: *switch_time_s,
+                    steps: *steps,
+                    switching: *switching,
+                    sample_times_s: sample_times_s.clone(),
+                    initial: match initial {
+                        InitialDefinition::SteadyAtNominal => InitialState::SteadyAtNominal,
+                        InitialDefinition::Start => InitialState::Given {
+                            state: self.states.iter().map(|s| s.start).collect(),
+                        },
+                    },
+                    ode: ode(&format!("{field}.tolerances"), *tolerances, (1e-4, 1e-6))?,
+                    ode_design: ode(
+                        &format!("{field}.design_tolerances"),
+                        *design_tolerances,
+                        (1e-8, 1e-10),
+                    )?,
+                })
+            }
+        })
+    }
+
     fn spec(&self) -> Result<PlantSpec, DefinitionError> {
         let mut inputs = Vec::with_capacity(self.inputs.len());
         for (i, d) in self.inputs.iter().enumerate() {
@@ -696,73 +802,35 @@ impl ModelDefinition {
                 xi: distributions,
             });
         }
-        let test = match &self.test {
-            TestDefinition::Steady { samples } => {
-                check_count("test.samples", *samples, 1, LIMITS.max_samples)?;
-                TestSpec::Steady { samples: *samples }
-            }
-            TestDefinition::Dynamic {
-                switch_time_s,
-                sample_times_s,
-                initial,
-                tolerances,
-                design_tolerances,
-                steps,
-            } => {
-                check_finite("test.switch_time_s", *switch_time_s)?;
-                check_count("test.steps", *steps, 1, LIMITS.max_steps)?;
-                if *steps * self.inputs.len() > LIMITS.max_design_variables {
-                    return error(
-                        "test.steps",
-                        format!(
-                            "{} inputs × {steps} steps is over {} design variables",
-                            self.inputs.len(),
-                            LIMITS.max_design_variables
-                        ),
-                    );
-                }
-                if *switch_time_s < 0.0 {
-                    return error("test.switch_time_s", "must be ≥ 0");
-                }
-                check_count(
-                    "test.sample_times_s",
-                    sample_times_s.len(),
-                    1,
-                    LIMITS.max_samples,
-                )?;
-                let mut previous = *switch_time_s;
-                for (i, &t) in sample_times_s.iter().enumerate() {
-                    if !(t.is_finite() && t > previous) {
-                        return error(
-                            format!("test.sample_times_s[{i}]"),
-                            "sample times must increase and follow the switch",
-                        );
-                    }
-                    previous = t;
-                }
-                let ode = |field: &str, t: Option<Tolerances>, default: (f64, f64)| {
-                    let (rtol, atol) = t.map_or(default, |t| (t.rtol, t.atol));
-                    if !(rtol > 0.0 && rtol < 1.0 && atol > 0.0 && atol.is_finite()) {
-                        return error(field, "need 0 < rtol < 1 and atol > 0");
-                    }
-                    Ok(OdeOptions::new(rtol, atol))
-                };
-                TestSpec::Dynamic(DynamicTest {
-                    switch_time_s: *switch_time_s,
-                    steps: *steps,
-                    sample_times_s: sample_times_s.clone(),
-                    initial: match initial {
-                        InitialDefinition::SteadyAtNominal => InitialState::SteadyAtNominal,
-                        InitialDefinition::Start => InitialState::Given {
-                            state: self.states.iter().map(|s| s.start).collect(),
-                        },
-                    },
-                    ode: ode("test.tolerances", *tolerances, (1e-4, 1e-6))?,
-                    ode_design: ode("test.design_tolerances", *design_tolerances, (1e-8, 1e-10))?,
-                })
-            }
-        };
-        let dim = test.samples() * outputs.len();
+        let test = self.compile_test(&self.test, "test")?;
+        if self.extra_tests.len() + 1 > MAX_TESTS {
+            return error(
+                "extra_tests",
+                format!("a diagnosis uses at most {MAX_TESTS} tests"),
+            );
+        }
+        let extra_tests = self
+            .extra_tests
+            .iter()
+            .enumerate()
+            .map(|(k, t)| self.compile_test(t, &format!("extra_tests[{k}]")))
+            .collect::<Result<Vec<_>, _>>()?;
+        let all_tests = || std::iter::once(&test).chain(&extra_tests);
+        let variables: usize = all_tests().map(|t| t.design_len(inputs.len())).sum();
+        if variables > LIMITS.max_design_variables {
+            return error(
+                if extra_tests.is_empty() {
+                    "test"
+                } else {
+                    "extra_tests"
+                },
+                format!(
+                    "the tests have {variables} design variables, over {}",
+                    LIMITS.max_design_variables
+                ),
+            );
+        }
+        let dim = all_tests().map(TestSpec::samples).sum::<usize>() * outputs.len();
         let (lo, hi) = match self.diagnosis.components {
             Components::Fixed { n } => (n, n),
             Components::Select { min, max } => (min, max),
@@ -770,7 +838,7 @@ impl ModelDefinition {
         if lo == 0 || lo > hi || hi > dim {
             return error(
                 "diagnosis.components",
-                format!("need 1 ≤ min ≤ max ≤ {dim} (the measured values per test)"),
+                format!("need 1 ≤ min ≤ max ≤ {dim} (the measured values of the tests)"),
             );
         }
         Ok(PlantSpec {
@@ -782,7 +850,7 @@ impl ModelDefinition {
             states,
             scenarios,
             test,
-            extra_tests: Vec::new(),
+            extra_tests,
             diagnosis: DiagnosisDefaults {
                 components: self.diagnosis.components,
                 standardise: self.diagnosis.standardise,

@@ -312,6 +312,116 @@ mod tests {
         example(include_str!("../../../../examples/three-tank.json"))
     }
 
+    /// The three-tank file with the dynamic file's test (two levels, free switching time) as its
+    /// second test.
+    fn steady_then_dynamic() -> serde_json::Value {
+        let mut steady: serde_json::Value =
+            serde_json::from_str(include_str!("../../../../examples/three-tank.json"))
+                .expect("steady example");
+        let dynamic: serde_json::Value =
+            serde_json::from_str(include_str!("../../../../examples/three-tank-dynamic.json"))
+                .expect("dynamic example");
+        let mut test = dynamic["test"].clone();
+        test["steps"] = 2.into();
+        test["switching"] = serde_json::json!({"min_duration_s": 300.0});
+        steady["extra_tests"] = serde_json::json!([test]);
+        steady
+    }
+
+    #[test]
+    fn a_model_file_states_several_tests_and_free_switching_times() {
+        use crate::model::multi_test::TestPlan;
+        use crate::model::simulate::{Fidelity, run_test};
+        let two = example(&steady_then_dynamic().to_string());
+        let spec = two.spec();
+        assert_eq!(spec.n_tests(), 2);
+        let names: Vec<String> = spec.design_inputs().into_iter().map(|i| i.name).collect();
+        assert_eq!(
+            names,
+            [
+                "test1.u1",
+                "test1.u2",
+                "test2.u1[1]",
+                "test2.u2[1]",
+                "test2.u1[2]",
+                "test2.u2[2]",
+                "test2.switch[2]"
+            ]
+        );
+        // test 1's samples, then test 2's, as each file alone measures them
+        let steady = three_tank();
+        let dynamic = example(include_str!("../../../../examples/three-tank-dynamic.json"));
+        let xi = spec.anticipated();
+        let u = [5e-5, 2e-5, 6e-5, 1e-5, 2e-5, 9e-5, 4000.0];
+        let both = run_test(&two, &u, &xi, Fidelity::Design).expect("both tests");
+        let first = run_test(&steady, &u[..2], &xi, Fidelity::Design).expect("steady");
+        assert_eq!(both.samples[..first.samples.len()], first.samples[..]);
+        assert_eq!(both.samples.len(), spec.measurement_len());
+        // the second test's first level lasts until 4000 s: its samples up to 3900 s are the
+        // one-level dynamic test's at the first level
+        let one_level = run_test(&dynamic, &u[2..4], &xi, Fidelity::Design).expect("dynamic");
+        let before_switch = 3 * 3; // samples at 3300, 3600, 3900 s, three outputs each
+        let second = &both.samples[first.samples.len()..];
+        for (a, b) in second[..before_switch].iter().zip(&one_level.samples) {
+            assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{a} vs {b}");
+        }
+        assert!(
+            second[before_switch..]
+                .iter()
+                .zip(&one_level.samples[before_switch..])
+                .any(|(a, b)| (a - b).abs() > 1e-6)
+        );
+        // the case's own tests are what a request without `tests`, or with 2, gets
+        let plant: std::sync::Arc<dyn crate::model::Plant> = std::sync::Arc::new(two);
+        let same = TestPlan::Count(2)
+            .apply(plant.clone())
+            .expect("its own two tests");
+        assert_eq!(same.spec(), plant.spec());
+        assert!(TestPlan::default().matches(plant.spec()));
+        assert!(TestPlan::Count(3).apply(plant).is_err());
+    }
+
+    #[test]
+    fn a_second_test_in_a_model_file_is_checked_by_its_own_path() {
+        let mut bad = steady_then_dynamic();
+        bad["extra_tests"][0]["switching"]["min_duration_s"] = 2000.0.into();
+        let definition: ModelDefinition = serde_json::from_value(bad).expect("it parses");
+        let e = UserPlant::new(definition).expect_err("two levels of 2000 s do not fit in 3000 s");
+        assert_eq!(e.field, "extra_tests[0].switching.min_duration_s");
+        let mut bad = steady_then_dynamic();
+        bad["extra_tests"][0]["sample_times_s"][1] = 10.0.into();
+        let definition: ModelDefinition = serde_json::from_value(bad).expect("it parses");
+        let e = UserPlant::new(definition).expect_err("sample times must increase");
+        assert_eq!(e.field, "extra_tests[0].sample_times_s[1]");
+    }
+
+    #[test]
+    fn the_report_says_for_each_test_that_the_leak_and_c2_stay_confounded() {
+        let two = example(&steady_then_dynamic().to_string());
+        let report = crate::report::model_report(&two).expect("report");
+        assert_eq!(report.tests.len(), 2);
+        for t in &report.tests {
+            let names: Vec<Vec<&str>> = t
+                .confounded
+                .iter()
+                .map(|d| d.weights.iter().map(|w| w.name.as_str()).collect())
+                .collect();
+            assert!(
+                names.iter().any(|n| n.contains(&"rf") && n.contains(&"c2")),
+                "test {} ({}): confounded {names:?}",
+                t.test,
+                t.mode
+            );
+        }
+        assert_eq!(report.tests[0].rank, 3);
+        assert!(
+            report
+                .confounded
+                .iter()
+                .any(|d| d.weights.iter().any(|w| w.name == "rf"))
+        );
+    }
+
     #[test]
     fn the_three_tank_file_computes_what_the_built_in_case_does() {
         let user = three_tank();
