@@ -46,10 +46,36 @@ impl RequestIds {
     }
 }
 
+/// Longest request id: 8 hexadecimal digits, `-`, and up to 20 decimal digits of a `u64`.
+const REQUEST_ID_MAX: usize = 29;
+
+/// `format!("{prefix:08x}-{n:010}")` written into a stack buffer (no `fmt` machinery and no
+/// `String` per request, issue 12); returns the buffer and the length used.
+fn request_id_text(prefix: u32, n: u64) -> ([u8; REQUEST_ID_MAX], usize) {
+    const HEX: &[u8; 16] = b"0123456789abcdef";
+    let mut out = [0u8; REQUEST_ID_MAX];
+    for (i, byte) in out[..8].iter_mut().enumerate() {
+        *byte = HEX[((prefix >> (28 - 4 * i)) & 0xf) as usize];
+    }
+    out[8] = b'-';
+    // the decimal digits backwards, at least 10 (zero-padded)
+    let mut digits = [b'0'; 20];
+    let (mut rest, mut count) = (n, 0);
+    while rest > 0 {
+        digits[19 - count] = b'0' + (rest % 10) as u8;
+        rest /= 10;
+        count += 1;
+    }
+    let count = count.max(10);
+    out[9..9 + count].copy_from_slice(&digits[20 - count..]);
+    (out, 9 + count)
+}
+
 impl MakeRequestId for RequestIds {
     fn make_request_id<B>(&mut self, _request: &axum::http::Request<B>) -> Option<RequestId> {
         let n = self.next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        axum::http::HeaderValue::from_str(&format!("{:08x}-{n:010}", self.prefix))
+        let (text, len) = request_id_text(self.prefix, n);
+        axum::http::HeaderValue::from_bytes(&text[..len])
             .ok()
             .map(RequestId::new)
     }
@@ -165,4 +191,37 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(super::error::method_not_allowed_fallback)
         .layer(middleware)
         .with_state(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::request_id_text;
+    use proptest::prelude::*;
+
+    fn text(prefix: u32, n: u64) -> String {
+        let (bytes, len) = request_id_text(prefix, n);
+        String::from_utf8(bytes[..len].to_vec()).expect("ASCII")
+    }
+
+    #[test]
+    fn request_ids_are_the_formatted_prefix_and_counter() {
+        for (prefix, n) in [
+            (0u32, 0u64),
+            (0, 1),
+            (0xdead_beef, 42),
+            (u32::MAX, 9_999_999_999),
+            (0x0123_4567, 10_000_000_000),
+            (1, u64::MAX),
+        ] {
+            assert_eq!(text(prefix, n), format!("{prefix:08x}-{n:010}"));
+        }
+        assert_eq!(text(0xdead_beef, 42), "deadbeef-0000000042");
+    }
+
+    proptest! {
+        #[test]
+        fn request_ids_equal_format(prefix in any::<u32>(), n in any::<u64>()) {
+            prop_assert_eq!(text(prefix, n), format!("{prefix:08x}-{n:010}"));
+        }
+    }
 }

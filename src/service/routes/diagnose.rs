@@ -5,8 +5,9 @@
 
 use std::collections::BTreeMap;
 
-use axum::Json;
 use axum::extract::State;
+use axum::http::{HeaderValue, header};
+use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use uuid::Uuid;
@@ -131,7 +132,7 @@ fn shape_error(e: DiagnoseError) -> ApiError {
 pub async fn diagnose(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<DiagnoseRequest>,
-) -> ApiResult<Json<DiagnoseResponse>> {
+) -> ApiResult<Response> {
     let threshold = request.threshold.unwrap_or(DEFAULT_THRESHOLD);
     if !(0.0..=1.0).contains(&threshold) {
         return Err(ApiError::validation(
@@ -182,7 +183,7 @@ pub async fn diagnose(
             .get(j)
             .map_or_else(|| format!("class_{j}"), |c| c.id.clone())
     };
-    Ok(Json(DiagnoseResponse {
+    let response = DiagnoseResponse {
         classifier_id: classifier.id,
         case: classifier.case.clone(),
         probabilities: d
@@ -223,5 +224,22 @@ pub async fn diagnose(
                     })
                     .collect(),
             }),
-    }))
+    };
+    json_response(&response, k.classes.len())
+}
+
+/// The response body as JSON in one buffer sized for `classes` classes up front: axum's `Json`
+/// starts at 128 bytes and doubles, so a three-class answer (about 700 bytes) was copied three
+/// times on the way (issue 12). Same bytes and `Content-Type` as `Json`.
+fn json_response(response: &DiagnoseResponse, classes: usize) -> ApiResult<Response> {
+    let mut body = Vec::with_capacity(384 + 192 * classes);
+    serde_json::to_writer(&mut body, response).map_err(ApiError::internal)?;
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        )],
+        body,
+    )
+        .into_response())
 }
