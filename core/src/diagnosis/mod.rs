@@ -10,4 +10,5 @@ pub mod monitor;
 pub mod monte_carlo;
 pub mod params;
 pub mod pca;
+pub mod shards;
 pub mod training;

@@ -19,7 +19,7 @@ use crate::model::{Distribution, Plant};
 use crate::progress::Progress;
 
 /// Which of the three independent Monte Carlo sets (training, k selection, assessment).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum McSet {
     /// Training points of the k-NN classifier (and the fault-free PCA).
@@ -91,6 +91,46 @@ impl McData {
     }
 }
 
+/// The noise standard deviation of every measured value of a row (`Nsp × Ny`, the outputs'
+/// `noise_sd` repeated sample after sample).
+pub fn row_noise_sd<P: Plant + ?Sized>(plant: &P) -> Vec<f64> {
+    let spec = plant.spec();
+    spec.outputs
+        .iter()
+        .map(|o| o.noise_sd)
+        .cycle()
+        .take(spec.measurement_len())
+        .collect()
+}
+
+/// Simulates run `run` of `scenario` in `set` into `row` (its `Nsp × Ny` noisy measurements,
+/// from the run's own stream [`run_rng`]); false when the simulation failed (`row` is then left
+/// as it was). The same run gives the same bits wherever and whenever it is computed.
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_run<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    sd: &[f64],
+    seed: u64,
+    set: McSet,
+    scenario: usize,
+    run: usize,
+    row: &mut [f64],
+) -> bool {
+    let mut rng = run_rng(seed, set, scenario, run);
+    let xi = draw_xi(&plant.spec().scenarios[scenario].xi, &mut rng);
+    match run_test(plant, u, &xi, Fidelity::MonteCarlo) {
+        Ok(test) => {
+            for ((out, y), s) in row.iter_mut().zip(&test.samples).zip(sd) {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                *out = y + s * z;
+            }
+            true
+        }
+        Err(_) => false,
+    }
+}
+
 /// The run was cancelled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Cancelled;
@@ -109,13 +149,7 @@ pub fn simulate_set<P: Plant + ?Sized>(
 ) -> Result<McData, Cancelled> {
     let spec = plant.spec();
     let dim = spec.measurement_len();
-    let sd: Vec<f64> = spec
-        .outputs
-        .iter()
-        .map(|o| o.noise_sd)
-        .cycle()
-        .take(dim)
-        .collect();
+    let sd = row_noise_sd(plant);
     let n_scenarios = spec.scenarios.len();
     let total = runs * n_scenarios;
     let mut rows = vec![0.0; total * dim];
@@ -129,23 +163,12 @@ pub fn simulate_set<P: Plant + ?Sized>(
                 return false;
             }
             let (scenario, run) = (index / runs, index % runs);
-            let mut rng = run_rng(seed, set, scenario, run);
-            let xi = draw_xi(&spec.scenarios[scenario].xi, &mut rng);
-            let result = run_test(plant, u, &xi, Fidelity::MonteCarlo);
+            let good = simulate_run(plant, u, &sd, seed, set, scenario, run, row);
             let k = done.fetch_add(1, Ordering::Relaxed) + 1;
             if k.is_multiple_of(report_every) {
                 progress.report(k as f64 / total as f64);
             }
-            match result {
-                Ok(test) => {
-                    for ((out, y), s) in row.iter_mut().zip(&test.samples).zip(&sd) {
-                        let z: f64 = StandardNormal.sample(&mut rng);
-                        *out = y + s * z;
-                    }
-                    true
-                }
-                Err(_) => false,
-            }
+            good
         })
         .collect();
     if progress.cancelled() {

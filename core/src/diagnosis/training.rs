@@ -157,7 +157,6 @@ pub fn train<P: Plant + ?Sized>(
     let spec = plant.spec();
     spec.check_design(u)?;
     let runs = options.runs_per_scenario;
-    let n_classes = spec.scenarios.len();
     let names: Vec<String> = spec.scenarios.iter().map(|s| s.id.clone()).collect();
     let mut sets = Vec::with_capacity(3);
     for (i, set) in [McSet::Training, McSet::Validation, McSet::Test]
@@ -177,6 +176,43 @@ pub fn train<P: Plant + ?Sized>(
     let test = sets.pop().ok_or(TrainingError::Cancelled)?;
     let validation = sets.pop().ok_or(TrainingError::Cancelled)?;
     let training = sets.pop().ok_or(TrainingError::Cancelled)?;
+    train_checked(plant, u, options, [training, validation, test], progress)
+}
+
+/// Trains and assesses a classifier for the case's test at design `u` from its three Monte
+/// Carlo sets already simulated (training, validation, test: e.g. assembled from shards,
+/// [`super::shards::assemble`]); progress runs from 0.84 to 1, as in [`train`]. With the sets
+/// [`train`] simulates, the classifier is the same, bit for bit.
+///
+/// # Errors
+/// [`TrainingError`] for an inadmissible design, too many failed runs, or cancellation.
+pub fn train_on<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    options: &ValidTrainingParams,
+    sets: [McData; 3],
+    progress: &dyn Progress,
+) -> Result<Classifier, TrainingError> {
+    let spec = plant.spec();
+    spec.check_design(u)?;
+    let names: Vec<String> = spec.scenarios.iter().map(|s| s.id.clone()).collect();
+    for (data, set) in sets.iter().zip([McSet::Training, McSet::Validation, McSet::Test]) {
+        check_failures(data, set, options.runs_per_scenario, &names)?;
+    }
+    train_checked(plant, u, options, sets, progress)
+}
+
+/// [`train_on`] after the design and the failure counts were checked.
+fn train_checked<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    options: &ValidTrainingParams,
+    sets: [McData; 3],
+    progress: &dyn Progress,
+) -> Result<Classifier, TrainingError> {
+    let spec = plant.spec();
+    let n_classes = spec.scenarios.len();
+    let [training, validation, test] = sets;
 
     let (lo, hi) = options.component_range();
     let standardise = options.standardise;
@@ -348,6 +384,27 @@ mod tests {
         )
         .expect("trains");
         assert_ne!(one.training_points, other.training_points);
+    }
+
+    #[test]
+    fn a_training_on_assembled_shards_is_the_single_process_one() {
+        use crate::diagnosis::shards::{SETS, assemble, plan, simulate_shard};
+        let plant = ThreeTank::steady();
+        let u = [6e-5, 1e-5];
+        let opts = options(60);
+        let n = plant.spec().scenarios.len();
+        let dim = plant.spec().measurement_len();
+        let shards: Vec<_> = plan(n, 60, 13)
+            .into_iter()
+            .rev()
+            .map(|k| {
+                let d = simulate_shard(&plant, &u, opts.seed, &k, &Silent).expect("runs");
+                (k, d)
+            })
+            .collect();
+        let sets = SETS.map(|set| assemble(set, n, 60, dim, &shards).expect("covers"));
+        let sharded = train_on(&plant, &u, &opts, sets, &Silent).expect("trains");
+        assert_eq!(sharded, train(&plant, &u, &opts, &Silent).expect("trains"));
     }
 
     #[test]
