@@ -25,6 +25,20 @@ pub struct ServeArgs {
     /// shared by every replica given the same URL; without it, the data directory.
     #[arg(long = "store", env = "AFDI_STORE", value_name = "URL", value_parser = parse_store_url)]
     pub store: Option<String>,
+    /// This replica's name in the shared store's job leases and shard records (with
+    /// `--store`; a random id is added at every start); without it, a random id alone.
+    #[arg(long, env = "AFDI_REPLICA_NAME", value_parser = parse_replica_name)]
+    pub replica_name: Option<String>,
+    /// How long a job's or a Monte Carlo shard's lease lasts on a shared store [s] (renewed every
+    /// third of it): a replica that dies loses its jobs and shards to another this long after.
+    #[arg(long, env = "AFDI_JOB_LEASE_SECONDS", default_value_t = 15,
+          value_parser = clap::value_parser!(u32).range(1..=3600))]
+    pub job_lease_seconds: u32,
+    /// Monte Carlo runs per shard on a shared store (a training's runs of each set and scenario
+    /// are split into shards of this many, computed by every replica's shard worker).
+    #[arg(long, env = "AFDI_RUNS_PER_SHARD", default_value_t = 50,
+          value_parser = clap::value_parser!(u32).range(1..=20_000))]
+    pub runs_per_shard: u32,
     /// Limits.
     #[command(flatten)]
     pub limits: Limits,
@@ -284,6 +298,34 @@ impl Security {
     }
 }
 
+/// A replica name: 1 to 64 letters, digits, `-`, `_` or `.`.
+fn parse_replica_name(s: &str) -> Result<String, String> {
+    if (1..=64).contains(&s.len())
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+    {
+        Ok(s.to_string())
+    } else {
+        Err("1 to 64 letters, digits, '-', '_' or '.'".into())
+    }
+}
+
+impl ServeArgs {
+    /// The lease of jobs and shards on a shared store.
+    pub fn job_lease(&self) -> Duration {
+        Duration::from_secs(self.job_lease_seconds.into())
+    }
+
+    /// This server's name as a lease holder: `<replica name>/<random id>`, or the random id.
+    pub fn lease_owner(&self) -> String {
+        let id = uuid::Uuid::new_v4().simple().to_string();
+        match &self.replica_name {
+            Some(name) => format!("{name}/{id}"),
+            None => id,
+        }
+    }
+}
+
 /// Accepts a PostgreSQL URL only (`postgres://…` or `postgresql://…`).
 fn parse_store_url(s: &str) -> Result<String, String> {
     if s.starts_with("postgres://") || s.starts_with("postgresql://") {
@@ -300,6 +342,9 @@ impl ServeArgs {
             addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: data_dir.into(),
             store: None,
+            replica_name: None,
+            job_lease_seconds: 15,
+            runs_per_shard: 50,
             limits: Limits::default(),
             security: Security::default(),
         }
@@ -324,6 +369,9 @@ mod tests {
         let d = ServeArgs::with_data_dir("./afdi-data");
         assert_eq!(parsed.args.addr, d.addr);
         assert_eq!(parsed.args.data_dir, d.data_dir);
+        assert_eq!(parsed.args.replica_name, d.replica_name);
+        assert_eq!(parsed.args.job_lease_seconds, d.job_lease_seconds);
+        assert_eq!(parsed.args.runs_per_shard, d.runs_per_shard);
         let (a, b) = (parsed.args.limits, d.limits);
         assert_eq!(a.max_running_jobs, b.max_running_jobs);
         assert_eq!(a.job_threads, b.job_threads);

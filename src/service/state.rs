@@ -12,6 +12,7 @@ use super::cases::Cases;
 use super::classifiers::Classifiers;
 use super::config::ServeArgs;
 use super::error::ApiError;
+use super::jobs::shards::ShardWork;
 use super::jobs::{JobContext, JobLimits, Jobs};
 use super::metrics::Metrics;
 use super::store::{Location, Store};
@@ -80,18 +81,33 @@ impl AppState {
             retry_after_secs: limits.retry_after_secs,
             threads: limits.job_threads(),
             job_timeout: limits.job_timeout(),
+            lease: config.job_lease(),
         };
+        let owner = config.lease_owner();
+        // a shared store splits trainings' Monte Carlo between the replicas
+        let shards = ShardWork::new(
+            store.clone(),
+            owner.clone(),
+            config.job_lease(),
+            config.runs_per_shard as usize,
+        );
         let context = Arc::new(JobContext {
             cases: cases.clone(),
             classifiers: classifiers.clone(),
+            shards: shards.clone(),
         });
-        let jobs = Jobs::load(store.clone(), job_limits, context);
+        let jobs = Arc::new(Jobs::load(store.clone(), job_limits, context, owner));
+        jobs.start_background();
+        if let Some(shards) = &shards {
+            shards.spawn_worker(cases.clone(), jobs.pool(), jobs.stop_flag());
+            tracing::info!(owner = %jobs.owner(), runs_per_shard = config.runs_per_shard, "computing Monte Carlo shards of every replica's trainings");
+        }
         let auth = Arc::new(Policy::new(&config.security));
         Ok(Self(Arc::new(AppInner {
             config,
             cases,
             store,
-            jobs: Arc::new(jobs),
+            jobs,
             classifiers,
             metrics: Arc::new(Metrics::default()),
             shutdown: CancellationToken::new(),

@@ -16,15 +16,18 @@
 
 pub mod backend;
 pub mod files;
+mod pg_shards;
 pub mod postgres;
+pub mod shards;
 
 use std::path::PathBuf;
 use std::sync::Mutex;
 
 use serde::Serialize;
 
-pub use backend::{Backend, Change, Event, Follower, RawRecord, RawWrite};
+pub use backend::{Backend, Change, Event, Follower, RawRecord, RawWrite, Renewal};
 pub use files::{LOCK_FILE, PAUSE_BEFORE_RENAME_ENV, STORE_FORMAT};
+pub use shards::ShardBackend;
 
 /// A kind of record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -276,8 +279,29 @@ impl Store {
         owner: &str,
         names: &[String],
         lease: std::time::Duration,
-    ) -> Result<(), StoreError> {
+    ) -> Result<Renewal, StoreError> {
         self.backend.renew_jobs(owner, names, lease)
+    }
+
+    /// Asks the holder of job `name`'s lease to cancel it ([`Backend::request_cancel`]).
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    pub fn request_cancel(&self, name: &str) -> Result<bool, StoreError> {
+        self.backend.request_cancel(name)
+    }
+
+    /// Unfinished jobs whose lease ran out ([`Backend::expired_jobs`]).
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    pub fn expired_jobs(&self) -> Result<Vec<String>, StoreError> {
+        self.backend.expired_jobs()
+    }
+
+    /// The shard table of a shared store ([`Backend::shards`]).
+    pub fn shards(&self) -> Option<&dyn ShardBackend> {
+        self.backend.shards()
     }
 
     /// The path of one file, when the store is a data directory.

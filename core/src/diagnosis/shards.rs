@@ -66,7 +66,9 @@ pub enum ShardError {
     #[error("shard bytes: {0}")]
     Bytes(String),
     /// The shards do not cover every run of every scenario of a set exactly once.
-    #[error("the shards of the {set:?} set do not cover runs 0..{runs} of scenario {scenario} exactly once")]
+    #[error(
+        "the shards of the {set:?} set do not cover runs 0..{runs} of scenario {scenario} exactly once"
+    )]
     Coverage {
         /// The set.
         set: McSet,
@@ -304,7 +306,10 @@ mod tests {
             for set in SETS {
                 let whole = simulate_set(&plant, &u, runs, 5, set, &Silent).expect("runs");
                 let assembled = assemble(set, n, runs, dim, &shards).expect("covers");
-                assert!(same(&whole, &assembled), "{per_shard} runs a shard, {set:?}");
+                assert!(
+                    same(&whole, &assembled),
+                    "{per_shard} runs a shard, {set:?}"
+                );
             }
         }
     }

@@ -196,7 +196,10 @@ pub fn train_on<P: Plant + ?Sized>(
     let spec = plant.spec();
     spec.check_design(u)?;
     let names: Vec<String> = spec.scenarios.iter().map(|s| s.id.clone()).collect();
-    for (data, set) in sets.iter().zip([McSet::Training, McSet::Validation, McSet::Test]) {
+    for (data, set) in sets
+        .iter()
+        .zip([McSet::Training, McSet::Validation, McSet::Test])
+    {
         check_failures(data, set, options.runs_per_scenario, &names)?;
     }
     train_checked(plant, u, options, sets, progress)

@@ -34,6 +34,7 @@ pub mod queue;
 pub mod record;
 pub mod record_v1;
 pub mod runner;
+pub mod shards;
 pub mod stored;
 pub mod work;
 

@@ -19,7 +19,7 @@ use super::runner::WorkError;
 use super::runner::{self, Runner};
 use super::work::JobContext;
 use crate::service::clock;
-use crate::service::store::{Collection, Store, StoreError};
+use crate::service::store::{Collection, Event, Store, StoreError};
 
 /// Why a job was not queued, or a change to it not recorded.
 #[derive(Debug, thiserror::Error)]
@@ -53,8 +53,13 @@ pub enum QueueError {
 
 struct Entry {
     record: JobRecord,
+    /// Set while this server runs (or queues) the job; `None` for a finished job and for one
+    /// another server runs (a shared store), whose record follows the store.
     control: Option<Arc<Control>>,
     events: watch::Sender<JobEvent>,
+    /// This server lost the job's lease (the database was away longer than the lease, and
+    /// another server took the job over): its computation is stopped and its end not written.
+    lost: bool,
 }
 
 impl Entry {
@@ -91,6 +96,9 @@ pub struct JobLimits {
     pub threads: usize,
     /// Wall-clock limit of a running job (`None`: none).
     pub job_timeout: Option<Duration>,
+    /// How long a job's lease lasts on a shared store ([`LEASE`] by default; renewed every
+    /// third of it).
+    pub lease: Duration,
 }
 
 /// What a cancellation did.
@@ -111,8 +119,8 @@ pub enum RemoveOutcome {
     Unfinished(JobRecord),
 }
 
-/// How long a job's lease lasts on a shared store (renewed every third of it while the job is
-/// queued or running).
+/// How long a job's lease lasts on a shared store by default (renewed every third of it while
+/// the job is queued or running; `--job-lease-seconds`).
 pub const LEASE: Duration = Duration::from_secs(15);
 
 /// The job registry.
@@ -124,9 +132,14 @@ pub struct Jobs {
     pool: Option<Arc<rayon::ThreadPool>>,
     store: Arc<Store>,
     runner: Arc<dyn Runner>,
+    context: Arc<JobContext>,
     limits: JobLimits,
     /// Set once shutdown begins: no new jobs; running ones end as interrupted.
     stopping: AtomicBool,
+    /// Set when the registry is dropped or shut down: the background threads end.
+    stopped: Arc<AtomicBool>,
+    /// The runtime jobs taken over are run on (set by [`Jobs::start_background`]).
+    runtime: Mutex<Option<tokio::runtime::Handle>>,
 }
 
 impl std::fmt::Debug for Jobs {
@@ -144,93 +157,73 @@ fn interrupted() -> JobError {
     }
 }
 
-/// Renews, every third of [`LEASE`], the leases of the unfinished jobs of `inner` (a thread,
-/// for as long as the registry lives).
-fn renew_leases(inner: std::sync::Weak<Mutex<Inner>>, store: Arc<Store>, owner: String) {
-    let spawned = std::thread::Builder::new()
-        .name("afdi-job-leases".into())
-        .spawn(move || {
-            loop {
-                std::thread::sleep(LEASE / 3);
-                let Some(inner) = inner.upgrade() else {
-                    return;
-                };
-                let names: Vec<String> = inner
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .jobs
-                    .values()
-                    .filter(|e| !e.record.status.is_terminal())
-                    .map(|e| e.record.id.to_string())
-                    .collect();
-                drop(inner);
-                if !names.is_empty()
-                    && let Err(e) = store.renew_jobs(&owner, &names, LEASE)
-                {
-                    tracing::warn!(target: LOG_TARGET, error = %e, "cannot renew the leases of the running jobs");
-                }
-            }
-        });
-    if let Err(e) = spawned {
-        tracing::error!(target: LOG_TARGET, error = %e, "cannot start the thread that renews job leases");
+/// The record `read` as this build's, checked against its name `stem` and its case; `None`
+/// (logged) when it is inconsistent or of a case this build does not know.
+fn current_record(
+    stem: &str,
+    read: super::stored::ReadRecord,
+    context: &JobContext,
+) -> Option<JobRecord> {
+    if let Err(reason) = read.check(stem) {
+        tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
+        return None;
+    }
+    let Some(plant) = context.plant(read.case()) else {
+        tracing::warn!(target: LOG_TARGET, file = %stem, case = %read.case(), "skipping a job record of an unknown case");
+        return None;
+    };
+    match read.into_current(plant.as_ref()) {
+        Ok(record) => Some(record),
+        Err(reason) => {
+            tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
+            None
+        }
+    }
+}
+
+impl Drop for Jobs {
+    fn drop(&mut self) {
+        self.stopped.store(true, Ordering::SeqCst);
     }
 }
 
 impl Jobs {
-    /// Loads the job records of the store; jobs then run with `context`. Records of jobs that
-    /// were queued or running become failed (`interrupted`), unless their output was stored
-    /// ([`JobSpec::recover`]: then succeeded, and a recovered training's classifier becomes its
-    /// case's active one if the training asked for it, [`JobSpec::activates`]); the changed
-    /// records are written back. On a shared store (PostgreSQL) only the unfinished jobs whose
-    /// lease this server can take ([`Store::claim_job`]: nobody holds it, or it ran out) are
-    /// closed so; those another live server holds are left to it. This server holds the
-    /// leases of its own unfinished jobs and renews them every third of [`LEASE`]. Records of cases this build
-    /// does not know are skipped (and left on disk).
-    pub fn load(store: Arc<Store>, limits: JobLimits, context: Arc<JobContext>) -> Self {
+    /// Loads the job records of the store; jobs then run with `context`, holding leases as
+    /// `owner` (this server's name on a shared store). In the data directory, records of jobs
+    /// that were queued or running become failed (`interrupted`), unless their output was
+    /// stored ([`JobSpec::recover`]: then succeeded, and a recovered training's classifier
+    /// becomes its case's active one if the training asked for it, [`JobSpec::activates`]);
+    /// the changed records are written back. On a shared store (PostgreSQL) unfinished jobs are
+    /// another server's: their records follow the store, and those whose lease runs out are
+    /// taken over and run again ([`Jobs::start_background`]). Records of cases this build does
+    /// not know are skipped (and left in the store).
+    pub fn load(
+        store: Arc<Store>,
+        limits: JobLimits,
+        context: Arc<JobContext>,
+        owner: String,
+    ) -> Self {
         let runner: Arc<dyn Runner> = context.clone();
-        Self::load_with(store, limits, &context, runner)
+        Self::load_with(store, limits, &context, runner, owner)
     }
 
     /// [`Jobs::load`], with jobs computed by `runner`.
     fn load_with(
         store: Arc<Store>,
         limits: JobLimits,
-        context: &JobContext,
+        context: &Arc<JobContext>,
         runner: Arc<dyn Runner>,
+        owner: String,
     ) -> Self {
         let loaded = store.load_all::<JobRecord>();
-        let owner = Uuid::new_v4().to_string();
+        let shared = store.shared();
         let mut inner = Inner::default();
         let mut recovered = Vec::new();
         for (stem, read) in loaded.items {
-            if let Err(reason) = read.check(&stem) {
-                tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
-                continue;
-            }
-            let Some(plant) = context.plant(read.case()) else {
-                tracing::warn!(target: LOG_TARGET, file = %stem, case = %read.case(), "skipping a job record of an unknown case");
+            let Some(mut record) = current_record(&stem, read, context) else {
                 continue;
             };
-            let mut record = match read.into_current(plant.as_ref()) {
-                Ok(record) => record,
-                Err(reason) => {
-                    tracing::warn!(target: LOG_TARGET, file = %stem, %reason, "skipping an inconsistent job record");
-                    continue;
-                }
-            };
-            if !record.status.is_terminal() {
-                // on a shared store, another live server may be running it: leave it alone
-                match store.claim_job(&stem, &owner, LEASE) {
-                    Ok(true) => {}
-                    Ok(false) => {
-                        tracing::info!(target: LOG_TARGET, job = %record.id, "a job another server holds the lease of; left to it");
-                        continue;
-                    }
-                    Err(e) => {
-                        tracing::warn!(target: LOG_TARGET, job = %record.id, error = %e, "cannot claim an unfinished job; left alone");
-                        continue;
-                    }
-                }
+            if !record.status.is_terminal() && !shared {
                 let now = clock::now_ms();
                 record.finished_ms = Some(now);
                 match record.spec.recover(record.id, context) {
@@ -258,28 +251,368 @@ impl Jobs {
                     record,
                     control: None,
                     events,
+                    lost: false,
                 },
             );
         }
-        let inner = Arc::new(Mutex::new(inner));
-        if store.shared() {
-            renew_leases(Arc::downgrade(&inner), store.clone(), owner.clone());
-        }
         let jobs = Self {
-            inner,
+            inner: Arc::new(Mutex::new(inner)),
             owner,
             semaphore: Arc::new(Semaphore::new(limits.max_running)),
             pool: runner::job_pool(limits.threads).map(Arc::new),
             store,
             runner,
+            context: context.clone(),
             limits,
             stopping: AtomicBool::new(false),
+            stopped: Arc::new(AtomicBool::new(false)),
+            runtime: Mutex::new(None),
         };
         jobs.prune();
         for classifier_id in recovered {
             context.classifiers.activate(classifier_id);
         }
         jobs
+    }
+
+    /// The job pool (shard workers compute in it too).
+    pub fn pool(&self) -> Option<Arc<rayon::ThreadPool>> {
+        self.pool.clone()
+    }
+
+    /// Set when the registry stops (shard workers end with it).
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        self.stopped.clone()
+    }
+
+    /// This server's name as a lease holder.
+    pub fn owner(&self) -> &str {
+        &self.owner
+    }
+
+    /// On a shared store, starts what keeps the jobs of several servers in step (on threads of
+    /// their own, for as long as the registry lives; jobs taken over run on the current tokio
+    /// runtime): every third of the lease, this server renews the leases of its unfinished jobs
+    /// (and writes their progress), stops those another server asked to cancel, and takes over
+    /// (with a restart, [`JobRecord::restarts`]) the unfinished jobs whose lease ran out; and the
+    /// records of other servers' jobs follow the store's change notifications, so that any
+    /// replica serves any job's status, events and cancellation. Nothing in the data directory.
+    pub fn start_background(self: &Arc<Self>) {
+        if !self.store.shared() {
+            return;
+        }
+        *self.runtime.lock().unwrap_or_else(|p| p.into_inner()) =
+            tokio::runtime::Handle::try_current().ok();
+        let weak = Arc::downgrade(self);
+        let spawned = std::thread::Builder::new()
+            .name("afdi-job-leases".into())
+            .spawn(move || {
+                let mut first = true;
+                loop {
+                    if !std::mem::take(&mut first) {
+                        let period = match weak.upgrade() {
+                            Some(jobs) => jobs.limits.lease / 3,
+                            None => return,
+                        };
+                        std::thread::sleep(period);
+                    }
+                    let Some(jobs) = weak.upgrade() else {
+                        return;
+                    };
+                    if jobs.stopped.load(Ordering::SeqCst) {
+                        return;
+                    }
+                    jobs.tend_leases();
+                }
+            });
+        if let Err(e) = spawned {
+            tracing::error!(target: LOG_TARGET, error = %e, "cannot start the thread that renews job leases");
+        }
+        let weak = Arc::downgrade(self);
+        let followed = self.store.follow(
+            crate::service::replicas::RESYNC,
+            Box::new(move |event| {
+                let Some(jobs) = weak.upgrade() else {
+                    return false;
+                };
+                match event {
+                    Event::Changed(change) if change.collection == Collection::Jobs => {
+                        jobs.refresh(&change.name);
+                    }
+                    Event::Changed(_) => {}
+                    Event::Resync => jobs.refresh_all(),
+                }
+                !jobs.stopped.load(Ordering::SeqCst)
+            }),
+        );
+        if !followed {
+            tracing::warn!(target: LOG_TARGET, "the job records of other servers are not followed");
+        }
+    }
+
+    /// One round of [`Jobs::start_background`]'s lease keeping (blocking).
+    fn tend_leases(self: &Arc<Self>) {
+        let lease = self.limits.lease;
+        let (names, running): (Vec<String>, Vec<Uuid>) = {
+            let inner = self.lock();
+            let local: Vec<&Entry> = inner
+                .jobs
+                .values()
+                .filter(|e| e.control.is_some() && !e.record.status.is_terminal() && !e.lost)
+                .collect();
+            (
+                local.iter().map(|e| e.record.id.to_string()).collect(),
+                local
+                    .iter()
+                    .filter(|e| e.record.status == JobStatus::Running)
+                    .map(|e| e.record.id)
+                    .collect(),
+            )
+        };
+        if !names.is_empty() {
+            match self.store.renew_jobs(&self.owner, &names, lease) {
+                Ok(renewal) => {
+                    for name in names.iter().filter(|n| !renewal.held.contains(n)) {
+                        self.lose(name);
+                    }
+                    for name in &renewal.cancel {
+                        if let (Ok(id), Some(handle)) = (name.parse::<Uuid>(), self.handle()) {
+                            tracing::info!(target: LOG_TARGET, job = %id, "cancellation asked on another server");
+                            if let Err(e) = handle.block_on(self.cancel(id)) {
+                                tracing::warn!(target: LOG_TARGET, job = %id, error = %e, "cannot record a cancellation");
+                            }
+                        }
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!(target: LOG_TARGET, error = %e, "cannot renew the leases of the running jobs");
+                }
+            }
+        }
+        // the progress of running jobs, for the other replicas' views and streams
+        for id in running {
+            self.persist_blocking(id);
+        }
+        match self.store.expired_jobs() {
+            Ok(expired) => {
+                for name in expired {
+                    self.take_over(&name);
+                }
+            }
+            Err(e) => {
+                tracing::warn!(target: LOG_TARGET, error = %e, "cannot look for jobs whose lease ran out");
+            }
+        }
+    }
+
+    fn handle(&self) -> Option<tokio::runtime::Handle> {
+        self.runtime
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// This server no longer holds job `name`'s lease: its computation stops, and its record
+    /// follows the store again.
+    fn lose(&self, name: &str) {
+        let Ok(id) = name.parse::<Uuid>() else {
+            return;
+        };
+        let mut inner = self.lock();
+        let Some(entry) = inner.jobs.get_mut(&id) else {
+            return;
+        };
+        if entry.record.status.is_terminal() {
+            return;
+        }
+        tracing::warn!(target: LOG_TARGET, job = %id, "lost the lease of a job (another server has taken it over); stopping it here");
+        entry.lost = true;
+        if let Some(c) = &entry.control {
+            c.cancel();
+        }
+    }
+
+    /// Takes over job `name` if its lease can be had (its server died): the job runs again here
+    /// from its spec, with one more restart; a training whose classifier was already stored is
+    /// recorded as succeeded instead.
+    fn take_over(self: &Arc<Self>, name: &str) {
+        let Ok(id) = name.parse::<Uuid>() else {
+            return;
+        };
+        if self.stopping.load(Ordering::SeqCst) {
+            return;
+        }
+        if self
+            .lock()
+            .jobs
+            .get(&id)
+            .is_some_and(|e| e.control.is_some() && !e.lost)
+        {
+            return;
+        }
+        match self.store.claim_job(name, &self.owner, self.limits.lease) {
+            Ok(true) => {}
+            Ok(false) => return,
+            Err(e) => {
+                tracing::warn!(target: LOG_TARGET, job = %id, error = %e, "cannot claim a job whose lease ran out");
+                return;
+            }
+        }
+        let read = match self.store.read_one::<JobRecord>(name) {
+            Ok(Some(read)) => read,
+            Ok(None) => return,
+            Err(e) => {
+                tracing::warn!(target: LOG_TARGET, job = %id, error = %e, "cannot read a job taken over");
+                return;
+            }
+        };
+        let Some(mut record) = current_record(name, read, &self.context) else {
+            return;
+        };
+        if record.status.is_terminal() {
+            return;
+        }
+        let Some(handle) = self.handle() else {
+            return;
+        };
+        if let Some(output) = record.spec.recover(record.id, &self.context) {
+            tracing::warn!(target: LOG_TARGET, job = %id, "took over a job whose result was already stored");
+            let activates = record.spec.activates(&output);
+            record.status = JobStatus::Succeeded;
+            record.progress = 1.0;
+            record.finished_ms = Some(clock::now_ms());
+            record.output = Some(output);
+            self.install(record, None);
+            self.persist_blocking(id);
+            if let Some(c) = activates {
+                self.context.classifiers.activate(c);
+            }
+            return;
+        }
+        record.restarts += 1;
+        record.status = JobStatus::Queued;
+        tracing::warn!(target: LOG_TARGET, job = %id, restarts = record.restarts, "took over a job whose server died; running it again from its spec");
+        let control = self.install(record.clone(), Some(()));
+        self.persist_blocking(id);
+        if let Some(control) = control {
+            let this = self.clone();
+            handle.spawn(async move { this.run(record, control).await });
+        }
+    }
+
+    /// Puts `record` in memory (keeping the event stream of an entry already there); with
+    /// `local`, as a job this server runs: its control.
+    fn install(&self, record: JobRecord, local: Option<()>) -> Option<Arc<Control>> {
+        let mut inner = self.lock();
+        let id = record.id;
+        let events = match inner.jobs.remove(&id) {
+            Some(old) => old.events,
+            None => watch::channel(record.event()).0,
+        };
+        let control = local.map(|()| Arc::new(Control::new(events.clone())));
+        if control.is_some() {
+            inner.active += 1;
+        }
+        events.send_replace(record.event());
+        inner.jobs.insert(
+            id,
+            Entry {
+                record,
+                control: control.clone(),
+                events,
+                lost: false,
+            },
+        );
+        control
+    }
+
+    /// Re-reads job record `name` from the store, unless this server runs the job.
+    fn refresh(&self, name: &str) {
+        let Ok(id) = name.parse::<Uuid>() else {
+            return;
+        };
+        if self
+            .lock()
+            .jobs
+            .get(&id)
+            .is_some_and(|e| e.control.is_some() && !e.lost)
+        {
+            return;
+        }
+        let read = match self.store.read_one::<JobRecord>(name) {
+            Ok(read) => read,
+            Err(e) => {
+                tracing::warn!(target: LOG_TARGET, job = %id, error = %e, "cannot re-read a job record");
+                return;
+            }
+        };
+        let Some(read) = read else {
+            let mut inner = self.lock();
+            if inner.jobs.get(&id).is_some_and(|e| e.control.is_none()) {
+                inner.jobs.remove(&id);
+            }
+            return;
+        };
+        let Some(record) = current_record(name, read, &self.context) else {
+            return;
+        };
+        let mut inner = self.lock();
+        match inner.jobs.get_mut(&id) {
+            Some(e) if e.control.is_some() && !e.lost => {}
+            Some(e) => {
+                if e.record != record {
+                    e.events.send_replace(record.event());
+                    e.record = record;
+                }
+            }
+            None => {
+                let (events, _) = watch::channel(record.event());
+                inner.jobs.insert(
+                    id,
+                    Entry {
+                        record,
+                        control: None,
+                        events,
+                        lost: false,
+                    },
+                );
+            }
+        }
+    }
+
+    /// Re-reads the records this server does not run (a notification may have been missed):
+    /// new ones, unfinished ones, and those gone from the store.
+    fn refresh_all(&self) {
+        let names = match self.store.names(Collection::Jobs) {
+            Ok(names) => names,
+            Err(e) => {
+                tracing::warn!(target: LOG_TARGET, error = %e, "cannot list the job records");
+                return;
+            }
+        };
+        let stale: Vec<String> = {
+            let mut inner = self.lock();
+            let present: std::collections::HashSet<&str> =
+                names.iter().map(String::as_str).collect();
+            inner
+                .jobs
+                .retain(|id, e| e.control.is_some() || present.contains(id.to_string().as_str()));
+            names
+                .iter()
+                .filter(|n| {
+                    n.parse::<Uuid>().is_ok_and(|id| {
+                        inner
+                            .jobs
+                            .get(&id)
+                            .is_none_or(|e| e.control.is_none() && !e.record.status.is_terminal())
+                    })
+                })
+                .cloned()
+                .collect()
+        };
+        for name in stale {
+            self.refresh(&name);
+        }
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -340,7 +673,8 @@ impl Jobs {
         let this = self.clone();
         tokio::task::spawn_blocking(move || {
             this.store.write_latest(&id.to_string(), || this.get(id))?;
-            this.store.claim_job(&id.to_string(), &this.owner, LEASE)?;
+            this.store
+                .claim_job(&id.to_string(), &this.owner, this.limits.lease)?;
             Ok::<(), StoreError>(())
         })
         .await??;
@@ -377,6 +711,7 @@ impl Jobs {
             spec,
             output: None,
             error: None,
+            restarts: 0,
         };
         let (events, _) = watch::channel(record.event());
         let control = Arc::new(Control::new(events.clone()));
@@ -402,6 +737,7 @@ impl Jobs {
                     record: record.clone(),
                     control: Some(control.clone()),
                     events,
+                    lost: false,
                 },
             );
         }
@@ -499,6 +835,15 @@ impl Jobs {
             if entry.record.status.is_terminal() {
                 return;
             }
+            if entry.lost {
+                // another server runs it now: its record is that server's to write
+                entry.control = None;
+                entry.lost = false;
+                inner.active = inner.active.saturating_sub(1);
+                drop(inner);
+                self.refresh(&id.to_string());
+                return;
+            }
             let timed_out = entry.control.as_ref().is_some_and(|c| c.timed_out());
             let r = &mut entry.record;
             r.finished_ms = Some(clock::now_ms());
@@ -577,6 +922,22 @@ impl Jobs {
     /// # Errors
     /// A storage error when the record of a cancelled queued job cannot be written.
     pub async fn cancel(self: &Arc<Self>, id: Uuid) -> Result<Option<CancelOutcome>, QueueError> {
+        let foreign = {
+            let inner = self.lock();
+            let Some(entry) = inner.jobs.get(&id) else {
+                return Ok(None);
+            };
+            (entry.control.is_none() && !entry.record.status.is_terminal())
+                .then(|| entry.snapshot())
+        };
+        if let Some(record) = foreign {
+            // another server's job: it sees the request when it renews the lease
+            let this = self.clone();
+            tokio::task::spawn_blocking(move || this.store.request_cancel(&id.to_string()))
+                .await??;
+            tracing::info!(target: LOG_TARGET, job = %id, "cancellation asked of the server running the job");
+            return Ok(Some(CancelOutcome::Cancelling(record)));
+        }
         let queued_cancelled = {
             let mut inner = self.lock();
             let Some(entry) = inner.jobs.get_mut(&id) else {
@@ -717,6 +1078,7 @@ impl Jobs {
     /// server dropped without [`Jobs::shutdown`]).
     pub fn stop_now(&self) {
         self.stopping.store(true, Ordering::SeqCst);
+        self.stopped.store(true, Ordering::SeqCst);
         for entry in self.lock().jobs.values() {
             if let Some(c) = &entry.control {
                 c.cancel();
@@ -728,11 +1090,12 @@ impl Jobs {
     /// stop (they end as interrupted), and waits up to `timeout` for them.
     pub async fn shutdown(self: &Arc<Self>, timeout: Duration) {
         self.stopping.store(true, Ordering::SeqCst);
+        self.stopped.store(true, Ordering::SeqCst);
         let queued: Vec<Uuid> = {
             let mut inner = self.lock();
             let mut queued = Vec::new();
             let mut ended = 0;
-            for entry in inner.jobs.values_mut() {
+            for entry in inner.jobs.values_mut().filter(|e| e.control.is_some()) {
                 match entry.record.status {
                     JobStatus::Queued => {
                         entry.record.status = JobStatus::Failed;
@@ -770,7 +1133,7 @@ impl Jobs {
             let mut inner = self.lock();
             let mut stuck = Vec::new();
             for entry in inner.jobs.values_mut() {
-                if !entry.record.status.is_terminal() {
+                if entry.control.is_some() && !entry.record.status.is_terminal() {
                     entry.record.status = JobStatus::Failed;
                     entry.record.error = Some(interrupted());
                     entry.record.finished_ms = Some(clock::now_ms());
@@ -849,20 +1212,31 @@ mod tests {
             retry_after_secs: 3,
             threads: 1,
             job_timeout: None,
+            lease: LEASE,
         }
     }
 
     fn context(store: &Arc<Store>) -> Arc<JobContext> {
         let cases = Arc::new(crate::service::cases::Cases::load(store.clone()));
         let classifiers = Arc::new(Classifiers::load(store.clone(), &cases));
-        Arc::new(JobContext { cases, classifiers })
+        Arc::new(JobContext {
+            cases,
+            classifiers,
+            shards: None,
+        })
     }
 
     /// A registry whose jobs [`Scripted`] runs.
     fn scripted(dir: &std::path::Path, limits: JobLimits) -> Arc<Jobs> {
         let store = Arc::new(Store::open(dir).expect("store"));
         let context = context(&store);
-        Arc::new(Jobs::load_with(store, limits, &context, Arc::new(Scripted)))
+        Arc::new(Jobs::load_with(
+            store,
+            limits,
+            &context,
+            Arc::new(Scripted),
+            "test".into(),
+        ))
     }
 
     async fn submit(jobs: &Arc<Jobs>, spec: JobSpec) -> JobRecord {
@@ -1042,6 +1416,7 @@ mod tests {
             store.clone(),
             limits(1, 1, 100),
             context(&store),
+            "test".into(),
         ));
         let r = submit(&jobs, design(2019)).await;
         let done = wait_terminal(&jobs, r.id).await;

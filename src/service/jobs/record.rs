@@ -202,6 +202,15 @@ pub struct JobRecord {
     pub output: Option<JobOutput>,
     /// The error, when failed.
     pub error: Option<JobError>,
+    /// How many times another server took the job over after its server died (its lease ran
+    /// out, on a shared store) and ran it again from its spec.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub restarts: u32,
+}
+
+/// Whether a count is 0 (left out of records, events and views).
+pub fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 impl JobRecord {
@@ -218,6 +227,7 @@ impl JobRecord {
             status: self.status,
             progress: self.progress,
             error: self.error.clone(),
+            restarts: self.restarts,
         }
     }
 }
@@ -257,4 +267,10 @@ pub struct JobEvent {
     pub progress: f64,
     /// The error, when failed.
     pub error: Option<JobError>,
+    /// How many times the job was restarted on another server after its server died (left
+    /// out while 0): an event whose `restarts` grew announces a restart, the job running again
+    /// from its spec (a training reuses the Monte Carlo shards already computed).
+    #[serde(skip_serializing_if = "is_zero")]
+    #[schema(minimum = 1)]
+    pub restarts: u32,
 }

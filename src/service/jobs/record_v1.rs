@@ -191,6 +191,7 @@ impl RecordV1 {
             spec: self.spec,
             output,
             error: self.error,
+            restarts: 0,
         })
     }
 }

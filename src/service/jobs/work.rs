@@ -8,11 +8,12 @@ use uuid::Uuid;
 
 use super::record::{JobOutput, JobRecord, JobSpec, TrainingOutput};
 use super::runner::{Runner, WorkError};
+use super::shards::ShardWork;
 use crate::service::cases::Cases;
 use crate::service::classifiers::{Classifiers, StoredClassifier};
 use crate::service::clock;
 use afdi_core::design::optimize::{DesignError, optimize};
-use afdi_core::diagnosis::training::{TrainingError, train};
+use afdi_core::diagnosis::training::{TrainingError, train, train_on};
 use afdi_core::model::Plant;
 use afdi_core::progress::Progress;
 
@@ -23,6 +24,9 @@ pub struct JobContext {
     pub cases: Arc<Cases>,
     /// Trained classifiers.
     pub classifiers: Arc<Classifiers>,
+    /// Where a training's Monte Carlo is split between replicas (a shared store); `None`: it
+    /// runs in this process.
+    pub shards: Option<Arc<ShardWork>>,
 }
 
 impl std::fmt::Debug for JobContext {
@@ -73,11 +77,26 @@ impl JobSpec {
                 let design = settings
                     .design_vector(plant.spec())
                     .map_err(|e| WorkError::Failed(e.to_string()))?;
-                let classifier = train(plant.as_ref(), &design, &settings.options(), progress)
-                    .map_err(|e| match e {
+                let options = settings.options();
+                let trained = match &ctx.shards {
+                    None => train(plant.as_ref(), &design, &options, progress),
+                    Some(shards) => {
+                        let job = id.to_string();
+                        let sets = shards
+                            .simulate(&job, plant.as_ref(), &options, progress)
+                            .inspect_err(|_| shards.finished(&job, false))?;
+                        train_on(plant.as_ref(), &design, &options, sets, progress)
+                    }
+                };
+                let classifier = trained.map_err(|e| {
+                    if let Some(shards) = &ctx.shards {
+                        shards.finished(&id.to_string(), false);
+                    }
+                    match e {
                         TrainingError::Cancelled => WorkError::Cancelled,
                         e => WorkError::Failed(e.to_string()),
-                    })?;
+                    }
+                })?;
                 let case = plant.spec().id.clone();
                 let stored = StoredClassifier {
                     id: Uuid::new_v4(),
@@ -94,6 +113,9 @@ impl JobSpec {
                     .classifiers
                     .add(stored, settings.activate)
                     .map_err(|e| WorkError::Storage(e.to_string()))?;
+                if let Some(shards) = &ctx.shards {
+                    shards.finished(&id.to_string(), true);
+                }
                 Ok(JobOutput::Training(TrainingOutput::of(&stored)))
             }
         }

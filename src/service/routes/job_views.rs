@@ -61,6 +61,11 @@ pub struct JobHeader {
     pub finished_at: Option<String>,
     /// The error, once failed.
     pub error: Option<JobError>,
+    /// How many times it was restarted on another replica after its replica died (left out
+    /// while 0).
+    #[serde(skip_serializing_if = "crate::service::jobs::record::is_zero")]
+    #[schema(minimum = 1)]
+    pub restarts: u32,
 }
 
 impl JobHeader {
@@ -77,6 +82,7 @@ impl JobHeader {
             started_at: record.started_ms.map(timestamp),
             finished_at: record.finished_ms.map(timestamp),
             error: record.error.clone(),
+            restarts: record.restarts,
         }
     }
 }

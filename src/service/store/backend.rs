@@ -1,7 +1,17 @@
 //! What a store backend does: keep versioned JSON payloads by collection and name. The typed
 //! layer ([`super::Store`]) encodes and decodes; a backend only keeps text.
 
+use super::shards::ShardBackend;
 use super::{Collection, StoreError};
+
+/// What renewing job leases found ([`Backend::renew_jobs`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Renewal {
+    /// The jobs whose lease the server still holds (renewed).
+    pub held: Vec<String>,
+    /// Of those, the ones another server asked to cancel.
+    pub cancel: Vec<String>,
+}
 
 /// One record as a backend gives it back.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,7 +110,8 @@ pub trait Backend: Send + Sync + std::fmt::Debug {
         Ok(true)
     }
 
-    /// Renews the leases `owner` holds on job records `names`.
+    /// Renews the leases `owner` holds on job records `names`: which of them it still holds,
+    /// and which of those another server asked to cancel ([`Backend::request_cancel`]).
     ///
     /// # Errors
     /// [`StoreError`] when the database fails.
@@ -109,9 +120,39 @@ pub trait Backend: Send + Sync + std::fmt::Debug {
         owner: &str,
         names: &[String],
         lease: std::time::Duration,
-    ) -> Result<(), StoreError> {
-        let _ = (owner, names, lease);
-        Ok(())
+    ) -> Result<Renewal, StoreError> {
+        let _ = lease;
+        let _ = owner;
+        Ok(Renewal {
+            held: names.to_vec(),
+            cancel: Vec::new(),
+        })
+    }
+
+    /// Asks the holder of job record `name`'s lease to cancel it (it sees the flag at its next
+    /// renewal); false when there is no such record. The data directory has one server, which
+    /// cancels its jobs itself.
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    fn request_cancel(&self, name: &str) -> Result<bool, StoreError> {
+        let _ = name;
+        Ok(false)
+    }
+
+    /// The job records whose status is queued or running and whose lease ran out (their server
+    /// died): for another to take over. None in the data directory.
+    ///
+    /// # Errors
+    /// [`StoreError`] when the database fails.
+    fn expired_jobs(&self) -> Result<Vec<String>, StoreError> {
+        Ok(Vec::new())
+    }
+
+    /// The shard table of a shared store, where a training's Monte Carlo is split between
+    /// replicas; `None` in the data directory (a training runs in one process).
+    fn shards(&self) -> Option<&dyn ShardBackend> {
+        None
     }
 
     /// What it is, for logs (`data directory ./afdi-data`, `PostgreSQL host:port/db`), without

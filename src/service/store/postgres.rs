@@ -19,7 +19,8 @@ use std::time::Duration;
 use postgres::fallible_iterator::FallibleIterator;
 use postgres::{Client, NoTls};
 
-use super::backend::{Backend, Change, Event, Follower, RawRecord, RawWrite};
+use super::backend::{Backend, Change, Event, Follower, RawRecord, RawWrite, Renewal};
+use super::shards::ShardBackend;
 use super::{Collection, StoreError};
 
 mod embedded {
@@ -176,7 +177,7 @@ impl Postgres {
 
     /// Runs `f` with the connection (opened again if it was lost; `f` is tried a second time
     /// when the connection broke under it).
-    fn call<R: Send>(
+    pub(super) fn call<R: Send>(
         &self,
         f: impl Fn(&mut Client) -> Result<R, Failure> + Send + Sync,
     ) -> Result<R, StoreError> {
@@ -218,7 +219,7 @@ impl Postgres {
 
 /// Why a statement failed.
 #[derive(Debug)]
-enum Failure {
+pub(super) enum Failure {
     /// The database or the connection.
     Pg(postgres::Error),
     /// Anything else (a migration).
@@ -409,16 +410,54 @@ impl Backend for Postgres {
         })
     }
 
-    fn renew_jobs(&self, owner: &str, names: &[String], lease: Duration) -> Result<(), StoreError> {
+    fn renew_jobs(
+        &self,
+        owner: &str,
+        names: &[String],
+        lease: Duration,
+    ) -> Result<Renewal, StoreError> {
         let seconds = lease.as_secs_f64();
-        self.call(|client| {
-            client.execute(
+        let rows = self.call(|client| {
+            Ok(client.query(
                 "UPDATE jobs SET lease_until = now() + make_interval(secs => $3) \
-                 WHERE owner = $1 AND name = ANY($2)",
+                 WHERE owner = $1 AND name = ANY($2) RETURNING name, cancel_requested",
                 &[&owner, &names, &seconds],
+            )?)
+        })?;
+        let mut renewal = Renewal::default();
+        for row in rows {
+            let name: String = row.get(0);
+            if row.get::<_, bool>(1) {
+                renewal.cancel.push(name.clone());
+            }
+            renewal.held.push(name);
+        }
+        Ok(renewal)
+    }
+
+    fn request_cancel(&self, name: &str) -> Result<bool, StoreError> {
+        self.call(|client| {
+            let n = client.execute(
+                "UPDATE jobs SET cancel_requested = true WHERE name = $1",
+                &[&name],
             )?;
-            Ok(())
+            Ok(n == 1)
         })
+    }
+
+    fn expired_jobs(&self) -> Result<Vec<String>, StoreError> {
+        let rows = self.call(|client| {
+            Ok(client.query(
+                "SELECT name FROM jobs WHERE lease_until < now() \
+                 AND payload->>'status' IN ('queued', 'running') ORDER BY written_at",
+                &[],
+            )?)
+        })?;
+        Ok(rows.iter().map(|r| r.get(0)).collect())
+    }
+
+    fn shards(&self) -> Option<&dyn ShardBackend> {
+        Some(self)
     }
 
     fn describe(&self) -> String {
