@@ -843,6 +843,118 @@ mod tests {
         );
     }
 
+    #[test]
+    fn workers_of_several_replicas_claim_each_shard_once_and_a_dead_ones_again() {
+        use afdi_core::diagnosis::shards::plan;
+        let url = postgres::test_database();
+        let replicas: Vec<Store> = (0..3)
+            .map(|_| Store::connect(&url).expect("connect"))
+            .collect();
+        replicas[0].write("job", &thing()).expect("write");
+        let keys = plan(4, 50, 5);
+        fn shards(r: &Store) -> &dyn ShardBackend {
+            r.shards().expect("a shard table")
+        }
+        assert_eq!(
+            shards(&replicas[0])
+                .plan_shards("job", &keys)
+                .expect("plan"),
+            120
+        );
+        // a second plan (a job taken over) keeps the first
+        assert_eq!(
+            shards(&replicas[1])
+                .plan_shards("job", &plan(4, 50, 7))
+                .expect("plan"),
+            120
+        );
+        let lease = std::time::Duration::from_secs(30);
+        // three replicas, two workers each, claim at once until nothing is left
+        let claimed: Vec<Vec<shards::Claimed>> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..6)
+                .map(|w| {
+                    let r = &replicas[w % 3];
+                    s.spawn(move || {
+                        let mut mine = Vec::new();
+                        while let Some(c) = shards(r)
+                            .claim_shard(&format!("w{w}"), lease)
+                            .expect("claim")
+                        {
+                            mine.push(c);
+                        }
+                        mine
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("thread"))
+                .collect()
+        });
+        let mut all: Vec<_> = claimed.iter().flatten().map(|c| c.key.clone()).collect();
+        assert_eq!(all.len(), keys.len(), "each shard claimed once");
+        all.sort_by_key(|k| (k.set as u8, k.scenario, k.runs.start));
+        all.dedup();
+        assert_eq!(all.len(), keys.len());
+        // worker 0 completes its shards; worker 1 dies with its leases held (short ones)
+        for c in &claimed[0] {
+            assert!(
+                shards(&replicas[0])
+                    .complete_shard("w0", c, &[1, 2])
+                    .expect("complete")
+            );
+            assert!(
+                !shards(&replicas[0])
+                    .complete_shard("w0", c, &[1, 2])
+                    .expect("again")
+            );
+        }
+        let short = std::time::Duration::from_millis(50);
+        for c in &claimed[1] {
+            assert!(
+                shards(&replicas[1])
+                    .renew_shard("w1", c, short)
+                    .expect("renew")
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let mut retaken = 0;
+        while let Some(c) = shards(&replicas[2])
+            .claim_shard("w9", lease)
+            .expect("claim")
+        {
+            assert!(
+                claimed[1].contains(&c),
+                "only the dead worker's shards are pending again"
+            );
+            assert!(
+                !shards(&replicas[1])
+                    .renew_shard("w1", &c, lease)
+                    .expect("renew")
+            );
+            retaken += 1;
+        }
+        assert_eq!(retaken, claimed[1].len());
+        let count = shards(&replicas[0]).count_shards("job").expect("count");
+        assert_eq!((count.done, count.total), (claimed[0].len(), 120));
+        assert_eq!(
+            shards(&replicas[0])
+                .shard_features("job")
+                .expect("features")
+                .len(),
+            claimed[0].len()
+        );
+        // the job's record gone, its shards go with it
+        replicas[0].remove(Collection::Jobs, "job").expect("remove");
+        assert_eq!(
+            shards(&replicas[0])
+                .count_shards("job")
+                .expect("count")
+                .total,
+            0
+        );
+    }
+
     // ---- the data directory only ----
 
     #[test]

@@ -17,6 +17,7 @@ mod openapi;
 mod paths;
 mod persistence;
 mod postgres;
+mod sharding;
 mod shutdown;
 mod store_v1;
 mod tests_per_diagnosis;

@@ -141,7 +141,7 @@ async fn replicas_answer_with_what_any_of_them_stored_within_a_second() {
 }
 
 #[tokio::test]
-async fn a_replica_starting_leaves_the_running_job_of_another_alone() {
+async fn a_replica_starting_leaves_the_running_job_of_another_alone_and_cancels_it() {
     use afdi::service::jobs::{JobRecord, JobStatus, ReadRecord};
     use afdi::service::store::Store;
 
@@ -178,17 +178,16 @@ async fn a_replica_starting_leaves_the_running_job_of_another_alone() {
         Some(ReadRecord::Current(r)) => assert_eq!(r.status, JobStatus::Running, "{r:?}"),
         other => panic!("the stored record: {other:?}"),
     }
-    assert_ne!(
-        b.get(&job_url).await.status(),
-        200,
-        "B does not show A's job as its own"
-    );
+    // B shows A's job (the record follows the store) and cancels it: A sees the request when
+    // it renews the lease, and the job ends as cancelled on both
+    assert_eq!(b.get_json(&job_url).await["status"], "running");
     assert_eq!(a.get_json(&job_url).await["status"], "running");
-
-    // it ends on A as A ends it
-    assert_eq!(a.cancel(&job_url).await.status(), 202);
+    assert_eq!(b.cancel(&job_url).await.status(), 202);
     let done = a.wait_job(&job_url, Duration::from_secs(30)).await;
     assert_eq!(done["status"], "cancelled", "{done}");
+    let on_b = b.wait_job(&job_url, Duration::from_secs(10)).await;
+    assert_eq!(on_b["status"], "cancelled", "{on_b}");
+    assert!(on_b.get("restarts").is_none(), "{on_b}");
     a.shutdown().await;
     b.shutdown().await;
 }
