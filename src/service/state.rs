@@ -99,7 +99,10 @@ impl AppState {
         let jobs = Arc::new(Jobs::load(store.clone(), job_limits, context, owner));
         jobs.start_background();
         if let Some(shards) = &shards {
-            shards.spawn_worker(cases.clone(), jobs.pool(), jobs.stop_flag());
+            // a pool of its own: the job pool's threads may all be held by trainings waiting
+            // for their shards
+            let pool = super::jobs::runner::job_pool(limits.job_threads()).map(Arc::new);
+            shards.spawn_worker(cases.clone(), pool, jobs.stop_flag());
             tracing::info!(owner = %jobs.owner(), runs_per_shard = config.runs_per_shard, "computing Monte Carlo shards of every replica's trainings");
         }
         let auth = Arc::new(Policy::new(&config.security));

@@ -275,11 +275,6 @@ impl Jobs {
         jobs
     }
 
-    /// The job pool (shard workers compute in it too).
-    pub fn pool(&self) -> Option<Arc<rayon::ThreadPool>> {
-        self.pool.clone()
-    }
-
     /// Set when the registry stops (shard workers end with it).
     pub fn stop_flag(&self) -> Arc<AtomicBool> {
         self.stopped.clone()
