@@ -210,7 +210,7 @@ async fn a_replica_killed_in_the_middle_of_a_shard_loses_nothing() {
     let mut replicas: Vec<Option<(Binary, TestApp)>> = ["a", "b", "c"]
         .iter()
         .zip(&dirs)
-        .map(|(name, dir)| Some(replica(dir.path(), &url, name, 5)))
+        .map(|(name, dir)| Some(replica(dir.path(), &url, name, 10)))
         .collect();
     let app = |i: usize, r: &[Option<(Binary, TestApp)>]| {
         TestApp::of_url(&r[i].as_ref().expect("alive").0.url)
@@ -226,7 +226,7 @@ async fn a_replica_killed_in_the_middle_of_a_shard_loses_nothing() {
         .expect("id")
         .to_string();
 
-    // a diesel training (slow runs: a shard of 5 takes a while) posted to A
+    // a diesel training (slow runs: a shard of 10 takes a while) posted to A
     let (design, u) = nominal("diesel");
     let request = json!({
         "case": "diesel",
@@ -237,29 +237,23 @@ async fn a_replica_killed_in_the_middle_of_a_shard_loses_nothing() {
     let (id, job_url) = submit(&a, &request).await;
     // A holds the job and a shard it is computing, and some shards are done: kill it now
     let start = Instant::now();
-    loop {
-        let busy = query(
+    let killed = loop {
+        let held = query(
             &url,
-            "SELECT count(*) FILTER (WHERE owner LIKE 'a/%' AND NOT done), count(*) FILTER (WHERE done) \
-             FROM shards WHERE job = $1",
+            "SELECT set_index, scenario, run_start FROM shards s WHERE job = $1 \
+             AND owner LIKE 'a/%' AND NOT done \
+             AND EXISTS (SELECT 1 FROM shards d WHERE d.job = $1 AND d.done)",
             &id,
         );
-        let (holding, done): (i64, i64) = (busy[0].get(0), busy[0].get(1));
-        if holding > 0 && done > 0 {
-            break;
+        if !held.is_empty() {
+            break held;
         }
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "A never held a shard"
         );
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    let killed = query(
-        &url,
-        "SELECT set_index, scenario, run_start FROM shards WHERE job = $1 AND owner LIKE 'a/%' AND NOT done",
-        &id,
-    );
-    assert!(!killed.is_empty());
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    };
     replicas[0].take().expect("alive").0.kill();
 
     // B or C takes the job over once its lease runs out, and runs it to the end
@@ -287,9 +281,29 @@ async fn a_replica_killed_in_the_middle_of_a_shard_loses_nothing() {
         again.iter().any(|r| r.get::<_, i32>(0) >= 2),
         "no shard was claimed twice"
     );
-    assert!(
-        by.iter().any(|(n, _)| n == "a") && by.iter().any(|(n, _)| n != "a"),
+    // every shard is done, the one A held by a survivor
+    assert_eq!(
+        by.iter().map(|(_, n)| n).sum::<i64>(),
+        again.len() as i64,
         "{by:?}"
+    );
+    let retaken = again
+        .iter()
+        .zip(query(
+            &url,
+            "SELECT set_index, scenario, run_start FROM shards WHERE job = $1 \
+             ORDER BY set_index, scenario, run_start",
+            &id,
+        ))
+        .find(|(_, k)| {
+            (k.get::<_, i16>(0), k.get::<_, i32>(1), k.get::<_, i32>(2))
+                == (set, scenario, run_start)
+        })
+        .map(|(r, _)| (r.get::<_, i32>(0), r.get::<_, String>(1)));
+    let (claims, by_whom) = retaken.expect("A's shard");
+    assert!(
+        claims >= 2 && by_whom != "a",
+        "A's shard: {claims} claims, computed by {by_whom}"
     );
 
     // the completed classifier is still there, on both survivors
