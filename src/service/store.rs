@@ -750,7 +750,7 @@ mod tests {
                 .collect::<Vec<_>>()
         })
         .expect("thread");
-        assert_eq!(versions, vec![1, 2, 3]);
+        assert_eq!(versions, vec![1, 2, 3, 4]);
     }
 
     #[test]
