@@ -244,12 +244,17 @@ mod tests {
             .with_tolerances(tight.clone(), tight)
             .with_steps(3)
             .expect("three levels");
+        assert_exact_at(&plant, &[6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5]);
+    }
+
+    /// The staggered sensitivities at `u` agree with one dual run per element of ξ and with
+    /// central differences.
+    fn assert_exact_at(plant: &ThreeTank, u: &[f64]) {
         let xi = plant.spec().anticipated();
-        let u = [6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5];
-        let staggered = exact(&plant, &u, &xi).expect("staggered");
-        let dual = exact_by_dual_runs(&plant, &u, &xi).expect("dual");
+        let staggered = exact(plant, u, &xi).expect("staggered");
+        let dual = exact_by_dual_runs(plant, u, &xi).expect("dual");
         assert_agree(&staggered, &dual, 1e-7);
-        let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
+        let fd = finite_difference(plant, u, &xi, 1e-4).expect("fd");
         assert_agree(&staggered, &fd, 1e-6);
     }
 
@@ -269,14 +274,8 @@ mod tests {
             .map(|i| i.name)
             .collect();
         assert_eq!(names[6..], ["switch[2]", "switch[3]"]);
-        let xi = plant.spec().anticipated();
-        // uneven levels: 3000-3400 s, 3400-5300 s, 5300-6000 s (a switch between samples)
-        let u = [6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5, 3450.0, 5300.0];
-        let staggered = exact(&plant, &u, &xi).expect("staggered");
-        let dual = exact_by_dual_runs(&plant, &u, &xi).expect("dual");
-        assert_agree(&staggered, &dual, 1e-7);
-        let fd = finite_difference(&plant, &u, &xi, 1e-4).expect("fd");
-        assert_agree(&staggered, &fd, 1e-6);
+        // uneven levels: 3000-3450 s, 3450-5300 s, 5300-6000 s (switches between samples)
+        assert_exact_at(&plant, &[6e-5, 1e-5, 0.0, 1e-4, 9e-5, 3e-5, 3450.0, 5300.0]);
     }
 
     #[test]

@@ -427,6 +427,14 @@ impl Jobs {
         }
     }
 
+    /// Whether this server runs job `id` (and still holds its lease).
+    fn runs_here(&self, id: Uuid) -> bool {
+        self.lock()
+            .jobs
+            .get(&id)
+            .is_some_and(|e| e.control.is_some() && !e.lost)
+    }
+
     /// Takes over job `name` if its lease can be had (its server died): the job runs again here
     /// from its spec, with one more restart; a training whose classifier was already stored is
     /// recorded as succeeded instead.
@@ -437,12 +445,7 @@ impl Jobs {
         if self.stopping.load(Ordering::SeqCst) {
             return;
         }
-        if self
-            .lock()
-            .jobs
-            .get(&id)
-            .is_some_and(|e| e.control.is_some() && !e.lost)
-        {
+        if self.runs_here(id) {
             return;
         }
         match self.store.claim_job(name, &self.owner, self.limits.lease) {
@@ -526,12 +529,7 @@ impl Jobs {
         let Ok(id) = name.parse::<Uuid>() else {
             return;
         };
-        if self
-            .lock()
-            .jobs
-            .get(&id)
-            .is_some_and(|e| e.control.is_some() && !e.lost)
-        {
+        if self.runs_here(id) {
             return;
         }
         let read = match self.store.read_one::<JobRecord>(name) {
