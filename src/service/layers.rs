@@ -18,7 +18,15 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("replicas", &["cases", "classifiers", "store"]),
     (
         "jobs",
-        &["cases", "classifiers", "clock", "dto", "panics", "store"],
+        &[
+            "cases",
+            "classifiers",
+            "clock",
+            "dto",
+            "panics",
+            "replicas",
+            "store",
+        ],
     ),
     ("metrics", &["jobs"]),
     ("auth", &["config", "error"]),
