@@ -82,3 +82,91 @@ impl Progress for Scaled<'_> {
         self.parent.cancelled()
     }
 }
+
+/// Parts of a computation that run at the same time, each reporting its own `[0, 1]`: the parent
+/// sees `start + width ×` the mean of the parts' latest fractions. Each part's fraction only
+/// grows, so the parent's does too whatever order the parts report in (up to the order in which
+/// concurrent reports reach it, which a monotone parent such as [`Tracker`] absorbs).
+pub struct Parts<'a> {
+    parent: &'a dyn Progress,
+    start: f64,
+    width: f64,
+    /// Each part's latest fraction, as the bits of a non-negative `f64` (ordered as the values).
+    done: Vec<AtomicU64>,
+}
+
+impl<'a> Parts<'a> {
+    /// `n` parts covering `[start, start + width]` of `parent`.
+    pub fn new(parent: &'a dyn Progress, start: f64, width: f64, n: usize) -> Self {
+        Self {
+            parent,
+            start,
+            width,
+            done: (0..n).map(|_| AtomicU64::new(0.0f64.to_bits())).collect(),
+        }
+    }
+
+    /// The progress of part `index` (a part beyond the count reports nothing).
+    pub fn part(&self, index: usize) -> Part<'_> {
+        Part {
+            parts: self,
+            index,
+        }
+    }
+}
+
+/// One of [`Parts`].
+pub struct Part<'a> {
+    parts: &'a Parts<'a>,
+    index: usize,
+}
+
+impl Progress for Part<'_> {
+    fn report(&self, fraction: f64) {
+        let p = self.parts;
+        let Some(slot) = p.done.get(self.index) else {
+            return;
+        };
+        // NaN reports nothing; the bits of non-negative finite floats order as their values
+        if fraction.is_nan() {
+            return;
+        }
+        slot.fetch_max(fraction.clamp(0.0, 1.0).to_bits(), Ordering::Relaxed);
+        let sum: f64 = p
+            .done
+            .iter()
+            .map(|d| f64::from_bits(d.load(Ordering::Relaxed)))
+            .sum();
+        p.parent
+            .report(p.start + p.width * sum / p.done.len().max(1) as f64);
+    }
+    fn cancelled(&self) -> bool {
+        self.parts.parent.cancelled()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parts_report_the_mean_of_their_fractions_into_their_slot() {
+        let parent = Tracker::default();
+        let parts = Parts::new(&parent, 0.2, 0.8, 4);
+        parts.part(0).report(1.0);
+        assert!((parent.fraction() - (0.2 + 0.8 * 0.25)).abs() < 1e-15);
+        parts.part(2).report(0.5);
+        assert!((parent.fraction() - (0.2 + 0.8 * 0.375)).abs() < 1e-15);
+        // a part's fraction never goes back, NaN and out-of-range parts are ignored
+        parts.part(2).report(0.1);
+        parts.part(1).report(f64::NAN);
+        parts.part(9).report(1.0);
+        assert!((parent.fraction() - (0.2 + 0.8 * 0.375)).abs() < 1e-15);
+        for i in 0..4 {
+            parts.part(i).report(2.0);
+        }
+        assert!((parent.fraction() - 1.0).abs() < 1e-15);
+        parent.cancel();
+        assert!(parts.part(3).cancelled());
+    }
+}

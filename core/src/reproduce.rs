@@ -14,7 +14,9 @@ use crate::diagnosis::params::ValidTrainingParams;
 use crate::diagnosis::training::{TrainingError, train};
 use crate::model::three_tank::leak_confounding_ceiling;
 use crate::model::{Plant, TestSpec};
-use crate::progress::{Progress, Scaled};
+use rayon::prelude::*;
+
+use crate::progress::{Parts, Progress, Scaled};
 
 /// The designs a reproduction compares, in the paper's order.
 pub const REPRODUCED: [&str; 5] = ["nominal", "d", "ds", "e", "pac"];
@@ -202,20 +204,31 @@ pub fn reproduce<P: Plant + ?Sized>(
             r.map_err(|source| fail_design(name, source))
         })
         .collect();
-    let mut results = Vec::new();
-    for (i, (name, details)) in REPRODUCED.iter().zip(designs).enumerate() {
-        let details = details?;
-        let slot = Scaled {
-            parent: progress,
-            start: 0.25 + 0.75 * i as f64 / n,
-            width: 0.75 / n,
-        };
-        let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
-        let classifier =
-            train(plant, &u, training, &slot).map_err(|source| ReproduceError::Training {
-                criterion: (*name).into(),
-                source,
-            })?;
+    let designs: Vec<DesignResult> = designs.into_iter().collect::<Result<_, _>>()?;
+    // the five trainings at once (each is parallel inside too, but has serial stretches: the PCA
+    // fits, the votes, the assessment), beside the three-tank's accuracy ceiling; each training
+    // is deterministic on its own, and the results are collected in order
+    let parts = Parts::new(progress, 0.25, 0.75, designs.len());
+    let three_tank = matches!(spec.id.as_str(), "three-tank" | "three-tank-dynamic");
+    let (trained, accuracy_ceiling) = rayon::join(
+        || {
+            designs
+                .par_iter()
+                .enumerate()
+                .map(|(i, details)| {
+                    let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
+                    train(plant, &u, training, &parts.part(i))
+                })
+                .collect::<Vec<_>>()
+        },
+        || three_tank.then(|| leak_confounding_ceiling(spec)),
+    );
+    let mut results = Vec::with_capacity(designs.len());
+    for ((name, details), classifier) in REPRODUCED.iter().zip(designs).zip(trained) {
+        let classifier = classifier.map_err(|source| ReproduceError::Training {
+            criterion: (*name).into(),
+            source,
+        })?;
         let a = &classifier.assessment;
         results.push(ReproducedDesign {
             criterion: (*name).into(),
@@ -238,8 +251,6 @@ pub fn reproduce<P: Plant + ?Sized>(
         });
     }
     progress.report(1.0);
-    // the ceiling follows from the built-in three-tank's structure (ξ order, scenarios)
-    let three_tank = matches!(spec.id.as_str(), "three-tank" | "three-tank-dynamic");
     Ok(Reproduction {
         case: spec.id.clone(),
         mode: spec
@@ -256,7 +267,8 @@ pub fn reproduce<P: Plant + ?Sized>(
         seed: training.seed,
         scenarios: spec.scenarios.iter().map(|s| s.id.clone()).collect(),
         results,
-        accuracy_ceiling: three_tank.then(|| leak_confounding_ceiling(spec)),
+        // from the built-in three-tank's structure (ξ order, scenarios)
+        accuracy_ceiling,
     })
 }
 
