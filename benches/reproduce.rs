@@ -9,7 +9,8 @@
 //! child process (the release binary, or the one `AFDI_BENCH_BIN` names, to compare builds), and
 //! measures the CPU time (user + system, all threads) the child used: on a shared machine, where
 //! wall time depends on what else runs, the work done is what a change can be judged by. (From
-//! `/proc/self/stat`'s children times: 10 ms resolution.)
+//! `/proc/self/stat`'s children times: 10 ms resolution.) A third group times the same commands'
+//! wall time, which is what parallelism changes.
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -116,10 +117,11 @@ impl ValueFormatter for CpuFormatter {
     }
 }
 
-fn command_cpu(c: &mut Criterion<ChildCpu>) {
+/// The commands, timed by `M` (their CPU time or the wall time).
+fn command_group<M: Measurement>(c: &mut Criterion<M>, title: &str) {
     let bin =
         std::env::var_os("AFDI_BENCH_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_afdi").into());
-    let mut group = c.benchmark_group("afdi reproduce (CPU time of the command)");
+    let mut group = c.benchmark_group(title);
     group.sample_size(10);
     group.warm_up_time(Duration::from_secs(1));
     for (name, args) in [
@@ -144,7 +146,16 @@ fn command_cpu(c: &mut Criterion<ChildCpu>) {
     group.finish();
 }
 
-criterion_group!(benches, reproductions);
+fn command_cpu(c: &mut Criterion<ChildCpu>) {
+    command_group(c, "afdi reproduce (CPU time of the command)");
+}
+
+/// The same commands' wall time: what a user waits, on an otherwise idle machine.
+fn command_wall(c: &mut Criterion) {
+    command_group(c, "afdi reproduce (wall time of the command)");
+}
+
+criterion_group!(benches, reproductions, command_wall);
 criterion_group! {
     name = command;
     config = Criterion::default().with_measurement(ChildCpu);

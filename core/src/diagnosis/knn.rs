@@ -688,11 +688,7 @@ impl KdTree {
                         };
                         self.descend::<$d>(&q, k, keys);
                     })*
-                    _ => {
-                        let mut best = Best::new(keys, k);
-                        self.descend_dyn(0, query, &mut best);
-                        best.into_sorted();
-                    }
+                    _ => self.descend_dyn(0, query, &mut Best::new(keys, k)),
                 }
             };
         }
@@ -800,7 +796,6 @@ impl KdTree {
                 best.offer(d, index);
             }
         }
-        best.into_sorted();
     }
 
     /// [`KdTree::descend`] for any dimension (recursive, not specialised).
@@ -847,11 +842,10 @@ impl KdTree {
     }
 }
 
-/// The `k` best candidates of a tree search so far, as a binary max-heap by (distance², index),
-/// and the bound that prunes; [`Best::into_sorted`] sorts them at the end. The `k` smallest of
-/// a total order are one set, so the heap keeps exactly the candidates a sorted list would.
+/// The `k` best candidates of a tree search so far, sorted by (distance², index), and the bound
+/// that prunes.
 struct Best<'a> {
-    /// Packed `(key << 32) | index`, a max-heap (the largest at 0).
+    /// Packed `(key << 32) | index`, ascending.
     keys: &'a mut Vec<u128>,
     k: usize,
     /// `+∞` until `k` are kept, then the k-th best distance.
@@ -883,55 +877,27 @@ impl<'a> Best<'a> {
         }
         let c = pack(d, index as usize);
         let keys = &mut *self.keys;
-        if keys.len() < self.k {
-            // sift up
-            keys.push(c);
-            let mut i = keys.len() - 1;
-            while i > 0 {
-                let parent = (i - 1) / 2;
-                if keys[parent] >= c {
-                    break;
+        if keys.len() >= self.k {
+            match keys.last() {
+                Some(&w) if c < w => {
+                    keys.pop();
                 }
-                keys[i] = keys[parent];
-                i = parent;
+                _ => return,
             }
-            keys[i] = c;
-        } else {
-            if keys.first().is_none_or(|&w| c >= w) {
-                return;
-            }
-            // replace the largest and sift down
-            let n = keys.len();
-            let mut i = 0;
-            loop {
-                let left = 2 * i + 1;
-                if left >= n {
-                    break;
-                }
-                let right = left + 1;
-                let child = if right < n && keys[right] > keys[left] {
-                    right
-                } else {
-                    left
-                };
-                if keys[child] <= c {
-                    break;
-                }
-                keys[i] = keys[child];
-                i = child;
-            }
-            keys[i] = c;
         }
+        // insertion into the sorted list (k is small)
+        keys.push(c);
+        let mut i = keys.len() - 1;
+        while i > 0 && keys[i - 1] > c {
+            keys[i] = keys[i - 1];
+            i -= 1;
+        }
+        keys[i] = c;
         if keys.len() >= self.k
-            && let Some(&w) = keys.first()
+            && let Some(&w) = keys.last()
         {
             self.bound = f64::from_bits((w >> 32) as u64);
         }
-    }
-
-    /// The kept candidates, ascending.
-    fn into_sorted(self) {
-        self.keys.sort_unstable();
     }
 }
 

@@ -121,29 +121,18 @@ pub fn empirical_limit(values: &mut [f64], confidence: f64) -> f64 {
 impl ClassLimits {
     /// T² and Q of one feature row (length `pca.dim`) against this class (module documentation).
     pub fn statistics(&self, row: &[f64]) -> (f64, f64) {
-        // stack buffers for the usual feature counts (this runs for every row of every set)
-        const STACK: usize = 64;
-        let n = row.len().min(self.pca.dim);
-        if n <= STACK {
-            let (mut x, mut residual) = ([0.0; STACK], [0.0; STACK]);
-            self.statistics_in(row, &mut x[..n], &mut residual[..n])
-        } else {
-            self.statistics_in(row, &mut vec![0.0; n], &mut vec![0.0; n])
-        }
-    }
-
-    /// [`Self::statistics`] with the standardised row and its residual in `x` and `residual`
-    /// (both of length `min(row.len(), dim)`).
-    fn statistics_in(&self, row: &[f64], x: &mut [f64], residual: &mut [f64]) -> (f64, f64) {
         let p = &self.pca;
         let dim = p.dim;
-        for (((xi, &v), &c), &s) in x.iter_mut().zip(row).zip(&p.centre).zip(&p.scale) {
-            *xi = (v - c) / s;
-        }
-        residual.copy_from_slice(x);
+        let x: Vec<f64> = row
+            .iter()
+            .zip(&p.centre)
+            .zip(&p.scale)
+            .map(|((&v, &c), &s)| (v - c) / s)
+            .collect();
+        let mut residual = x.clone();
         let mut t2 = 0.0;
         for (comp, &lambda) in p.components.chunks_exact(dim).zip(&p.eigenvalues) {
-            let t: f64 = comp.iter().zip(x.iter()).map(|(a, b)| a * b).sum();
+            let t: f64 = comp.iter().zip(&x).map(|(a, b)| a * b).sum();
             // a retained direction without spread: any score along it is beyond every limit
             t2 += t * t / lambda.max(f64::MIN_POSITIVE);
             for (r, &a) in residual.iter_mut().zip(comp) {

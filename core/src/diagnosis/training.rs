@@ -59,9 +59,8 @@ pub enum TrainingError {
 }
 
 /// The k nearest training points of every row of `queries` (parallel, in order), by the exact
-/// [`Index`] (a k-d tree for few components).
-fn neighbour_lists(points: &[f64], dim: usize, queries: &[f64], k: usize) -> Vec<Vec<Neighbour>> {
-    let index = Index::new(points, dim);
+/// [`Index`] of the training points (a k-d tree for few components).
+fn neighbours_in(index: &Index, dim: usize, queries: &[f64], k: usize) -> Vec<Vec<Neighbour>> {
     queries
         .par_chunks(dim)
         .map_init(Scratch::default, |scratch, q| {
@@ -225,6 +224,9 @@ fn train_checked<P: Plant + ?Sized>(
 
     let mut table = Vec::new();
     let mut best: Option<ValidationScore> = None;
+    // the last candidate's projection and index: the test set's when it wins (always with a
+    // fixed N'), so they are not computed twice
+    let mut last: Option<(Pca, Vec<f64>, Index)> = None;
     for (step, n) in (lo..=hi).enumerate() {
         if progress.cancelled() {
             return Err(TrainingError::Cancelled);
@@ -232,7 +234,8 @@ fn train_checked<P: Plant + ?Sized>(
         let pca = full.truncated(n)?;
         let tp = pca.project_rows(&training.rows);
         let vp = pca.project_rows(&validation.rows);
-        let lists = neighbour_lists(&tp, n, &vp, k_max);
+        let index = Index::new(&tp, n);
+        let lists = neighbours_in(&index, n, &vp, k_max);
         let scores = validation_scores(
             &lists,
             &training.labels,
@@ -253,14 +256,22 @@ fn train_checked<P: Plant + ?Sized>(
             }
             table.push(score);
         }
+        last = Some((pca, tp, index));
         progress.report(0.84 + 0.1 * (step + 1) as f64 / (hi - lo + 1) as f64);
     }
     let best = best.ok_or(TrainingError::NoCandidate)?;
 
-    let pca = full.truncated(best.components)?;
-    let tp = pca.project_rows(&training.rows);
+    let (pca, tp, index) = match last {
+        Some(last) if last.0.n_components == best.components => last,
+        _ => {
+            let pca = full.truncated(best.components)?;
+            let tp = pca.project_rows(&training.rows);
+            let index = Index::new(&tp, best.components);
+            (pca, tp, index)
+        }
+    };
     let sp = pca.project_rows(&test.rows);
-    let lists = neighbour_lists(&tp, best.components, &sp, best.k);
+    let lists = neighbours_in(&index, best.components, &sp, best.k);
     let mut probabilities = Vec::with_capacity(lists.len() * n_classes);
     let mut majority = Vec::with_capacity(lists.len());
     for list in &lists {
@@ -503,7 +514,7 @@ mod tests {
                     pca.project_rows(&training.rows),
                     pca.project_rows(&validation.rows),
                 );
-                let lists = neighbour_lists(&tp, n, &vp, 21);
+                let lists = neighbours_in(&Index::new(&tp, n), n, &vp, 21);
                 assert_eq!(lists.len(), validation.len());
                 for (list, q) in lists.iter().zip(vp.chunks_exact(n)) {
                     let naive = nearest_naive(&tp, n, q, 21);
