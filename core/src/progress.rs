@@ -108,10 +108,7 @@ impl<'a> Parts<'a> {
 
     /// The progress of part `index` (a part beyond the count reports nothing).
     pub fn part(&self, index: usize) -> Part<'_> {
-        Part {
-            parts: self,
-            index,
-        }
+        Part { parts: self, index }
     }
 }
 
