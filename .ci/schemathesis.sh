@@ -9,7 +9,11 @@
 #
 # Environment: AFDI_ST_EXAMPLES (examples per operation and phase, default 50), AFDI_ST_SEED
 # (default fixed, for reproducible runs), AFDI_ST_VENV (where schemathesis is installed),
-# AFDI_ST_SERVER_FLAGS (more `afdi serve` flags, e.g. "--protect-reads --protect-diagnose").
+# AFDI_ST_SERVER_FLAGS (more `afdi serve` flags, e.g. "--protect-reads --protect-diagnose"),
+# AFDI_ST_STORE (a PostgreSQL server's URL, e.g. $AFDI_TEST_PG: the server then keeps its data
+# in a fresh database made on it for this run, `--store`, and dropped at the end, so it cannot
+# meet the test suite's data; trainings then run in shards, 10 runs each, so that even the
+# fuzzer's small trainings are split).
 #
 # The fuzzed server is configured so that the fuzzer's trainings and designs stay short: at
 # most 100 Monte Carlo runs per scenario (its /openapi.json says so: the document a server
@@ -41,18 +45,38 @@ fi
 
 work=$(mktemp -d)
 server_pid=
+fuzz_db=
 cleanup() {
   if [ -n "$server_pid" ] && kill -0 "$server_pid" 2>/dev/null; then
     kill -KILL "$server_pid" 2>/dev/null || true
+  fi
+  if [ -n "$fuzz_db" ]; then
+    psql "$AFDI_ST_STORE" -v ON_ERROR_STOP=1 -qc "DROP DATABASE IF EXISTS $fuzz_db WITH (FORCE)" >/dev/null || true
   fi
   rm -rf "$work"
 }
 trap cleanup EXIT
 
+# where the server keeps its data: a temporary data directory, or a fresh PostgreSQL database
+store_flags=(--data-dir "$work/data")
+if [ -n "${AFDI_ST_STORE:-}" ]; then
+  if ! command -v psql >/dev/null 2>&1; then
+    echo "schemathesis.sh: AFDI_ST_STORE needs psql (Debian: postgresql-client-15)" >&2
+    exit 2
+  fi
+  fuzz_db="afdi_fuzz_$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')"
+  psql "$AFDI_ST_STORE" -v ON_ERROR_STOP=1 -qc "CREATE DATABASE $fuzz_db" >/dev/null
+  # the same URL with the new database as its path (the query, if any, kept)
+  store_url=$(python3 -c 'import sys, urllib.parse as u; p = u.urlsplit(sys.argv[1]); print(u.urlunsplit(p._replace(path="/" + sys.argv[2])))' \
+    "$AFDI_ST_STORE" "$fuzz_db")
+  store_flags=(--store "$store_url" --runs-per-shard 10)
+  echo "the server keeps its data in PostgreSQL database $fuzz_db"
+fi
+
 export AFDI_FUZZ_TOKEN="fuzz-$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')"
 # the server reads its token from the environment (never the command line)
 AFDI_TOKEN=$AFDI_FUZZ_TOKEN RUST_LOG=${RUST_LOG:-info} "$BIN" serve \
-  --addr 127.0.0.1:0 --data-dir "$work/data" \
+  --addr 127.0.0.1:0 "${store_flags[@]}" \
   --max-runs-per-scenario 100 --job-timeout-secs 5 \
   --max-running-jobs 2 --max-queued-jobs 4 --retry-after-secs 1 \
   ${AFDI_ST_SERVER_FLAGS:-} >"$work/server.log" 2>&1 &
@@ -73,7 +97,7 @@ if [ -z "$url" ]; then
   exit 1
 fi
 # one small classifier per case, so that /diagnose is fuzzed past "no classifier yet" (409)
-python3 - "$url" <<'PY'
+python3 - "$url" "$work/seeded" <<'PY'
 import json, sys, time, urllib.request
 url, token = sys.argv[1], __import__("os").environ["AFDI_FUZZ_TOKEN"]
 def call(method, path, body=None):
@@ -95,7 +119,18 @@ for job in jobs:
     if j["status"] != "succeeded":
         sys.exit(f"seeding: training {job} ended {j['status']}: {j.get('error')}")
 print(f"seeded {len(jobs)} classifiers")
+open(sys.argv[2], "w").write(str(len(jobs)))
 PY
+if [ -n "$fuzz_db" ]; then
+  # the seeded classifiers are rows of the fresh database: the server really runs on it
+  stored=$(psql "$store_url" -Atc "SELECT count(*) FROM classifiers")
+  seeded=$(cat "$work/seeded")
+  if [ "$stored" != "$seeded" ]; then
+    echo "schemathesis.sh: $stored classifiers stored in $fuzz_db, $seeded seeded" >&2
+    exit 1
+  fi
+  echo "$stored classifiers stored in $fuzz_db"
+fi
 # the document this server serves, read from a file: loaded from its URL, schemathesis would
 # leave out GET /openapi.json itself
 python3 -c 'import sys, urllib.request; sys.stdout.write(urllib.request.urlopen(sys.argv[1]).read().decode())' \
