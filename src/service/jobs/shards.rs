@@ -9,6 +9,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
 use std::time::{Duration, Instant};
 
 use super::LOG_TARGET;
@@ -264,20 +265,18 @@ impl ShardWork {
         stop: &AtomicBool,
     ) {
         let abandon = AtomicBool::new(false);
-        let done = AtomicBool::new(false);
         let started = Instant::now();
+        // the renewer wakes every third of the lease to renew it, and ends as soon as the shard
+        // is computed (the sender dropped), so a shard costs no more than its computation
+        let (computed, renew_wait) = std::sync::mpsc::channel::<()>();
         let outcome = std::thread::scope(|s| {
-            s.spawn(|| {
-                let mut last = Instant::now();
-                while !done.load(Ordering::SeqCst) {
-                    std::thread::sleep(Duration::from_millis(20));
-                    if last.elapsed() < self.lease / 3 {
-                        continue;
-                    }
-                    last = Instant::now();
+            let abandon_flag = &abandon;
+            s.spawn(move || {
+                while let Err(RecvTimeoutError::Timeout) = renew_wait.recv_timeout(self.lease / 3)
+                {
                     match backend.renew_shard(&self.owner, claimed, self.lease) {
                         Ok(true) => {}
-                        Ok(false) => abandon.store(true, Ordering::SeqCst),
+                        Ok(false) => abandon_flag.store(true, Ordering::SeqCst),
                         Err(e) => {
                             tracing::warn!(target: LOG_TARGET, error = %e, "cannot renew a shard's lease");
                         }
@@ -301,7 +300,7 @@ impl ShardWork {
                 Some(pool) => pool.install(compute),
                 None => compute(),
             };
-            done.store(true, Ordering::SeqCst);
+            drop(computed);
             outcome
         });
         let Ok(data) = outcome else {

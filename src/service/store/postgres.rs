@@ -139,9 +139,15 @@ pub fn parse_config(url: &str) -> Result<postgres::Config, StoreError> {
     Ok(config)
 }
 
-/// Runs `f` on a thread of its own (outside any async runtime, which the client may not
-/// enter), waiting for it.
+/// Runs `f` outside any async runtime, which the client may not enter: on a thread of its own
+/// when this thread has a tokio runtime (the handlers, `spawn_blocking`), waiting for it;
+/// here otherwise (the shard worker, the lease keeper, the CLI), since a thread per statement
+/// costs more than the statement's round trip on a busy machine (a new thread waits for a
+/// core). `None` when `f` panicked.
 pub fn off_runtime<R: Send>(f: impl FnOnce() -> R + Send) -> Option<R> {
+    if tokio::runtime::Handle::try_current().is_err() {
+        return std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).ok();
+    }
     std::thread::scope(|s| s.spawn(f).join().ok())
 }
 
