@@ -257,7 +257,7 @@ fn main() {
         let before: Vec<f64> = replica_pids.iter().map(|&p| cpu_seconds(p)).collect();
         let direct = load(replicas[0].addr, &replica_pids[..1], &body, connections, seconds, None).await;
         report("POST /diagnose straight to one replica, closed loop", &direct, connections);
-        println!("    CPU s per replica: {:?}", per_replica(&before));
+        println!("    CPU s per replica (warm-up second included): {:?}", per_replica(&before));
 
         let mut pids = balancer.pids();
         let nginx_processes = pids.len();
@@ -273,7 +273,7 @@ fn main() {
             connections,
         );
         println!(
-            "    CPU s per replica: {:?}, nginx {nginx_cpu:.2} s (its share of the server CPU above)",
+            "    CPU s per replica: {:?}, nginx {nginx_cpu:.2} s (these include the warm-up second)",
             per_replica(&before)
         );
         println!(
