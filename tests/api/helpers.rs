@@ -450,13 +450,19 @@ impl Binary {
         self.child.wait().expect("reaped");
     }
 
-    /// Sends SIGTERM (with the `kill` command: the test crate has no signal API).
+    /// Sends SIGTERM.
     pub fn terminate(&self) {
+        self.signal("TERM");
+    }
+
+    /// Sends the signal `name` (`TERM`, `STOP`, `CONT`, …) with the `kill` command (the test
+    /// crate has no signal API).
+    pub fn signal(&self, name: &str) {
         let status = std::process::Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
+            .args([&format!("-{name}"), &self.child.id().to_string()])
             .status()
             .expect("runs kill");
-        assert!(status.success(), "kill -TERM failed");
+        assert!(status.success(), "kill -{name} failed");
     }
 
     /// Waits up to `timeout` for the process to exit; its status.

@@ -235,24 +235,35 @@ async fn a_replica_killed_in_the_middle_of_a_shard_loses_nothing() {
         "seed": 5,
     });
     let (id, job_url) = submit(&a, &request).await;
-    // A holds the job and a shard it is computing, and some shards are done: kill it now
-    let start = Instant::now();
-    let killed = loop {
-        let held = query(
-            &url,
+    // A holds the job and a shard it is computing, and some shards are done: kill it now. A
+    // shard takes a few milliseconds, so A is stopped (SIGSTOP) before its shards are read: what
+    // it holds then is what it holds when it is killed
+    let held_by_a = |url: &str| {
+        query(
+            url,
             "SELECT set_index, scenario, run_start FROM shards s WHERE job = $1 \
              AND owner LIKE 'a/%' AND NOT done \
              AND EXISTS (SELECT 1 FROM shards d WHERE d.job = $1 AND d.done)",
             &id,
-        );
-        if !held.is_empty() {
-            break held;
+        )
+    };
+    let start = Instant::now();
+    let killed = loop {
+        if !held_by_a(&url).is_empty() {
+            let a_binary = &replicas[0].as_ref().expect("alive").0;
+            a_binary.signal("STOP");
+            let held = held_by_a(&url);
+            if !held.is_empty() {
+                break held;
+            }
+            // between two shards: let it go on
+            a_binary.signal("CONT");
         }
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "A never held a shard"
         );
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        tokio::time::sleep(Duration::from_millis(2)).await;
     };
     replicas[0].take().expect("alive").0.kill();
 
