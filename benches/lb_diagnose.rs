@@ -33,17 +33,9 @@ use afdi::service::store::postgres::test_database;
 use serde_json::json;
 
 mod support;
+use support::arg;
 use support::load::{healthy_measurement, load, report};
 use support::server::{Server, cpu_seconds, run_job};
-
-fn arg(name: &str, default: u64) -> u64 {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 /// nginx on PATH or in /usr/sbin.
 fn nginx_binary() -> Option<PathBuf> {

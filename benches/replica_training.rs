@@ -29,16 +29,8 @@ use afdi::service::store::postgres::test_database;
 use serde_json::{Value, json};
 
 mod support;
+use support::arg;
 use support::server::{Server, get, run_job};
-
-fn arg(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 /// Who computed how many shards of job `job` (by replica name, without the random suffix).
 fn shards_by_replica(url: &str, job: &str) -> BTreeMap<String, usize> {

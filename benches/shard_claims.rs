@@ -31,18 +31,12 @@ use afdi::service::store::{ShardBackend, Store};
 use afdi_core::diagnosis::shards::{SETS, ShardData, ShardKey, assemble, plan};
 use afdi_core::model::cases;
 
+mod support;
+use support::arg;
+
 const RUNS: usize = 2000;
 const RUNS_PER_SHARD: usize = 50;
 const LEASE: Duration = Duration::from_secs(15);
-
-fn arg(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 fn shards(store: &Store) -> &dyn ShardBackend {
     store

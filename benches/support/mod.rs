@@ -5,3 +5,14 @@
 
 pub mod load;
 pub mod server;
+
+/// The value after the command-line flag `name` (`--runs 2000`), or `default` when it is absent
+/// or does not parse.
+pub fn arg<T: std::str::FromStr>(name: &str, default: T) -> T {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
