@@ -123,29 +123,25 @@ fn start_nginx(bin: &std::path::Path, ports: &[u16]) -> (Nginx, u16) {
     let listen = free_port();
     let conf = prefix.path().join("nginx.conf");
     std::fs::write(&conf, nginx_conf(ports, listen, prefix.path())).expect("writes the conf");
-    let test = Command::new(bin)
-        .arg("-t")
-        .arg("-q")
-        .arg("-p")
-        .arg(prefix.path())
-        .arg("-e")
-        .arg(prefix.path().join("error.log"))
-        .arg("-c")
-        .arg(&conf)
-        .output()
-        .expect("runs nginx -t");
+    // nginx with its prefix, error log and configuration in the temporary directory
+    let nginx = || {
+        let mut command = Command::new(bin);
+        command
+            .arg("-p")
+            .arg(prefix.path())
+            .arg("-e")
+            .arg(prefix.path().join("error.log"))
+            .arg("-c")
+            .arg(&conf);
+        command
+    };
+    let test = nginx().args(["-t", "-q"]).output().expect("runs nginx -t");
     assert!(
         test.status.success(),
         "nginx -t refuses the configuration: {}",
         String::from_utf8_lossy(&test.stderr)
     );
-    let child = Command::new(bin)
-        .arg("-p")
-        .arg(prefix.path())
-        .arg("-e")
-        .arg(prefix.path().join("error.log"))
-        .arg("-c")
-        .arg(&conf)
+    let child = nginx()
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::null())

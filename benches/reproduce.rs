@@ -25,6 +25,8 @@ use afdi_core::reproduce::reproduce;
 use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
+mod support;
+
 fn reproductions(c: &mut Criterion) {
     let mut group = c.benchmark_group("reproduce");
     group.sample_size(10);
@@ -49,19 +51,8 @@ fn reproductions(c: &mut Criterion) {
 /// CPU time [s] (user + system) of the children this process has waited for, from
 /// `/proc/self/stat` (Linux; 0 elsewhere).
 fn children_cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
-        return 0.0;
-    };
-    // fields after the parenthesised command name; cutime and cstime are fields 16 and 17
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| {
-        fields
-            .get(i)
-            .and_then(|v| v.parse::<f64>().ok())
-            .unwrap_or(0.0)
-    };
-    (ticks(13) + ticks(14)) / 100.0
+    // cutime and cstime: fields 16 and 17
+    support::server::stat_seconds("/proc/self/stat", 13)
 }
 
 /// Criterion measurement: the waited-for children's CPU time.

@@ -9,10 +9,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use afdi_core::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
-use afdi_core::model::simulate::Fidelity;
-use afdi_core::model::{cases, run_test};
-use rand_distr::{Distribution, StandardNormal};
+use afdi_core::diagnosis::monte_carlo::{McSet, row_noise_sd, simulate_run};
+use afdi_core::model::cases;
 
 use super::server::cpu_seconds;
 
@@ -36,22 +34,12 @@ pub struct Load {
 /// `/diagnose`'s `samples`.
 pub fn healthy_measurement(design: &[f64]) -> Vec<Vec<f64>> {
     let plant = cases::builtin("three-tank").expect("case");
-    let spec = plant.spec();
-    let mut rng = run_rng(99, McSet::Test, 0, 0);
-    let xi = draw_xi(&spec.scenarios[0].xi, &mut rng);
-    let test = run_test(plant.as_ref(), design, &xi, Fidelity::MonteCarlo).expect("simulates");
-    test.samples
-        .chunks(spec.outputs.len())
-        .map(|y| {
-            y.iter()
-                .zip(&spec.outputs)
-                .map(|(v, o)| {
-                    let z: f64 = StandardNormal.sample(&mut rng);
-                    v + o.noise_sd * z
-                })
-                .collect::<Vec<f64>>()
-        })
-        .collect()
+    let ny = plant.spec().outputs.len();
+    let sd = row_noise_sd(plant.as_ref());
+    let mut row = vec![0.0; sd.len()];
+    let simulated = simulate_run(plant.as_ref(), design, &sd, 99, McSet::Test, 0, 0, &mut row);
+    assert!(simulated, "simulates");
+    row.chunks(ny).map(<[f64]>::to_vec).collect()
 }
 
 /// Reads one HTTP/1.1 response (Content-Length framed) from `stream` into `buf`: whether it is

@@ -79,10 +79,16 @@ impl Server {
 
 /// CPU time [s] a process has used (user + system), from /proc (Linux; 0 elsewhere).
 pub fn cpu_seconds(pid: u32) -> f64 {
-    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+    // utime and stime: fields 14 and 15
+    stat_seconds(&format!("/proc/{pid}/stat"), 11)
+}
+
+/// The sum of two clock-tick fields of a `/proc/…/stat` file, in seconds: the fields `first`
+/// and `first + 1` after the parenthesised command name (0 when unreadable).
+pub fn stat_seconds(path: &str, first: usize) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(path) else {
         return 0.0;
     };
-    // fields after the parenthesised command name; utime and stime are fields 14 and 15
     let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
     let fields: Vec<&str> = rest.split_whitespace().collect();
     let ticks = |i: usize| {
@@ -91,7 +97,7 @@ pub fn cpu_seconds(pid: u32) -> f64 {
             .and_then(|v| v.parse::<f64>().ok())
             .unwrap_or(0.0)
     };
-    (ticks(11) + ticks(12)) / 100.0
+    (ticks(first) + ticks(first + 1)) / 100.0
 }
 
 /// `GET base+path` as JSON.

@@ -7,11 +7,9 @@ use std::sync::LazyLock;
 use std::time::{Duration, Instant};
 
 use afdi::service::{Limits, RunningServer, ServeArgs};
-use afdi_core::diagnosis::monte_carlo::{McSet, draw_xi, run_rng};
-use afdi_core::model::simulate::Fidelity;
-use afdi_core::model::{Plant, cases, run_test};
+use afdi_core::diagnosis::monte_carlo::{McSet, row_noise_sd, simulate_run};
+use afdi_core::model::{Plant, cases};
 use futures_util::StreamExt;
-use rand_distr::{Distribution, StandardNormal};
 use reqwest::header::CONTENT_TYPE;
 use serde_json::{Value, json};
 
@@ -298,23 +296,24 @@ pub fn simulated_samples_of(
     scenario: usize,
     run: usize,
 ) -> Vec<Vec<f64>> {
-    let spec = plant.spec();
-    let mut rng = run_rng(seed, McSet::Test, scenario, run);
-    let xi = draw_xi(&spec.scenarios[scenario].xi, &mut rng);
-    let test = run_test(plant, design, &xi, Fidelity::MonteCarlo).expect("simulates");
-    let ny = spec.outputs.len();
-    test.samples
-        .chunks(ny)
-        .map(|y| {
-            y.iter()
-                .zip(&spec.outputs)
-                .map(|(v, o)| {
-                    let z: f64 = StandardNormal.sample(&mut rng);
-                    v + o.noise_sd * z
-                })
-                .collect()
-        })
-        .collect()
+    // the library's own noisy run, from its own stream of the independent seed
+    let ny = plant.spec().outputs.len();
+    let sd = row_noise_sd(plant);
+    let mut row = vec![0.0; sd.len()];
+    assert!(
+        simulate_run(
+            plant,
+            design,
+            &sd,
+            seed,
+            McSet::Test,
+            scenario,
+            run,
+            &mut row
+        ),
+        "simulates"
+    );
+    row.chunks(ny).map(<[f64]>::to_vec).collect()
 }
 
 /// The design (u1, u2) of a job result's `design` map.
