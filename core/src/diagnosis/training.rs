@@ -3,14 +3,12 @@
 //! validation set by the highest sum of per-class correct classification rates, the per-class
 //! T²/Q control limits ([`super::monitor`]), and the assessment on the test set.
 
-use rayon::prelude::*;
-
 use super::assessment::{Assessment, AssessmentError, assess};
 use super::classifier::{
     CLASSIFIER_FORMAT_VERSION, ClassInfo, Classifier, FailureCounts, MeasurementLayout,
     SearchIndex, ValidationScore,
 };
-use super::knn::{Index, Neighbour, Scratch, vote};
+use super::knn::{Index, Neighbour, vote};
 use super::monitor::{DEFAULT_CONFIDENCE, Monitor, MonitorError};
 use super::monte_carlo::{McData, McSet, simulate_set};
 use super::params::ValidTrainingParams;
@@ -58,25 +56,12 @@ pub enum TrainingError {
     Cancelled,
 }
 
-/// The k nearest training points of every row of `queries` (parallel, in order), by the exact
-/// [`Index`] of the training points (a k-d tree for few components).
-fn neighbours_in(index: &Index, dim: usize, queries: &[f64], k: usize) -> Vec<Vec<Neighbour>> {
-    queries
-        .par_chunks(dim)
-        .map_init(Scratch::default, |scratch, q| {
-            let mut out = Vec::with_capacity(k);
-            index.nearest(q, k, scratch, &mut out);
-            out
-        })
-        .collect()
-}
-
 /// `(Σ_j CCR_j, accuracy)` of the majority vote (Eq. 20) for every `k` in `ks` (ascending), from
 /// the sorted neighbour lists of the validation queries, in one pass over each list: the class
 /// counts grow neighbour by neighbour and the vote is read off at each candidate k, with
 /// [`vote`]'s tie-breaking (the tied class met first in the list).
-fn validation_scores(
-    lists: &[Vec<Neighbour>],
+fn validation_scores<'a>(
+    lists: impl Iterator<Item = &'a [Neighbour]>,
     train_labels: &[u16],
     actual: &[u16],
     n_classes: usize,
@@ -86,7 +71,7 @@ fn validation_scores(
     let mut total = vec![0usize; n_classes];
     let mut counts = vec![0usize; n_classes];
     let mut first = vec![usize::MAX; n_classes];
-    for (list, &a) in lists.iter().zip(actual) {
+    for (list, &a) in lists.zip(actual) {
         let a = usize::from(a);
         total[a] += 1;
         counts.fill(0);
@@ -235,9 +220,9 @@ fn train_checked<P: Plant + ?Sized>(
         let tp = pca.project_rows(&training.rows);
         let vp = pca.project_rows(&validation.rows);
         let index = Index::new(&tp, n);
-        let lists = neighbours_in(&index, n, &vp, k_max);
+        let lists = index.nearest_all(&vp, k_max);
         let scores = validation_scores(
-            &lists,
+            lists.iter(),
             &training.labels,
             &validation.labels,
             n_classes,
@@ -271,10 +256,10 @@ fn train_checked<P: Plant + ?Sized>(
         }
     };
     let sp = pca.project_rows(&test.rows);
-    let lists = neighbours_in(&index, best.components, &sp, best.k);
+    let lists = index.nearest_all(&sp, best.k);
     let mut probabilities = Vec::with_capacity(lists.len() * n_classes);
     let mut majority = Vec::with_capacity(lists.len());
-    for list in &lists {
+    for list in lists.iter() {
         let v = vote(list, &training.labels, n_classes, best.k);
         probabilities.extend_from_slice(&v.probabilities);
         majority.push(v.majority as u16);
@@ -476,7 +461,13 @@ mod tests {
             .collect();
         let actual: Vec<u16> = (0..300).map(|_| rng.random_range(0..4u16)).collect();
         let ks = default_k_candidates();
-        let fast = validation_scores(&lists, &labels, &actual, n_classes, &ks);
+        let fast = validation_scores(
+            lists.iter().map(Vec::as_slice),
+            &labels,
+            &actual,
+            n_classes,
+            &ks,
+        );
         for (&k, &(ccr_sum, accuracy)) in ks.iter().zip(&fast) {
             let mut correct = vec![0usize; n_classes];
             let mut total = vec![0usize; n_classes];
@@ -514,7 +505,7 @@ mod tests {
                     pca.project_rows(&training.rows),
                     pca.project_rows(&validation.rows),
                 );
-                let lists = neighbours_in(&Index::new(&tp, n), n, &vp, 21);
+                let lists = Index::new(&tp, n).nearest_all(&vp, 21);
                 assert_eq!(lists.len(), validation.len());
                 for (list, q) in lists.iter().zip(vp.chunks_exact(n)) {
                     let naive = nearest_naive(&tp, n, q, 21);

@@ -389,10 +389,15 @@ pub fn leak_confounding_ceiling(spec: &PlantSpec) -> f64 {
         .map(|i| {
             let k = k_lo + dk * i as f64;
             let p0 = phi((k - c2_mean) / c2_sd) / c2_sd;
-            let p2: f64 = weights
-                .iter()
-                .map(|&(m, w)| w * phi((k / m - c2_mean) / c2_sd) / (c2_sd * m))
-                .sum();
+            // min(p0, p2): the leak density's terms are never negative, so its partial sums only
+            // grow, and once one reaches p0 the minimum is p0 (the same bits as the full sum's)
+            let mut p2 = 0.0;
+            for &(m, w) in &weights {
+                if p2 >= p0 {
+                    break;
+                }
+                p2 += w * phi((k / m - c2_mean) / c2_sd) / (c2_sd * m);
+            }
             p0.min(p2) * dk
         })
         .sum();
@@ -549,5 +554,38 @@ mod tests {
             let ceiling = leak_confounding_ceiling(plant.spec());
             assert!((ceiling - 0.903453).abs() <= 1e-3, "ceiling {ceiling}");
         }
+    }
+
+    /// The leak density's sum stops once it reaches the healthy one's: the ceiling is the full
+    /// sums' bit for bit (here computed term by term, every term of every node).
+    #[test]
+    fn the_ceiling_stops_its_sums_early_without_changing_a_bit() {
+        let spec = ThreeTank::steady().spec().clone();
+        let (c2, rf) = (spec.scenarios[0].xi[3], spec.scenarios[2].xi[1]);
+        let (c2_mean, c2_sd, rf_mean, rf_sd) = (c2.mean(), c2.sd(), rf.mean(), rf.sd());
+        let phi = |z: f64| (-0.5 * z * z).exp() / (2.0 * PI).sqrt();
+        let dr = 16.0 * rf_sd / 400.0;
+        let weights: Vec<(f64, f64)> = (0..401)
+            .map(|i| {
+                let r = rf_mean - 8.0 * rf_sd + dr * i as f64;
+                let w = phi((r - rf_mean) / rf_sd) / rf_sd * dr;
+                (1.0 + PI * r * r / PIPE_AREA_M2, w)
+            })
+            .collect();
+        let (k_lo, k_hi) = (c2_mean - 8.0 * c2_sd, 4.0 * c2_mean);
+        let dk = (k_hi - k_lo) / 4000.0;
+        let overlap: f64 = (0..4001)
+            .map(|i| {
+                let k = k_lo + dk * i as f64;
+                let p0 = phi((k - c2_mean) / c2_sd) / c2_sd;
+                let p2: f64 = weights
+                    .iter()
+                    .map(|&(m, w)| w * phi((k / m - c2_mean) / c2_sd) / (c2_sd * m))
+                    .sum();
+                p0.min(p2) * dk
+            })
+            .sum();
+        let full = 1.0 - overlap / spec.scenarios.len() as f64;
+        assert_eq!(leak_confounding_ceiling(&spec).to_bits(), full.to_bits());
     }
 }

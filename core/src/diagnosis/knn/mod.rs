@@ -39,6 +39,10 @@ use std::cmp::Ordering;
 
 use multiversion::multiversion;
 
+mod batch;
+
+pub use batch::NeighbourLists;
+
 /// Points per distance block: small enough for a stack buffer, large enough to amortise the
 /// filter.
 pub const BLOCK: usize = 64;

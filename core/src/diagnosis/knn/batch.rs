@@ -1,0 +1,152 @@
+//! Many queries against one index at once (a training's validation and test sets, tens of
+//! thousands of queries): searched in parallel, the lists kept in one flat allocation.
+
+use rayon::prelude::*;
+
+use super::{Index, Neighbour, Scratch};
+
+/// Queries per unit of parallel work (fixed, so the split never depends on the thread count;
+/// the lists would not anyway, each search being exact).
+const CHUNK: usize = 256;
+
+/// The neighbour lists of many queries, flat: query `i`'s `per_query` neighbours, sorted as
+/// [`Index::nearest`] sorts them, at `i * per_query..`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct NeighbourLists {
+    queries: usize,
+    per_query: usize,
+    neighbours: Vec<Neighbour>,
+}
+
+impl NeighbourLists {
+    /// Number of queries.
+    pub fn len(&self) -> usize {
+        self.queries
+    }
+
+    /// Whether there are no queries.
+    pub fn is_empty(&self) -> bool {
+        self.queries == 0
+    }
+
+    /// Query `i`'s neighbours (empty past the last query).
+    pub fn get(&self, i: usize) -> &[Neighbour] {
+        self.neighbours
+            .get(i * self.per_query..(i + 1) * self.per_query)
+            .unwrap_or(&[])
+    }
+
+    /// Every query's neighbours, in query order.
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = &[Neighbour]> + '_ {
+        (0..self.queries).map(|i| self.get(i))
+    }
+}
+
+impl Index {
+    /// The `k` nearest training points of every row of `queries` (row-major, [`Index::dim`]
+    /// coordinates each; a trailing partial row is ignored): for each, exactly what
+    /// [`Index::nearest`] returns (`min(k, n)` neighbours), computed in parallel.
+    pub fn nearest_all(&self, queries: &[f64], k: usize) -> NeighbourLists {
+        let (dim, per_query) = (self.dim(), k.min(self.len()));
+        if dim == 0 {
+            return NeighbourLists::default();
+        }
+        let queries = &queries[..queries.len() / dim * dim];
+        let mut neighbours = vec![
+            Neighbour {
+                distance_sq: 0.0,
+                index: 0,
+            };
+            queries.len() / dim * per_query
+        ];
+        if per_query > 0 {
+            neighbours
+                .par_chunks_mut(CHUNK * per_query)
+                .zip(queries.par_chunks(CHUNK * dim))
+                .for_each(|(lists, block)| {
+                    let (mut scratch, mut out) =
+                        (Scratch::default(), Vec::with_capacity(per_query));
+                    for (list, q) in lists
+                        .chunks_exact_mut(per_query)
+                        .zip(block.chunks_exact(dim))
+                    {
+                        self.nearest(q, k, &mut scratch, &mut out);
+                        debug_assert_eq!(out.len(), per_query);
+                        for (slot, nb) in list.iter_mut().zip(&out) {
+                            *slot = *nb;
+                        }
+                    }
+                });
+        }
+        NeighbourLists {
+            queries: queries.len() / dim,
+            per_query,
+            neighbours,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{TREE_MAX_DIM, nearest_naive};
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Points (on a coarse grid, so with many exact ties, or continuous) and queries.
+    fn sets() -> impl Strategy<Value = (Vec<f64>, Vec<f64>, usize)> {
+        (1usize..11, 0usize..700, 0usize..600, any::<bool>()).prop_flat_map(
+            |(dim, n, queries, grid)| {
+                let coord = if grid {
+                    (-3i32..=3).prop_map(f64::from).boxed()
+                } else {
+                    (-5.0f64..5.0).boxed()
+                };
+                (
+                    prop::collection::vec(coord.clone(), n * dim),
+                    prop::collection::vec(coord, queries * dim),
+                    Just(dim),
+                )
+            },
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        #[test]
+        fn every_list_equals_the_naive_one((points, queries, dim) in sets(), k in 1usize..25) {
+            let index = Index::new(&points, dim);
+            prop_assert_eq!(matches!(index, Index::Tree(_)), dim <= TREE_MAX_DIM);
+            let lists = index.nearest_all(&queries, k);
+            prop_assert_eq!(lists.len(), queries.len() / dim);
+            for (list, q) in lists.iter().zip(queries.chunks_exact(dim)) {
+                let naive = nearest_naive(&points, dim, q, k);
+                prop_assert_eq!(list.len(), naive.len());
+                for (a, b) in list.iter().zip(&naive) {
+                    prop_assert_eq!(a.index, b.index);
+                    prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn non_finite_queries_get_the_brute_force_order() {
+        let points = [0.0, 1.0, 2.0, 3.0];
+        let index = Index::new(&points, 1);
+        let queries = [1.2, f64::NAN, 2.6, f64::INFINITY];
+        let lists = index.nearest_all(&queries, 2);
+        assert_eq!(lists.len(), 4);
+        for (list, q) in lists.iter().zip(queries) {
+            let naive = nearest_naive(&points, 1, &[q], 2);
+            assert_eq!(list.len(), 2);
+            for (a, b) in list.iter().zip(&naive) {
+                assert_eq!(a.index, b.index);
+                assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
+            }
+        }
+        let empty = Index::new(&[], 2).nearest_all(&[1.0, 2.0], 3);
+        assert_eq!(empty.len(), 1);
+        assert!(empty.get(0).is_empty());
+    }
+}
