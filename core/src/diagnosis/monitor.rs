@@ -123,11 +123,12 @@ impl ClassLimits {
     pub fn statistics(&self, row: &[f64]) -> (f64, f64) {
         let p = &self.pca;
         let dim = p.dim;
+        // x / 1.0 is x, bit for bit
         let x: Vec<f64> = row
             .iter()
             .zip(&p.centre)
             .zip(&p.scale)
-            .map(|((&v, &c), &s)| (v - c) / s)
+            .map(|((&v, &c), &s)| if s == 1.0 { v - c } else { (v - c) / s })
             .collect();
         let mut residual = x.clone();
         let mut t2 = 0.0;

@@ -22,6 +22,9 @@ use serde::{Deserialize, Serialize};
 /// reported as [`PcaError::Decomposition`] instead of looping.
 const MAX_EIGEN_ITERATIONS: usize = 100_000;
 
+/// Features standardised at a time by [`Pca::project_into`] (a stack buffer).
+const PROJECT_BLOCK: usize = 32;
+
 /// A fitted PCA projection (Eqs. A.2-A.6): `t = ((y − centre) / scale) · Pᵀ`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Pca {
@@ -168,7 +171,8 @@ impl Pca {
         let mut z = vec![0.0; dim];
         for row in rows.chunks_exact(dim) {
             for (((zi, &v), &c), &s) in z.iter_mut().zip(row).zip(&centre).zip(&scale) {
-                *zi = (v - c) / s;
+                // x / 1.0 is x, bit for bit
+                *zi = if standardise { (v - c) / s } else { v - c };
             }
             for i in 0..dim {
                 let zi = z[i];
@@ -275,12 +279,27 @@ impl Pca {
             out.fill(0.0);
             return;
         }
-        for (o, p) in out.iter_mut().zip(self.components.chunks_exact(self.dim)) {
-            let mut s = 0.0;
-            for (((&v, &c), &sc), &pf) in row.iter().zip(&self.centre).zip(&self.scale).zip(p) {
-                s += (v - c) / sc * pf;
+        // each standardised feature once (not once per component), a block at a time; every
+        // component's sum still runs over the features in order, from 0.0
+        out.fill(0.0);
+        let unit = self.scale.iter().all(|&sc| sc == 1.0);
+        let mut z = [0.0; PROJECT_BLOCK];
+        let features = row.iter().zip(&self.centre).zip(&self.scale);
+        let mut start = 0;
+        for (b, ((&v, &c), &sc)) in features.enumerate() {
+            // x / 1.0 is x, bit for bit
+            z[b % PROJECT_BLOCK] = if unit { v - c } else { (v - c) / sc };
+            if b % PROJECT_BLOCK == PROJECT_BLOCK - 1 || b + 1 == row.len().min(self.dim) {
+                let zs = &z[..b + 1 - start];
+                for (o, p) in out.iter_mut().zip(self.components.chunks_exact(self.dim)) {
+                    let mut s = *o;
+                    for (&zf, &pf) in zs.iter().zip(&p[start..]) {
+                        s += zf * pf;
+                    }
+                    *o = s;
+                }
+                start = b + 1;
             }
-            *o = s;
         }
     }
 
@@ -405,6 +424,31 @@ mod tests {
         let h = std::f64::consts::FRAC_1_SQRT_2;
         assert!(close(pca.components[0], h, 1e-10) && close(pca.components[1], h, 1e-10));
         assert!(pca.standardised);
+    }
+
+    /// The projection standardises each feature once, in blocks: the same bits as the formula
+    /// `Σ_f (row_f − centre_f)/scale_f · P_cf` summed per component, for dimensions across
+    /// several blocks, standardised or not.
+    #[test]
+    fn projection_equals_the_per_component_formula_bit_for_bit() {
+        for (dim, standardise) in [(3, false), (31, true), (32, false), (70, true), (70, false)] {
+            let rows: Vec<f64> = (0..40 * dim)
+                .map(|i| ((i * 7919 % 1013) as f64 / 97.0).sin() * (1.0 + (i % dim) as f64))
+                .collect();
+            let pca = Pca::fit(&rows, dim, 4.min(dim), standardise).expect("fits");
+            let mut out = vec![0.0; pca.n_components];
+            for row in rows.chunks_exact(dim) {
+                pca.project_into(row, &mut out);
+                for (o, p) in out.iter().zip(pca.components.chunks_exact(dim)) {
+                    let mut s = 0.0;
+                    for (((&v, &c), &sc), &pf) in row.iter().zip(&pca.centre).zip(&pca.scale).zip(p)
+                    {
+                        s += (v - c) / sc * pf;
+                    }
+                    assert_eq!(o.to_bits(), s.to_bits(), "dim {dim}");
+                }
+            }
+        }
     }
 
     #[test]
