@@ -22,8 +22,8 @@ use serde::{Deserialize, Serialize};
 /// reported as [`PcaError::Decomposition`] instead of looping.
 const MAX_EIGEN_ITERATIONS: usize = 100_000;
 
-/// Features standardised at a time by [`Pca::project_into`] (a stack buffer).
-const PROJECT_BLOCK: usize = 32;
+/// Most components whose sums [`Pca::project_into`] advances together (on the stack).
+const MAX_INTERLEAVED: usize = 8;
 
 /// A fitted PCA projection (Eqs. A.2-A.6): `t = ((y − centre) / scale) · Pᵀ`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -279,27 +279,37 @@ impl Pca {
             out.fill(0.0);
             return;
         }
-        // each standardised feature once (not once per component), a block at a time; every
-        // component's sum still runs over the features in order, from 0.0
-        out.fill(0.0);
+        // each feature standardised once (not once per component), and the components' sums
+        // advanced together feature by feature: every sum still runs over the features in order
+        // from 0.0 (the same bits), but the sums no longer wait on one another
+        let n = row.len().min(self.dim);
         let unit = self.scale.iter().all(|&sc| sc == 1.0);
-        let mut z = [0.0; PROJECT_BLOCK];
-        let features = row.iter().zip(&self.centre).zip(&self.scale);
-        let mut start = 0;
-        for (b, ((&v, &c), &sc)) in features.enumerate() {
-            // x / 1.0 is x, bit for bit
-            z[b % PROJECT_BLOCK] = if unit { v - c } else { (v - c) / sc };
-            if b % PROJECT_BLOCK == PROJECT_BLOCK - 1 || b + 1 == row.len().min(self.dim) {
-                let zs = &z[..b + 1 - start];
-                for (o, p) in out.iter_mut().zip(self.components.chunks_exact(self.dim)) {
-                    let mut s = *o;
-                    for (&zf, &pf) in zs.iter().zip(&p[start..]) {
-                        s += zf * pf;
-                    }
-                    *o = s;
+        let nc = out.len().min(self.n_components);
+        let mut sums = [0.0; MAX_INTERLEAVED];
+        if nc <= MAX_INTERLEAVED && self.components.len() >= nc * self.dim {
+            let sums = &mut sums[..nc];
+            for (f, ((&v, &c), &sc)) in row[..n]
+                .iter()
+                .zip(&self.centre)
+                .zip(&self.scale)
+                .enumerate()
+            {
+                // x / 1.0 is x, bit for bit
+                let z = if unit { v - c } else { (v - c) / sc };
+                for (j, s) in sums.iter_mut().enumerate() {
+                    *s += z * self.components[j * self.dim + f];
                 }
-                start = b + 1;
             }
+            out[..nc].copy_from_slice(sums);
+            out[nc..].fill(0.0);
+            return;
+        }
+        for (o, p) in out.iter_mut().zip(self.components.chunks_exact(self.dim)) {
+            let mut s = 0.0;
+            for (((&v, &c), &sc), &pf) in row.iter().zip(&self.centre).zip(&self.scale).zip(p) {
+                s += (v - c) / sc * pf;
+            }
+            *o = s;
         }
     }
 
@@ -426,16 +436,23 @@ mod tests {
         assert!(pca.standardised);
     }
 
-    /// The projection standardises each feature once, in blocks: the same bits as the formula
-    /// `Σ_f (row_f − centre_f)/scale_f · P_cf` summed per component, for dimensions across
-    /// several blocks, standardised or not.
+    /// The projection standardises each feature once and advances the components' sums
+    /// together: the same bits as the formula `Σ_f (row_f − centre_f)/scale_f · P_cf` summed
+    /// component by component, standardised or not, with up to 8 components and more.
     #[test]
     fn projection_equals_the_per_component_formula_bit_for_bit() {
-        for (dim, standardise) in [(3, false), (31, true), (32, false), (70, true), (70, false)] {
+        for (dim, comps, standardise) in [
+            (3, 3, false),
+            (30, 3, false),
+            (50, 8, true),
+            (70, 4, true),
+            (12, 10, true),
+            (12, 10, false),
+        ] {
             let rows: Vec<f64> = (0..40 * dim)
                 .map(|i| ((i * 7919 % 1013) as f64 / 97.0).sin() * (1.0 + (i % dim) as f64))
                 .collect();
-            let pca = Pca::fit(&rows, dim, 4.min(dim), standardise).expect("fits");
+            let pca = Pca::fit(&rows, dim, comps, standardise).expect("fits");
             let mut out = vec![0.0; pca.n_components];
             for row in rows.chunks_exact(dim) {
                 pca.project_into(row, &mut out);
