@@ -489,7 +489,7 @@ mod tests {
     fn neighbour_lists_equal_the_brute_force_on_training_sets() {
         // every validation query, at every number of components up to 10: the tree (N' ≤
         // TREE_MAX_DIM) and the scan (above) against the naive full sort
-        use crate::diagnosis::knn::nearest_naive;
+        use crate::diagnosis::knn::{differs_from_naive, nearest_naive};
         use crate::diagnosis::monte_carlo::{McSet, simulate_set};
         use crate::model::cases::builtin;
         for (case, runs, standardise) in [("three-tank", 400, false), ("diesel", 150, true)] {
@@ -509,11 +509,7 @@ mod tests {
                 assert_eq!(lists.len(), validation.len());
                 for (list, q) in lists.iter().zip(vp.chunks_exact(n)) {
                     let naive = nearest_naive(&tp, n, q, 21);
-                    assert_eq!(list.len(), naive.len());
-                    for (a, b) in list.iter().zip(&naive) {
-                        assert_eq!(a.index, b.index, "{case} N' = {n}");
-                        assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-                    }
+                    assert_eq!(differs_from_naive(list, &naive), None, "{case} N' = {n}");
                 }
             }
         }

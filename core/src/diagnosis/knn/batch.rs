@@ -88,7 +88,7 @@ impl Index {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{TREE_MAX_DIM, nearest_naive};
+    use super::super::{TREE_MAX_DIM, differs_from_naive, nearest_naive};
     use super::*;
     use proptest::prelude::*;
 
@@ -121,11 +121,7 @@ mod tests {
             prop_assert_eq!(lists.len(), queries.len() / dim);
             for (list, q) in lists.iter().zip(queries.chunks_exact(dim)) {
                 let naive = nearest_naive(&points, dim, q, k);
-                prop_assert_eq!(list.len(), naive.len());
-                for (a, b) in list.iter().zip(&naive) {
-                    prop_assert_eq!(a.index, b.index);
-                    prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-                }
+                prop_assert_eq!(differs_from_naive(list, &naive), None);
             }
         }
     }
@@ -140,10 +136,7 @@ mod tests {
         for (list, q) in lists.iter().zip(queries) {
             let naive = nearest_naive(&points, 1, &[q], 2);
             assert_eq!(list.len(), 2);
-            for (a, b) in list.iter().zip(&naive) {
-                assert_eq!(a.index, b.index);
-                assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-            }
+            assert_eq!(differs_from_naive(list, &naive), None);
         }
         let empty = Index::new(&[], 2).nearest_all(&[1.0, 2.0], 3);
         assert_eq!(empty.len(), 1);

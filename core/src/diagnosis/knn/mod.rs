@@ -991,6 +991,20 @@ pub fn nearest_naive(points: &[f64], dim: usize, query: &[f64], k: usize) -> Vec
     all
 }
 
+/// The first difference between a search's neighbours and [`nearest_naive`]'s (length, index or
+/// the bits of a distance), or `None`: what every test of a search holds it to.
+#[cfg(test)]
+pub(crate) fn differs_from_naive(found: &[Neighbour], naive: &[Neighbour]) -> Option<String> {
+    if found.len() != naive.len() {
+        return Some(format!("{} neighbours, naive {}", found.len(), naive.len()));
+    }
+    found
+        .iter()
+        .zip(naive)
+        .position(|(a, b)| a.index != b.index || a.distance_sq.to_bits() != b.distance_sq.to_bits())
+        .map(|i| format!("neighbour {i}: {:?}, naive {:?}", found[i], naive[i]))
+}
+
 /// Class probabilities and majority class of one query (Eqs. B.2 and 20).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Votes {
@@ -1112,11 +1126,7 @@ mod tests {
             let mut out = Vec::new();
             nearest(&pts, 2, &q, k, &mut out);
             let naive = nearest_naive(&pts, 2, &q, k);
-            assert_eq!(out.len(), naive.len());
-            for (a, b) in out.iter().zip(&naive) {
-                assert_eq!(a.index, b.index);
-                assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-            }
+            assert_eq!(differs_from_naive(&out, &naive), None);
         }
         let all = nearest_naive(&pts, 2, &q, 5);
         let order: Vec<u32> = all.iter().map(|n| n.index).collect();
@@ -1151,11 +1161,7 @@ mod tests {
         for q in [f64::NAN, f64::INFINITY] {
             tree.nearest(&[q], 3, &mut scratch, &mut out);
             let naive = nearest_naive(&pts, 1, &[q], 3);
-            assert_eq!(out.len(), naive.len());
-            for (a, b) in out.iter().zip(&naive) {
-                assert_eq!(a.index, b.index);
-                assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-            }
+            assert_eq!(differs_from_naive(&out, &naive), None);
         }
         // wrong query length, k = 0, no points: nothing
         tree.nearest(&[0.0, 1.0], 3, &mut scratch, &mut out);
@@ -1216,6 +1222,26 @@ mod tests {
         })
     }
 
+    /// `n × dim` points in three shifted clusters, their rows grouped by cluster as a training
+    /// set's are by class (on a grid of quarters when `grid`: many exact ties), and the uniform
+    /// generator (xorshift from `seed`) that drew them, for the queries.
+    fn clustered(n: usize, dim: usize, grid: bool, seed: u64) -> (Vec<f64>, impl FnMut() -> f64) {
+        let mut state = seed | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let pts = (0..n * dim)
+            .map(|i| {
+                let v = next() + 3.0 * ((i / dim) * 3 / n.max(1)) as f64;
+                if grid { (v * 4.0).round() } else { v }
+            })
+            .collect();
+        (pts, next)
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(500))]
 
@@ -1225,11 +1251,7 @@ mod tests {
             nearest(&pts, dim, &q, k, &mut out);
             let naive = nearest_naive(&pts, dim, &q, k);
             prop_assert_eq!(out.len(), k.min(pts.len() / dim));
-            prop_assert_eq!(out.len(), naive.len());
-            for (a, b) in out.iter().zip(&naive) {
-                prop_assert_eq!(a.index, b.index);
-                prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-            }
+            prop_assert_eq!(differs_from_naive(&out, &naive), None);
             for w in out.windows(2) {
                 prop_assert!(
                     w[0].distance_sq < w[1].distance_sq
@@ -1246,30 +1268,13 @@ mod tests {
             grid in any::<bool>(),
             seed in any::<u64>(),
         ) {
-            // rows grouped in three shifted clusters, as a training set is
-            let mut state = seed | 1;
-            let mut next = move || {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                (state >> 11) as f64 / (1u64 << 53) as f64
-            };
-            let pts: Vec<f64> = (0..n * dim)
-                .map(|i| {
-                    let v = next() + 3.0 * ((i / dim) * 3 / n.max(1)) as f64;
-                    if grid { (v * 4.0).round() } else { v }
-                })
-                .collect();
+            let (pts, mut next) = clustered(n, dim, grid, seed);
             let q: Vec<f64> = (0..dim).map(|_| 3.0 * next() + 1.0).collect();
             let cols = Columns::from_rows(&pts, dim);
             let mut out = Vec::new();
             cols.nearest(&q, k, &mut Scratch::default(), &mut out);
             let naive = nearest_naive(&pts, dim, &q, k);
-            prop_assert_eq!(out.len(), naive.len());
-            for (a, b) in out.iter().zip(&naive) {
-                prop_assert_eq!(a.index, b.index);
-                prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-            }
+            prop_assert_eq!(differs_from_naive(&out, &naive), None);
         }
 
         #[test]
@@ -1282,11 +1287,7 @@ mod tests {
             for search in [&Index::Tree(tree), &index] {
                 let mut out = vec![nb(7.0, 7)];
                 search.nearest(&q, k, &mut scratch, &mut out);
-                prop_assert_eq!(out.len(), naive.len());
-                for (a, b) in out.iter().zip(&naive) {
-                    prop_assert_eq!(a.index, b.index);
-                    prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-                }
+                prop_assert_eq!(differs_from_naive(&out, &naive), None);
             }
         }
 
@@ -1298,19 +1299,7 @@ mod tests {
             grid in any::<bool>(),
             seed in any::<u64>(),
         ) {
-            let mut state = seed | 1;
-            let mut next = move || {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                (state >> 11) as f64 / (1u64 << 53) as f64
-            };
-            let pts: Vec<f64> = (0..n * dim)
-                .map(|i| {
-                    let v = next() + 3.0 * ((i / dim) * 3 / n.max(1)) as f64;
-                    if grid { (v * 4.0).round() } else { v }
-                })
-                .collect();
+            let (pts, mut next) = clustered(n, dim, grid, seed);
             let tree = KdTree::new(&pts, dim).expect("finite points");
             let mut scratch = Scratch::default();
             let mut out = Vec::new();
@@ -1320,11 +1309,7 @@ mod tests {
                 let q: Vec<f64> = if grid { q.iter().map(|v| v.round()).collect() } else { q };
                 tree.nearest(&q, k, &mut scratch, &mut out);
                 let naive = nearest_naive(&pts, dim, &q, k);
-                prop_assert_eq!(out.len(), naive.len());
-                for (a, b) in out.iter().zip(&naive) {
-                    prop_assert_eq!(a.index, b.index);
-                    prop_assert_eq!(a.distance_sq.to_bits(), b.distance_sq.to_bits());
-                }
+                prop_assert_eq!(differs_from_naive(&out, &naive), None);
             }
         }
 
