@@ -3,6 +3,8 @@
 //! run inline on the async worker while no lock is held (the classifier `Arc` is cloned out of
 //! the registry first).
 
+mod body;
+
 use std::collections::BTreeMap;
 
 use axum::extract::State;
@@ -178,68 +180,29 @@ pub async fn diagnose(
     let d = k
         .diagnose(&request.samples, threshold)
         .map_err(shape_error)?;
-    let id_of = |j: usize| {
-        k.classes
-            .get(j)
-            .map_or_else(|| format!("class_{j}"), |c| c.id.clone())
-    };
-    let response = DiagnoseResponse {
+    let ids: Vec<&str> = k.classes.iter().map(|c| c.id.as_str()).collect();
+    let answer = body::Answer {
         classifier_id: classifier.id,
-        case: classifier.case.clone(),
-        probabilities: d
-            .probabilities
-            .iter()
-            .enumerate()
-            .map(|(j, &p)| (id_of(j), p))
-            .collect(),
-        majority: id_of(d.majority),
-        decision: DecisionView {
-            healthy: d.decision.healthy,
-            fault: d.decision.fault.map(id_of),
-            unknown: d.out_of_distribution,
-        },
+        case: &classifier.case,
+        ids: &ids,
+        diagnosis: &d,
         threshold,
-        monitoring: k
-            .monitor
-            .as_ref()
-            .zip(d.statistics.as_ref())
-            .map(|(m, stats)| MonitoringView {
-                confidence: m.confidence,
-                classes: m
-                    .classes
-                    .iter()
-                    .zip(stats)
-                    .enumerate()
-                    .map(|(j, (limits, s))| {
-                        (
-                            id_of(j),
-                            ClassMonitorView {
-                                t2: s.t2.is_finite().then_some(s.t2),
-                                t2_limit: limits.t2_limit,
-                                q: s.q.is_finite().then_some(s.q),
-                                q_limit: limits.q_limit,
-                                within: s.within,
-                            },
-                        )
-                    })
-                    .collect(),
-            }),
+        monitor: k.monitor.as_ref(),
     };
-    json_response(&response, k.classes.len())
+    json_response(&answer, k.classes.len())
 }
 
-/// The response body as JSON in one buffer sized for `classes` classes up front: axum's `Json`
-/// starts at 128 bytes and doubles, so a three-class answer (about 700 bytes) was copied three
-/// times on the way (issue 12). Same bytes and `Content-Type` as `Json`.
-fn json_response(response: &DiagnoseResponse, classes: usize) -> ApiResult<Response> {
-    let mut body = Vec::with_capacity(384 + 192 * classes);
-    serde_json::to_writer(&mut body, response).map_err(ApiError::internal)?;
+/// The response: [`body::Answer::write`] into one buffer sized for `classes` classes up front
+/// (axum's `Json` starts at 128 bytes and doubles), with `Json`'s `Content-Type`.
+fn json_response(answer: &body::Answer<'_>, classes: usize) -> ApiResult<Response> {
+    let mut bytes = Vec::with_capacity(384 + 192 * classes);
+    answer.write(&mut bytes).map_err(ApiError::internal)?;
     Ok((
         [(
             header::CONTENT_TYPE,
             HeaderValue::from_static("application/json"),
         )],
-        body,
+        bytes,
     )
         .into_response())
 }
