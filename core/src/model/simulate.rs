@@ -42,6 +42,7 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
     fidelity: Fidelity,
 ) -> Result<TestRun<D>, ModelError> {
     let spec = plant.spec();
+    check_shape(plant, u.len(), xi.len())?;
     if spec.extra_tests.is_empty() {
         return run_one(plant, &spec.test, u, xi, fidelity);
     }
@@ -62,6 +63,28 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
         }
     }
     all.ok_or_else(|| ModelError::InvalidArgument("no test".into()))
+}
+
+/// A design of the case's length and one value per element of ξ, or the error that says which
+/// is wrong (the models index both without checking).
+fn check_shape<P: Plant + ?Sized>(plant: &P, design: usize, xi: usize) -> Result<(), ModelError> {
+    let spec = plant.spec();
+    let n = spec.inputs.len();
+    let expected: usize = spec.tests().map(|t| t.design_len(n)).sum();
+    if design != expected {
+        return Err(ModelError::InvalidArgument(format!(
+            "the design has {design} values; case {} takes {expected}",
+            spec.id
+        )));
+    }
+    if xi != spec.xi.len() {
+        return Err(ModelError::InvalidArgument(format!(
+            "ξ has {xi} values; case {} has {} uncertain parameters",
+            spec.id,
+            spec.xi.len()
+        )));
+    }
+    Ok(())
 }
 
 /// Runs one test at its design `u` with parameters `ξ` (values or duals).
@@ -231,6 +254,7 @@ pub fn run_test_sensitivities<P: Plant + ?Sized>(
     xi: &[f64],
 ) -> Result<TestSensitivities, ModelError> {
     let spec = plant.spec();
+    check_shape(plant, u.len(), xi.len())?;
     if spec.extra_tests.is_empty() {
         return sensitivities_one(plant, &spec.test, u, xi);
     }
@@ -383,6 +407,43 @@ mod tests {
 
     fn equal_plan(test: &DynamicTest) -> Vec<Step> {
         step_plan(test, &test.step_times())
+    }
+
+    #[test]
+    fn a_design_or_xi_of_the_wrong_length_is_an_error_not_a_panic() {
+        use crate::model::cases;
+        for id in ["three-tank", "three-tank-dynamic", "diesel"] {
+            let plant = cases::builtin(id).expect("built in");
+            let spec = plant.spec();
+            let u: Vec<f64> = spec.design_inputs().iter().map(|i| i.nominal).collect();
+            let xi = spec.anticipated();
+            for (u, xi) in [
+                (&u[..0], &xi[..]),
+                (&u[..], &xi[..xi.len() - 1]),
+                (&u[..0], &[][..]),
+            ] {
+                let e = run_test(plant.as_ref(), u, xi, Fidelity::MonteCarlo);
+                assert!(
+                    matches!(e, Err(ModelError::InvalidArgument(_))),
+                    "{id}: {e:?}"
+                );
+                let e = run_test_sensitivities(plant.as_ref(), u, xi);
+                assert!(
+                    matches!(e, Err(ModelError::InvalidArgument(_))),
+                    "{id}: {e:?}"
+                );
+            }
+            let longer: Vec<f64> = u.iter().copied().chain([1.0]).collect();
+            let e = run_test(plant.as_ref(), &longer, &xi, Fidelity::MonteCarlo);
+            assert!(
+                matches!(e, Err(ModelError::InvalidArgument(_))),
+                "{id}: {e:?}"
+            );
+            assert!(
+                run_test(plant.as_ref(), &u, &xi, Fidelity::MonteCarlo).is_ok(),
+                "{id}"
+            );
+        }
     }
 
     #[test]
