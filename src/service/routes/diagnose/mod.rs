@@ -1,7 +1,7 @@
 //! `POST /diagnose`: classifies one measurement with a case's active classifier (or a given
-//! one). Synchronous: a PCA projection and a brute-force k-NN search, microseconds of compute,
-//! run inline on the async worker while no lock is held (the classifier `Arc` is cloned out of
-//! the registry first).
+//! one). Synchronous: a PCA projection and an exact k-NN search (a k-d tree for N' ≤ 8, the
+//! scan above), microseconds of compute, run inline on the async worker while no lock is held
+//! (the classifier `Arc` is cloned out of the registry first).
 
 mod body;
 
