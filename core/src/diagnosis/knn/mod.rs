@@ -790,6 +790,11 @@ impl KdTree {
             ) else {
                 continue;
             };
+            // the leaf's candidates against the bound it starts with, merged in at once: the
+            // same k best as offering them one by one (a point beyond that bound is beyond the
+            // k-th best either way), for one pass over the list instead of one per candidate
+            let mut batch = [0u128; LEAF];
+            let mut m = 0;
             for (row, &index) in rows.chunks_exact(D).zip(index) {
                 let t = row[0] - q[0];
                 let mut d = t * t;
@@ -797,8 +802,18 @@ impl KdTree {
                     let t = row[j] - q[j];
                     d += t * t;
                 }
-                best.offer(d, index);
+                if !best.beyond(d) {
+                    match batch.get_mut(m) {
+                        Some(slot) => {
+                            *slot = pack(d, index as usize);
+                            m += 1;
+                        }
+                        // a leaf holds at most LEAF points; never lose one all the same
+                        None => best.offer(d, index),
+                    }
+                }
             }
+            best.merge(&mut batch[..m]);
         }
     }
 
@@ -879,7 +894,52 @@ impl<'a> Best<'a> {
         if d > self.bound {
             return;
         }
-        let c = pack(d, index as usize);
+        self.insert(pack(d, index as usize));
+    }
+
+    /// Merges candidates (packed keys, distinct from the kept ones, in any order; `batch` is
+    /// sorted in place) into the `k` best: the list's tail moves once, by up to `batch.len()`
+    /// places, from the back, skipping the largest of all that no longer fit.
+    fn merge(&mut self, batch: &mut [u128]) {
+        match batch {
+            [] => return,
+            [c] => return self.insert(*c),
+            _ => batch.sort_unstable(),
+        }
+        let keys = &mut *self.keys;
+        let (kept, m) = (keys.len(), batch.len());
+        let n = (kept + m).min(self.k);
+        // the largest `drop` of both lists are not written; keys[..i] and batch[..j] remain, and
+        // write position w = i + j − drop stays at or after i, so no unread key is overwritten
+        let (mut i, mut j, mut w, mut drop) = (kept, m, n, kept + m - n);
+        keys.resize(n.max(kept), 0);
+        while j > 0 {
+            let from_keys = i > 0 && keys[i - 1] > batch[j - 1];
+            let v = if from_keys {
+                i -= 1;
+                keys[i]
+            } else {
+                j -= 1;
+                batch[j]
+            };
+            if drop > 0 {
+                drop -= 1;
+            } else {
+                w -= 1;
+                keys[w] = v;
+            }
+        }
+        keys.truncate(n);
+        if keys.len() >= self.k
+            && let Some(&w) = keys.last()
+        {
+            self.bound = f64::from_bits((w >> 32) as u64);
+        }
+    }
+
+    /// Inserts a key known to be within the bound.
+    #[inline(always)]
+    fn insert(&mut self, c: u128) {
         let keys = &mut *self.keys;
         if keys.len() >= self.k {
             match keys.last() {
@@ -1244,6 +1304,37 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(500))]
+
+        #[test]
+        fn a_merged_batch_keeps_what_one_by_one_offers_keep(
+            k in 1usize..25,
+            rounds in prop::collection::vec(prop::collection::vec((0u8..20, any::<bool>()), 0..14), 1..8),
+        ) {
+            // distances from a small set, so ties are common; each point offered once
+            let (mut merged, mut single) = (Vec::new(), Vec::new());
+            let mut a = Best::new(&mut merged, k);
+            let mut b = Best::new(&mut single, k);
+            let mut index = 0u32;
+            for round in &rounds {
+                let mut batch = Vec::new();
+                for &(d, _) in round {
+                    let d = f64::from(d) * 0.25;
+                    // the batch is filtered by the bound it starts with, as the tree's leaves are
+                    if !a.beyond(d) {
+                        batch.push(pack(d, index as usize));
+                    }
+                    b.offer(d, index);
+                    index += 1;
+                }
+                // the batch in the order the leaf gave, reversed on a flag
+                if round.first().is_some_and(|&(_, reversed)| reversed) {
+                    batch.reverse();
+                }
+                a.merge(&mut batch);
+                prop_assert_eq!(&*a.keys, &*b.keys);
+                prop_assert_eq!(a.bound.to_bits(), b.bound.to_bits());
+            }
+        }
 
         #[test]
         fn nearest_equals_naive((pts, dim, q) in cloud(), k in 1usize..25) {
