@@ -9,7 +9,9 @@ use afdi_core::model::user::UserPlant;
 use afdi_core::model::user::definition::ModelDefinition;
 use serde_json::{Value, json};
 
-use crate::helpers::{item_ids, problem_at, simulated_samples_of, spawn_app, spawn_app_in};
+use crate::helpers::{
+    item_ids, open_store_when_unlocked, problem_at, simulated_samples_of, spawn_app, spawn_app_in,
+};
 
 fn example(name: &str) -> Value {
     let path = format!("{}/examples/{name}", env!("CARGO_MANIFEST_DIR"));
@@ -320,8 +322,7 @@ async fn a_classifier_of_another_definition_is_not_loaded() {
     // rewrite the classifier as if trained on another definition of the case
     {
         use afdi::service::classifiers::StoredClassifier;
-        use afdi::service::store::Store;
-        let store = Store::open(dir.path()).expect("store");
+        let store = open_store_when_unlocked(dir.path()).await;
         let mut loaded = store.load_all::<StoredClassifier>().items;
         assert_eq!(loaded.len(), 1);
         let (name, mut c) = loaded.remove(0);
