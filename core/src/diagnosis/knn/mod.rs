@@ -930,11 +930,7 @@ impl<'a> Best<'a> {
             }
         }
         keys.truncate(n);
-        if keys.len() >= self.k
-            && let Some(&w) = keys.last()
-        {
-            self.bound = f64::from_bits((w >> 32) as u64);
-        }
+        self.refresh_bound();
     }
 
     /// Inserts a key known to be within the bound.
@@ -957,8 +953,14 @@ impl<'a> Best<'a> {
             i -= 1;
         }
         keys[i] = c;
-        if keys.len() >= self.k
-            && let Some(&w) = keys.last()
+        self.refresh_bound();
+    }
+
+    /// The bound after a change of the list: the k-th best distance once `k` are kept.
+    #[inline(always)]
+    fn refresh_bound(&mut self) {
+        if self.keys.len() >= self.k
+            && let Some(&w) = self.keys.last()
         {
             self.bound = f64::from_bits((w >> 32) as u64);
         }
