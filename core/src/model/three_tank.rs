@@ -511,9 +511,12 @@ mod tests {
             let ift =
                 crate::numerics::steady::lift_steady_state(&Problem::new(&plant, &u, &xi_d), &x)
                     .expect("regular Jacobian");
+            // relative to the column's largest derivative: a zero derivative comes out of the
+            // implicit function theorem as a rounding residue (1e-17 here)
+            let column = closed.iter().fold(0.0_f64, |m, a| m.max(a.eps.abs()));
             for (a, b) in closed.iter().zip(&ift) {
                 assert!(
-                    (a.eps - b.eps).abs() <= 1e-9 * a.eps.abs().max(1e-9),
+                    (a.eps - b.eps).abs() <= 1e-9 * a.eps.abs().max(column).max(1e-9),
                     "{a} vs {b}"
                 );
             }

@@ -11,6 +11,9 @@ pub struct DenseLu {
     lu: Vec<f64>,
     /// Row swapped with row k at elimination step k.
     swaps: Vec<usize>,
+    /// The reciprocals of the pivots (the diagonal of U): a division each, once per factorisation
+    /// instead of once per solve.
+    inverse_pivots: Vec<f64>,
 }
 
 impl DenseLu {
@@ -23,6 +26,7 @@ impl DenseLu {
             n,
             lu: vec![0.0; n * n],
             swaps: vec![0; n],
+            inverse_pivots: vec![0.0; n],
         };
         lu.refactor(a).then_some(lu)
     }
@@ -55,9 +59,10 @@ impl DenseLu {
                     lu.swap(k * n + j, p * n + j);
                 }
             }
-            let d = lu[k * n + k];
+            let inverse = 1.0 / lu[k * n + k];
+            self.inverse_pivots[k] = inverse;
             for i in k + 1..n {
-                let f = lu[i * n + k] / d;
+                let f = lu[i * n + k] * inverse;
                 lu[i * n + k] = f;
                 for j in k + 1..n {
                     lu[i * n + j] -= f * lu[k * n + j];
@@ -85,7 +90,7 @@ impl DenseLu {
                 let (u, bj) = (self.lu[i * n + j], b[j]);
                 b[i] -= bj * u;
             }
-            b[i] /= self.lu[i * n + i];
+            b[i] = b[i] * self.inverse_pivots[i];
         }
     }
 }
@@ -98,6 +103,7 @@ pub struct FixedLu<const N: usize> {
     lu: [[f64; N]; N],
     /// Row swapped with row k at elimination step k.
     swaps: [usize; N],
+    inv: [f64; N],
 }
 
 impl<const N: usize> Default for FixedLu<N> {
@@ -105,6 +111,7 @@ impl<const N: usize> Default for FixedLu<N> {
         Self {
             lu: [[0.0; N]; N],
             swaps: [0; N],
+            inv: [0.0; N],
         }
     }
 }
@@ -135,10 +142,11 @@ impl<const N: usize> FixedLu<N> {
             if p != k {
                 lu.swap(k, p);
             }
-            let d = lu[k][k];
+            let d = 1.0 / lu[k][k];
+            self.inv[k] = d;
             let pivot_row = lu[k];
             for row in lu.iter_mut().skip(k + 1) {
-                let f = row[k] / d;
+                let f = row[k] * d;
                 row[k] = f;
                 for j in k + 1..N {
                     row[j] -= f * pivot_row[j];
@@ -165,7 +173,7 @@ impl<const N: usize> FixedLu<N> {
                 let (u, bj) = (self.lu[i][j], b[j]);
                 b[i] -= bj * u;
             }
-            b[i] /= self.lu[i][i];
+            b[i] *= self.inv[i];
         }
     }
 }

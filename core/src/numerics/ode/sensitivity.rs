@@ -99,6 +99,7 @@ fn general<S: OdeSystem + ?Sized>(
                 return;
             }
             let hg = h * GAMMA;
+            let inverse_hg = 1.0 / hg;
             for s in 0..STAGES {
                 let z = stage[s];
                 // ∂f/∂x and ∂f/∂ξ at the stage, in one multi-direction pass for small systems
@@ -128,7 +129,7 @@ fn general<S: OdeSystem + ?Sized>(
                     }
                     lu.solve(&mut column);
                     for i in 0..n {
-                        dk[s][i * p + k] = (column[i] - dbase[i * p + k]) / hg;
+                        dk[s][i * p + k] = (column[i] - dbase[i * p + k]) * inverse_hg;
                         if s == STAGES - 1 {
                             sens[i * p + k] = column[i];
                         }
@@ -189,6 +190,7 @@ fn fixed_size<const N: usize, S: OdeSystem + ?Sized>(
                 return;
             }
             let hg = h * GAMMA;
+            let inverse_hg = 1.0 / hg;
             for s in 0..STAGES {
                 jacobians_into(problem, stage[s], &mut jac_work, &mut jac, &mut fp);
                 let mut matrix = [[0.0; N]; N];
@@ -219,7 +221,7 @@ fn fixed_size<const N: usize, S: OdeSystem + ?Sized>(
                     }
                     lu.solve(&mut column);
                     for i in 0..N {
-                        dkk[s][i] = (column[i] - dbase[i]) / hg;
+                        dkk[s][i] = (column[i] - dbase[i]) * inverse_hg;
                     }
                     if s == STAGES - 1 {
                         *sk = column;

@@ -44,7 +44,8 @@ pub(super) struct Work<D> {
     stages: Vec<Vec<f64>>,
     x_values: Vec<f64>,
     at: Vec<f64>,
-    scale: Vec<f64>,
+    /// `1 / (atol + rtol |x|)` per state: the Newton increments' weights.
+    inverse_scale: Vec<f64>,
     err: Vec<f64>,
     jac: Vec<f64>,
     matrix: Vec<f64>,
@@ -70,7 +71,7 @@ impl<D: Scalar> Work<D> {
             stages: vec![vec![0.0; n]; STAGES],
             x_values: vec![0.0; n],
             at: vec![0.0; n],
-            scale: vec![0.0; n],
+            inverse_scale: vec![0.0; n],
             err: vec![0.0; n],
             jac: vec![0.0; n * n],
             matrix: identity.clone(),
@@ -132,10 +133,11 @@ fn step<D: Scalar, S: OdeSystem + ?Sized>(
 ) -> Option<f64> {
     let n = x.len();
     let hg = h * GAMMA;
+    let inverse_hg = 1.0 / hg;
     for i in 0..n {
         w.x_values[i] = x[i].value();
         w.at[i] = w.x_values[i];
-        w.scale[i] = options.atol(i) + options.rtol * w.x_values[i].abs();
+        w.inverse_scale[i] = 1.0 / (options.atol(i) + options.rtol * w.x_values[i].abs());
     }
     if !w.newton_matrix(values, hg) {
         return None;
@@ -169,7 +171,7 @@ fn step<D: Scalar, S: OdeSystem + ?Sized>(
             let mut norm = 0.0;
             for i in 0..n {
                 w.z[i] += w.g[i];
-                norm += (w.g[i].value() / w.scale[i]).powi(2);
+                norm += (w.g[i].value() * w.inverse_scale[i]).powi(2);
             }
             let norm = (norm / n as f64).sqrt();
             if !norm.is_finite() || norm > 2.0 * previous {
@@ -187,7 +189,7 @@ fn step<D: Scalar, S: OdeSystem + ?Sized>(
             return None;
         }
         for i in 0..n {
-            w.k[s][i] = (w.z[i] - w.base[i]) / hg;
+            w.k[s][i] = (w.z[i] - w.base[i]) * inverse_hg;
             w.stages[s][i] = w.z[i].value();
         }
     }
@@ -303,10 +305,11 @@ impl<const N: usize> FixedWork<N> {
         &mut self,
         problem: &Problem<'_, S, f64>,
         x: &[f64; N],
-        scale: &[f64; N],
+        inverse_scale: &[f64; N],
         h: f64,
         hg: f64,
     ) -> Option<bool> {
+        let inverse_hg = 1.0 / hg;
         let mut z = [0.0; N];
         let mut base = [0.0; N];
         let mut f = [0.0; N];
@@ -347,7 +350,7 @@ impl<const N: usize> FixedWork<N> {
                 let mut norm = 0.0;
                 for i in 0..N {
                     z[i] += g[i];
-                    norm += (g[i] / scale[i]).powi(2);
+                    norm += (g[i] * inverse_scale[i]).powi(2);
                 }
                 let norm = (norm / N as f64).sqrt();
                 if !norm.is_finite() || norm > 2.0 * previous {
@@ -375,7 +378,7 @@ impl<const N: usize> FixedWork<N> {
                 return None;
             }
             for i in 0..N {
-                self.k[s][i] = (z[i] - base[i]) / hg;
+                self.k[s][i] = (z[i] - base[i]) * inverse_hg;
             }
             self.stages[s] = z;
         }
@@ -399,9 +402,9 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
             return None;
         };
         let hg = h * GAMMA;
-        let mut scale = [0.0; N];
+        let mut inverse_scale = [0.0; N];
         for i in 0..N {
-            scale[i] = options.atol(i) + options.rtol * x[i].abs();
+            inverse_scale[i] = 1.0 / (options.atol(i) + options.rtol * x[i].abs());
         }
         self.jac_fresh = false;
         if !self.jac_valid || self.jac_stale || self.strict {
@@ -414,7 +417,7 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
         if self.lu_hg != hg && !self.factor(hg) {
             return None;
         }
-        let slow = match self.stages(problem, x, &scale, h, hg) {
+        let slow = match self.stages(problem, x, &inverse_scale, h, hg) {
             Some(slow) => slow,
             None if self.jac_fresh => {
                 self.jac_stale = true;
@@ -427,7 +430,7 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
                 if !self.factor(hg) {
                     return None;
                 }
-                match self.stages(problem, x, &scale, h, hg) {
+                match self.stages(problem, x, &inverse_scale, h, hg) {
                     Some(slow) => slow,
                     None => {
                         self.jac_stale = true;
