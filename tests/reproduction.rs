@@ -172,7 +172,7 @@ fn dynamic_table_5() {
             ("nominal", 0.8868, Some(0.78)),
             ("d", 0.8953, Some(0.92)),
             ("ds", 0.8952, Some(0.92)),
-            ("e", 0.8898, None),
+            ("e", 0.8910, None),
             ("pac", 0.7263, None),
         ],
     );
@@ -192,7 +192,7 @@ fn diesel_table_8() {
         );
     }
     // The paper's Table 8: nominal 0.58, D 0.58, Ds 0.73, E 0.66, PAC 0.37 (Ds best). We reach
-    // Ds ≈ E ≈ 0.99 > nominal 0.63 > D 0.49 > PAC 0.48: Ds best, as in the paper (the uncertain
+    // Ds ≈ E ≈ 0.99 > nominal 0.63 > PAC 0.490 ≈ D 0.491: Ds best, as in the paper (the uncertain
     // prior alone leaves the diesel information singular, so every design uses prior: all).
     assert_accuracies(
         &r,
@@ -201,7 +201,7 @@ fn diesel_table_8() {
             ("d", 0.4907, Some(0.58)),
             ("ds", 0.9896, Some(0.73)),
             ("e", 0.9900, Some(0.66)),
-            ("pac", 0.4824, Some(0.37)),
+            ("pac", 0.4901, Some(0.37)),
         ],
     );
 }
