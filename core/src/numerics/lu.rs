@@ -90,7 +90,7 @@ impl DenseLu {
                 let (u, bj) = (self.lu[i * n + j], b[j]);
                 b[i] -= bj * u;
             }
-            b[i] = b[i] * self.inverse_pivots[i];
+            b[i] *= self.inverse_pivots[i];
         }
     }
 }
