@@ -103,7 +103,8 @@ pub struct FixedLu<const N: usize> {
     lu: [[f64; N]; N],
     /// Row swapped with row k at elimination step k.
     swaps: [usize; N],
-    inv: [f64; N],
+    /// The reciprocals of the pivots, as [`DenseLu`]'s.
+    inverse_pivots: [f64; N],
 }
 
 impl<const N: usize> Default for FixedLu<N> {
@@ -111,7 +112,7 @@ impl<const N: usize> Default for FixedLu<N> {
         Self {
             lu: [[0.0; N]; N],
             swaps: [0; N],
-            inv: [0.0; N],
+            inverse_pivots: [0.0; N],
         }
     }
 }
@@ -142,11 +143,11 @@ impl<const N: usize> FixedLu<N> {
             if p != k {
                 lu.swap(k, p);
             }
-            let d = 1.0 / lu[k][k];
-            self.inv[k] = d;
+            let inverse = 1.0 / lu[k][k];
+            self.inverse_pivots[k] = inverse;
             let pivot_row = lu[k];
             for row in lu.iter_mut().skip(k + 1) {
-                let f = row[k] * d;
+                let f = row[k] * inverse;
                 row[k] = f;
                 for j in k + 1..N {
                     row[j] -= f * pivot_row[j];
@@ -173,7 +174,7 @@ impl<const N: usize> FixedLu<N> {
                 let (u, bj) = (self.lu[i][j], b[j]);
                 b[i] -= bj * u;
             }
-            b[i] *= self.inv[i];
+            b[i] *= self.inverse_pivots[i];
         }
     }
 }
