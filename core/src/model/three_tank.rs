@@ -516,7 +516,7 @@ mod tests {
             let column = closed.iter().fold(0.0_f64, |m, a| m.max(a.eps.abs()));
             for (a, b) in closed.iter().zip(&ift) {
                 assert!(
-                    (a.eps - b.eps).abs() <= 1e-9 * a.eps.abs().max(column).max(1e-9),
+                    (a.eps - b.eps).abs() <= 1e-9 * column.max(1e-9),
                     "{a} vs {b}"
                 );
             }
