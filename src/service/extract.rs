@@ -53,16 +53,34 @@ where
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let JsonBody(bytes) = JsonBody::from_request(req, state).await?;
+        parse_json(&bytes).map(ApiJson)
+    }
+}
+
+/// A JSON body's bytes, unparsed: [`ApiJson`]'s checks (the `Content-Type`, the size limit)
+/// without its parse, for a route that reads its usual body itself and hands anything else to
+/// [`parse_json`] (`/diagnose`).
+#[derive(Debug, Clone, Default)]
+pub struct JsonBody(pub Bytes);
+
+impl<S> FromRequest<S> for JsonBody
+where
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         if !is_json_content_type(req.headers().get(header::CONTENT_TYPE)) {
             return Err(ApiError::new(
                 ProblemKind::UnsupportedMediaType,
                 "the body must be JSON, sent with Content-Type: application/json",
             ));
         }
-        let bytes = Bytes::from_request(req, state)
+        Bytes::from_request(req, state)
             .await
-            .map_err(bytes_rejection)?;
-        parse_json(&bytes).map(ApiJson)
+            .map(JsonBody)
+            .map_err(bytes_rejection)
     }
 }
 

@@ -4,6 +4,7 @@
 //! (the classifier `Arc` is cloned out of the registry first).
 
 mod body;
+mod request;
 
 use std::collections::BTreeMap;
 
@@ -17,7 +18,7 @@ use uuid::Uuid;
 use crate::service::classifiers::Lookup;
 use crate::service::dto::CaseId;
 use crate::service::error::{ApiError, ApiResult, Problem};
-use crate::service::extract::ApiJson;
+use crate::service::extract::{JsonBody, parse_json};
 use crate::service::state::AppState;
 use afdi_core::diagnosis::classifier::DiagnoseError;
 
@@ -133,8 +134,13 @@ fn shape_error(e: DiagnoseError) -> ApiError {
 )]
 pub async fn diagnose(
     State(state): State<AppState>,
-    ApiJson(request): ApiJson<DiagnoseRequest>,
+    JsonBody(bytes): JsonBody,
 ) -> ApiResult<Response> {
+    // the usual body in one pass; anything else through serde_json, with its problems
+    let request = match request::read(&bytes) {
+        Some(request) => request,
+        None => parse_json::<DiagnoseRequest>(&bytes)?,
+    };
     let threshold = request.threshold.unwrap_or(DEFAULT_THRESHOLD);
     if !(0.0..=1.0).contains(&threshold) {
         return Err(ApiError::validation(
