@@ -41,6 +41,7 @@ pub mod store;
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -99,8 +100,11 @@ impl RunningServer {
 
     /// Ends event streams, stops accepting, stops running jobs (recorded as failed with reason
     /// `interrupted`, waiting up to `--shutdown-grace-secs`, then recording any still running
-    /// as interrupted), waits up to the same grace for in-flight requests, and returns. The
-    /// whole takes at most twice the grace.
+    /// as interrupted), waits up to the same grace for in-flight requests, and returns once the
+    /// data directory is free: its lock goes with the store's last handle (a job thread or a
+    /// connection task may hold one for moments after the rest has stopped), waited for up to
+    /// the grace once more. So a server started on the same directory right after this
+    /// returns finds it unlocked. The whole takes at most three times the grace.
     ///
     /// # Errors
     /// When the server task failed.
@@ -110,9 +114,14 @@ impl RunningServer {
         self.stop.cancel();
         // meanwhile in-flight requests finish; stop the jobs and write their records
         self.state.jobs.shutdown(self.grace).await;
+        let mut served = Ok(());
         if let Some(mut task) = self.task.take() {
             match tokio::time::timeout(self.grace, &mut task).await {
-                Ok(joined) => joined.context("server task")?.context("serving")?,
+                Ok(joined) => {
+                    served = joined
+                        .context("server task")
+                        .and_then(|r| r.context("serving"));
+                }
                 Err(_) => {
                     tracing::warn!(
                         grace_s = self.grace.as_secs(),
@@ -122,7 +131,20 @@ impl RunningServer {
                 }
             }
         }
-        Ok(())
+        let (store, grace) = (Arc::downgrade(&self.state.store), self.grace);
+        drop(self);
+        let deadline = tokio::time::Instant::now() + grace;
+        while store.strong_count() > 0 {
+            if tokio::time::Instant::now() >= deadline {
+                tracing::warn!(
+                    grace_s = grace.as_secs(),
+                    "the store is still in use after the shutdown grace; its lock stays until then"
+                );
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        served
     }
 }
 

@@ -10,7 +10,7 @@ use afdi_core::model::user::definition::ModelDefinition;
 use serde_json::{Value, json};
 
 use crate::helpers::{
-    item_ids, open_store_when_unlocked, problem_at, simulated_samples_of, spawn_app, spawn_app_in,
+    item_ids, open_store, problem_at, simulated_samples_of, spawn_app, spawn_app_in,
 };
 
 fn example(name: &str) -> Value {
@@ -322,7 +322,7 @@ async fn a_classifier_of_another_definition_is_not_loaded() {
     // rewrite the classifier as if trained on another definition of the case
     {
         use afdi::service::classifiers::StoredClassifier;
-        let store = open_store_when_unlocked(dir.path()).await;
+        let store = open_store(dir.path()).await;
         let mut loaded = store.load_all::<StoredClassifier>().items;
         assert_eq!(loaded.len(), 1);
         let (name, mut c) = loaded.remove(0);

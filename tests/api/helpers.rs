@@ -51,7 +51,7 @@ pub async fn spawn_app_with(dir: &Path, configure: impl FnOnce(&mut ServeArgs)) 
     let mut args = ServeArgs::with_data_dir(dir);
     args.addr = "127.0.0.1:0".parse().expect("address");
     configure(&mut args);
-    let server = start_when_unlocked(args).await;
+    let server = start_server(args).await;
     TestApp {
         url: server.url(),
         server: Some(server),
@@ -60,34 +60,20 @@ pub async fn spawn_app_with(dir: &Path, configure: impl FnOnce(&mut ServeArgs)) 
     }
 }
 
-/// Starts a server, waiting while the data directory is still locked by a server of this
-/// process that was just shut down: its last handles (a connection task, a job thread) may
-/// outlive `shutdown` by moments, and the lock goes with the last of them.
-async fn start_when_unlocked(args: ServeArgs) -> RunningServer {
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        match afdi::service::start(args.clone()).await {
-            Ok(server) => return server,
-            Err(e) if format!("{e:#}").contains("is locked") && Instant::now() < deadline => {
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-            Err(e) => panic!("server starts: {e:#}"),
-        }
+/// Starts a server (a server of this process shut down before on the same directory has
+/// released its lock: `shutdown` waits for that).
+async fn start_server(args: ServeArgs) -> RunningServer {
+    match afdi::service::start(args).await {
+        Ok(server) => server,
+        Err(e) => panic!("server starts: {e:#}"),
     }
 }
 
-/// Opens the data directory's store, waiting as [`start_when_unlocked`] does.
-pub async fn open_store_when_unlocked(dir: &Path) -> afdi::service::store::Store {
-    use afdi::service::store::{Store, StoreError};
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        match Store::open(dir) {
-            Ok(store) => return store,
-            Err(StoreError::Locked { .. }) if Instant::now() < deadline => {
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-            Err(e) => panic!("store: {e:?}"),
-        }
+/// Opens the data directory's store (free once the server on it has shut down).
+pub async fn open_store(dir: &Path) -> afdi::service::store::Store {
+    match afdi::service::store::Store::open(dir) {
+        Ok(store) => store,
+        Err(e) => panic!("store: {e:?}"),
     }
 }
 
