@@ -3,10 +3,16 @@
 //!
 //! `serde_json`'s correctly rounding number parser (`float_roundtrip`) costs about 500
 //! instructions a number, and a measurement is tens of numbers: a quarter of the server's
-//! instructions per request (issue 12). Here a number of at most 19 digits whose significand
-//! and power of ten are both exact in an `f64` is one IEEE division or product (Clinger's fast
-//! path, correctly rounded); any other number goes to the standard library's parser, also
-//! correctly rounded. So the values are those of `serde_json`.
+//! instructions per request (issue 12). Here, with the digits scanned and accumulated eight at
+//! a time:
+//! - a number of at most 19 digits whose significand and power of ten are both exact in an
+//!   `f64` is one IEEE division or product (Clinger's fast path, correctly rounded);
+//! - a larger significand of at most 19 digits over `10^k`, `k ≤ 22` (17-digit measurements),
+//!   is the `f64` whose rounding interval holds it, found by exact 128-bit integer comparisons
+//!   with the midpoints around a first guess;
+//! - any other number goes to the standard library's parser, also correctly rounded.
+//!
+//! So the values are those of `serde_json`.
 //!
 //! Anything unusual gives `None`, and the handler then parses the body with `serde_json`, whose
 //! answer (a request, or the problem that names the bad member) stands unchanged: escapes in
@@ -17,11 +23,27 @@ use uuid::Uuid;
 
 use super::DiagnoseRequest;
 
-/// The powers of ten exact in an `f64` (5²² < 2⁵³).
-const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-];
+/// `10^k` for `k` in `0..=22` as integers, for the exact comparisons of [`nearest_quotient`].
+const POW10_EXACT: [u128; 23] = {
+    let mut p = [1u128; 23];
+    let mut k = 1;
+    while k < 23 {
+        p[k] = p[k - 1] * 10;
+        k += 1;
+    }
+    p
+};
+
+/// The same powers as `f64`s, each exact (5²² < 2⁵³).
+const POW10: [f64; 23] = {
+    let mut p = [1.0; 23];
+    let mut k = 1;
+    while k < 23 {
+        p[k] = POW10_EXACT[k] as f64;
+        k += 1;
+    }
+    p
+};
 
 /// Largest significand exact in an `f64`.
 const EXACT_SIGNIFICAND: u64 = 1 << 53;
@@ -321,11 +343,11 @@ fn nearest_quotient(s: u64, k: u32) -> Option<f64> {
     // within two units in the last place: s rounds once to an f64, the quotient once more
     let mut c = s as f64 / POW10[k as usize];
     for _ in 0..4 {
-        let bits = c.to_bits();
-        let biased = (bits >> 52) & 0x7ff;
         if !c.is_normal() || c < 0.0 {
             return None;
         }
+        let bits = c.to_bits();
+        let biased = (bits >> 52) & 0x7ff;
         let m = u128::from((bits & ((1 << 52) - 1)) | (1 << 52));
         if m == 1 << 52 {
             return None;
@@ -360,17 +382,6 @@ fn nearest_quotient(s: u64, k: u32) -> Option<f64> {
     }
     None
 }
-
-/// `10^k` as integers, for the exact comparisons of [`nearest_quotient`].
-const POW10_EXACT: [u128; 23] = {
-    let mut p = [1u128; 23];
-    let mut k = 1;
-    while k < 23 {
-        p[k] = p[k - 1] * 10;
-        k += 1;
-    }
-    p
-};
 
 #[cfg(test)]
 mod tests {
@@ -608,6 +619,8 @@ mod tests {
             read_here += usize::from(matches!(agrees(&text), Ok(true)));
             read_by_serde += usize::from(serde_json::from_str::<DiagnoseRequest>(&text).is_ok());
         }
+        // `cargo test --lib many_generated -- --nocapture` shows the counts
+        eprintln!("{read_here} read here, {read_by_serde} by serde_json, of {total} bodies");
         // every body serde_json reads is read here but for escapes and long exponents
         assert!(
             read_here * 10 >= read_by_serde * 8 && read_here * 2 >= total,
