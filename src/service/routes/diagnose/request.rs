@@ -45,6 +45,9 @@ const POW10: [f64; 23] = {
     p
 };
 
+/// Most decimal digits a `u64` holds whatever they are (10¹⁹ − 1 < 2⁶⁴).
+const EXACT_DIGITS: usize = 19;
+
 /// Largest significand exact in an `f64`.
 const EXACT_SIGNIFICAND: u64 = 1 << 53;
 
@@ -122,7 +125,7 @@ struct Significand {
 
 impl Significand {
     fn push(&mut self, run: &[u8]) {
-        let mut head = &run[..run.len().min(19usize.saturating_sub(self.digits))];
+        let mut head = &run[..run.len().min(EXACT_DIGITS.saturating_sub(self.digits))];
         while let Some((eight, rest)) = head.split_first_chunk::<8>() {
             self.value = self.value * 100_000_000 + eight_digits_value(u64::from_le_bytes(*eight));
             head = rest;
@@ -315,13 +318,16 @@ impl<'a> Cursor<'a> {
             exponent += if exponent_negative { -e } else { e };
         }
         let Significand { value, digits } = significand;
-        let magnitude = if digits <= 19 && integer {
+        let magnitude = if digits <= EXACT_DIGITS && integer {
             // serde_json's integers: a u64, converted with one rounding
             value as f64
-        } else if digits <= 19 && value <= EXACT_SIGNIFICAND && exponent.unsigned_abs() <= 22 {
+        } else if digits <= EXACT_DIGITS
+            && value <= EXACT_SIGNIFICAND
+            && exponent.unsigned_abs() <= 22
+        {
             let (s, p) = (value as f64, POW10[exponent.unsigned_abs() as usize]);
             if exponent < 0 { s / p } else { s * p }
-        } else if let Some(v) = (digits <= 19 && (-22..0).contains(&exponent))
+        } else if let Some(v) = (digits <= EXACT_DIGITS && (-22..0).contains(&exponent))
             .then(|| nearest_quotient(value, exponent.unsigned_abs()))
             .flatten()
         {
