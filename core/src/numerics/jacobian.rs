@@ -4,7 +4,7 @@
 
 use num_dual::Dual64;
 
-use super::scalar::{DIRECTIONS, DualMulti, multi, multi_derivative};
+use super::scalar::{DIRECTIONS, DualMulti, multi};
 use super::system::{OdeSystem, Problem};
 
 /// Reusable buffers for [`state_jacobian_into`] and [`jacobians_into`].
@@ -13,6 +13,10 @@ pub struct JacobianWork {
     x: Vec<DualMulti>,
     xi: Vec<DualMulti>,
     f: Vec<DualMulti>,
+    /// The pass `x` and `xi` hold the unit derivatives of: the state size, ξ's length and the
+    /// pass's first column. A system of at most [`DIRECTIONS`] columns has one pass, so its
+    /// seeds stay and only the values change from one call to the next.
+    seeded: Option<(usize, usize, usize)>,
 }
 
 /// `∂f/∂x` at `(x, u, ξ)` into `jac` (row-major `n × n`), exact to rounding, allocating nothing
@@ -55,33 +59,63 @@ pub fn jacobians_into<S: OdeSystem + ?Sized>(
     };
     let columns = n + p;
     work.f.resize(n, DualMulti::from_re(0.0));
-    for c0 in (0..columns).step_by(DIRECTIONS) {
-        work.x.clear();
-        work.x
-            .extend(x.iter().enumerate().map(|(i, &v)| multi(v, unit(i, c0))));
-        work.xi.clear();
-        work.xi.extend(
-            problem
-                .xi
-                .iter()
-                .enumerate()
-                .map(|(k, &v)| multi(v, unit(n + k, c0))),
-        );
+    let mut c0 = 0;
+    while c0 < columns {
+        let pass = (n, problem.xi.len(), c0);
+        if work.seeded == Some(pass) {
+            set_values(&mut work.x, x);
+            set_values(&mut work.xi, problem.xi);
+        } else {
+            seed(&mut work.x, x, 0, c0);
+            seed(&mut work.xi, problem.xi, n, c0);
+            work.seeded = Some(pass);
+        }
         problem
             .system
             .rhs_multi(&work.x, problem.u, &work.xi, &mut work.f);
-        for d in 0..DIRECTIONS.min(columns - c0) {
-            let c = c0 + d;
-            for (i, f) in work.f.iter().enumerate() {
-                let v = multi_derivative(f, d);
-                if c < n {
-                    jac[i * n + c] = v;
-                } else {
-                    jac_xi[i * p + c - n] = v;
-                }
+        // this pass's columns: states c0..states_end, then ξ's xi_start..end
+        let end = (c0 + DIRECTIONS).min(columns);
+        let states_end = end.min(n);
+        let xi_start = c0.max(n);
+        for (i, f) in work.f.iter().enumerate() {
+            let derivatives = f.eps.0.as_ref().map(|e| e.as_slice());
+            let copy = |out: &mut [f64], from: usize| match derivatives {
+                Some(d) => out.copy_from_slice(&d[from..from + out.len()]),
+                None => out.fill(0.0),
+            };
+            if c0 < states_end {
+                copy(&mut jac[i * n + c0..i * n + states_end], 0);
+            }
+            if xi_start < end {
+                copy(
+                    &mut jac_xi[i * p + xi_start - n..i * p + end - n],
+                    xi_start - c0,
+                );
             }
         }
+        c0 += DIRECTIONS;
     }
+}
+
+/// The values of `out`'s duals set to `values`, their derivatives kept.
+#[inline]
+fn set_values(out: &mut [DualMulti], values: &[f64]) {
+    for (d, &v) in out.iter_mut().zip(values) {
+        d.re = v;
+    }
+}
+
+/// `values` as duals into `out`, element `i` (column `first + i`) seeded with a unit derivative
+/// when its column is one of the pass's `c0 .. c0 + DIRECTIONS`.
+#[inline]
+fn seed(out: &mut Vec<DualMulti>, values: &[f64], first: usize, c0: usize) {
+    out.clear();
+    out.extend(
+        values
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| multi(v, unit(first + i, c0))),
+    );
 }
 
 /// `∂f/∂x` at `(x, u, ξ)`, row-major `n × n`.
@@ -160,5 +194,36 @@ mod tests {
         jacobians_into(&problem, &x, &mut work, &mut gx, &mut gxi);
         assert_eq!(bits(&gx), bits(&jx));
         assert_eq!(bits(&gxi), bits(&jxi));
+    }
+
+    #[test]
+    fn kept_seeds_give_the_jacobians_of_new_values() {
+        // one work for every call: the one-pass system keeps its seeds between calls (new x and
+        // ξ each time), and goes back to seeding after the several-pass system used the buffers
+        let mut work = JacobianWork::default();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let chain = Chain(9);
+        let chain_xi: Vec<f64> = (0..11).map(|k| 0.3 + 0.1 * k as f64).collect();
+        for round in 0..3 {
+            let shift = 0.1 * f64::from(round);
+            for j in 0..3 {
+                let t = shift + 0.05 * f64::from(j);
+                let xi = [0.7 + t, 1.3, 0.9 - t, 0.4, 2.0 + t];
+                let x = [0.2 + t, 0.05, 0.6 - 0.5 * t];
+                let problem = Problem::new(&Cascade, &[1.5, 0.5], &xi);
+                let (jx, jxi) = by_dual_passes(&problem, &x);
+                let (mut gx, mut gxi) = (vec![0.0; 9], vec![0.0; 15]);
+                jacobians_into(&problem, &x, &mut work, &mut gx, &mut gxi);
+                assert_eq!(bits(&gx), bits(&jx), "round {round}, point {j}");
+                assert_eq!(bits(&gxi), bits(&jxi), "round {round}, point {j}");
+            }
+            let x: Vec<f64> = (0..9).map(|i| 0.1 + shift + 0.07 * i as f64).collect();
+            let problem = Problem::new(&chain, &[0.8], &chain_xi);
+            let (jx, jxi) = by_dual_passes(&problem, &x);
+            let (mut gx, mut gxi) = (vec![0.0; 81], vec![0.0; 99]);
+            jacobians_into(&problem, &x, &mut work, &mut gx, &mut gxi);
+            assert_eq!(bits(&gx), bits(&jx), "round {round}, chain");
+            assert_eq!(bits(&gxi), bits(&jxi), "round {round}, chain");
+        }
     }
 }
