@@ -9,6 +9,8 @@
 //! (parallel evaluations are collected in order; ties go to the lower index).
 
 use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use nalgebra::DVector;
 use rand::rngs::ChaCha8Rng;
@@ -333,20 +335,69 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
             rejected,
         }
     }
-
-    fn evaluate(&self, z: &[f64]) -> Point {
-        self.score(&self.measure(z))
-    }
 }
 
 /// The criterion-free part of an evaluation (see [`Problem::measure`]): what the global stage
 /// computes once for every criterion that shares it.
+#[derive(Debug)]
 struct Measured {
     z: Vec<f64>,
     /// The switching-time constraints, scaled ([`Problem::switch_margins`]).
     order: Vec<f64>,
     /// The margins and the information (or why it could not be formed), or why the model failed.
     outcome: Result<(Vec<Margin>, Result<Information, String>), String>,
+}
+
+/// The measurements a group has made, by design point (normalised coordinates, bit for bit), so
+/// that no point is measured twice: each local search starts at a global-stage point, and the
+/// searches of criteria that start at the same point share their first simplex.
+///
+/// A measurement is a deterministic function of the point, so what is found here is exactly what
+/// measuring again would give, whichever search stored it first.
+#[derive(Default)]
+struct Measurements {
+    by_point: Mutex<HashMap<Vec<u64>, Arc<Measured>>>,
+}
+
+impl Measurements {
+    fn key(z: &[f64]) -> Vec<u64> {
+        z.iter().map(|v| v.to_bits()).collect()
+    }
+
+    fn insert(&self, measured: Arc<Measured>) {
+        self.by_point
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .insert(Self::key(&measured.z), measured);
+    }
+
+    /// How many points have been measured.
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.by_point
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .len()
+    }
+
+    /// The measurement at `z`, made now unless it was made before.
+    fn measure<P: Plant + ?Sized>(&self, problem: &Problem<'_, P>, z: &[f64]) -> Arc<Measured> {
+        let key = Self::key(z);
+        let known = self
+            .by_point
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(&key)
+            .cloned();
+        if let Some(m) = known {
+            return m;
+        }
+        // measured outside the lock: two searches may measure the same point at once, and both
+        // get the same value
+        let m = Arc::new(problem.measure(z));
+        self.insert(Arc::clone(&m));
+        m
+    }
 }
 
 /// Decides whether the prior is used, and returns its diagonal when it is, with the kind of
@@ -634,7 +685,11 @@ fn optimize_group<P: Plant + ?Sized>(
     if progress.cancelled() {
         return all(DesignError::Cancelled);
     }
-    let measured: Vec<Measured> = measured.into_iter().flatten().collect();
+    let measured: Vec<Arc<Measured>> = measured.into_iter().flatten().map(Arc::new).collect();
+    let measurements = Measurements::default();
+    for m in &measured {
+        measurements.insert(Arc::clone(m));
+    }
     let members = group.len() as f64;
     group
         .par_iter()
@@ -647,7 +702,7 @@ fn optimize_group<P: Plant + ?Sized>(
                 start: 0.5 + 0.5 * j as f64 / members,
                 width: 0.5 / members,
             };
-            local_stage(&problem, global, per_axis, &slot)
+            local_stage(&problem, global, per_axis, &measurements, &slot)
         })
         .collect()
 }
@@ -658,6 +713,7 @@ fn local_stage<P: Plant + ?Sized>(
     problem: &Problem<'_, P>,
     global: Vec<Point>,
     per_axis: usize,
+    measurements: &Measurements,
     progress: &dyn Progress,
 ) -> Result<DesignResult, DesignError> {
     let plant = problem.plant;
@@ -719,7 +775,7 @@ fn local_stage<P: Plant + ?Sized>(
                 start: n as f64 / chosen.len() as f64,
                 width: 1.0 / chosen.len() as f64,
             };
-            local_search(problem, &global[i].z, spacing, &sub)
+            local_search(problem, &global[i].z, spacing, measurements, &sub)
         })
         .collect();
     if progress.cancelled() {
@@ -779,6 +835,7 @@ fn local_search<P: Plant + ?Sized>(
     problem: &Problem<'_, P>,
     z0: &[f64],
     spacing: f64,
+    measurements: &Measurements,
     progress: &dyn Progress,
 ) -> (Option<Point>, usize, usize) {
     let d = z0.len();
@@ -794,7 +851,7 @@ fn local_search<P: Plant + ?Sized>(
             return p.clone();
         }
         let clamped: Vec<f64> = z.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        let p = problem.evaluate(&clamped);
+        let p = problem.score(&measurements.measure(problem, &clamped));
         count.set(count.get() + 1);
         rejected.set(rejected.get() + usize::from(p.rejected));
         progress.report(count.get() as f64 / budget as f64);
@@ -1018,6 +1075,31 @@ mod tests {
                 .expect("design")
         };
         assert_eq!(run(1), run(3));
+    }
+
+    #[test]
+    fn a_search_through_known_measurements_measures_nothing_and_finds_the_same() {
+        let plant = ThreeTank::steady();
+        let options = DesignOptions::new(Criterion::Ds);
+        let problem = Problem::new(
+            &plant,
+            &options,
+            resolve_prior(&plant, options.prior, options.sensitivity).expect("prior"),
+            0.0,
+            robust_points(&plant, options.constraint),
+        );
+        let (z0, spacing) = ([0.5, 0.25], 1.0 / 15.0);
+        let fresh = Measurements::default();
+        let (first, count, _) = local_search(&problem, &z0, spacing, &fresh, &Silent);
+        let measured = fresh.len();
+        assert!(measured > 10 && measured <= count, "{measured} of {count}");
+        let (again, count_again, _) = local_search(&problem, &z0, spacing, &fresh, &Silent);
+        assert_eq!(fresh.len(), measured, "the second search measured a point");
+        assert_eq!(count_again, count);
+        let (first, again) = (first.expect("feasible"), again.expect("feasible"));
+        assert_eq!(first.z, again.z);
+        assert_eq!(first.score.to_bits(), again.score.to_bits());
+        assert_eq!(first.scaled_margins, again.scaled_margins);
     }
 
     #[test]
