@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
 use super::cases::{Case, Cases};
+use super::class_keys::{ClassKeys, Derived};
 use super::store::{Collection, Store, StoreError, Stored};
 use afdi_core::diagnosis::classifier::Classifier;
 
@@ -39,9 +40,27 @@ pub struct StoredClassifier {
     pub definition_hash: Option<String>,
     /// The classifier.
     pub classifier: Classifier,
+    /// Its class ids as JSON keys, made on the first `/diagnose` answer (not stored).
+    #[serde(skip)]
+    pub class_keys: Derived<Option<ClassKeys>>,
 }
 
 impl StoredClassifier {
+    /// The class ids as JSON keys (see [`ClassKeys`]); `None` if they could not be written.
+    pub fn class_keys(&self) -> Option<&ClassKeys> {
+        self.class_keys
+            .get_or_init(|| {
+                let ids: Vec<&str> = self
+                    .classifier
+                    .classes
+                    .iter()
+                    .map(|c| c.id.as_str())
+                    .collect();
+                ClassKeys::new(&ids).ok()
+            })
+            .as_ref()
+    }
+
     /// Scenario ids in class order.
     pub fn class_ids(&self) -> Vec<String> {
         self.classifier

@@ -22,6 +22,7 @@
 pub mod app;
 pub mod auth;
 pub mod cases;
+pub mod class_keys;
 pub mod classifiers;
 pub mod clock;
 pub mod config;

@@ -108,6 +108,7 @@ impl JobSpec {
                     created_ms: clock::now_ms(),
                     job_id: Some(id),
                     classifier,
+                    class_keys: Default::default(),
                 };
                 let (stored, _activated) = ctx
                     .classifiers

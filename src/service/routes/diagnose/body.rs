@@ -3,16 +3,19 @@
 //!
 //! Building the view cloned every class id into two maps, and serialising it escaped each of
 //! its 25 or so member names again for every request (about an eighth of the server's
-//! instructions per request, issue 12). Here the member names are written as constant bytes;
-//! the values (strings, numbers, the classifier id) still go through `serde_json`, so escaping,
-//! number formatting and `null` for a non-finite number are its own. A test holds the bytes to
-//! `serde_json::to_vec` of the view, built as the handler used to build it.
+//! instructions per request, issue 12). Here the member names are written as constant bytes,
+//! and the class ids as the loaded classifier keeps them ([`ClassKeys`]: escaped by `serde_json`
+//! and sorted once); the other values (the case, numbers, the classifier id) still go through
+//! `serde_json`, so escaping, number formatting and `null` for a non-finite number are its own. A
+//! test holds the bytes, with and without kept keys, to `serde_json::to_vec` of the view, built
+//! as the handler used to build it.
 
 use std::borrow::Cow;
 
 use serde::Serialize;
 use uuid::Uuid;
 
+use crate::service::class_keys::{ClassKeys, map_order};
 use afdi_core::diagnosis::classifier::Diagnosis;
 use afdi_core::diagnosis::monitor::Monitor;
 
@@ -27,6 +30,8 @@ pub(super) struct Answer<'a> {
     pub case: &'a str,
     /// The classifier's class ids (scenario ids), in class order.
     pub ids: &'a [&'a str],
+    /// The same ids as JSON keys, when made (used only when they are as many as `ids`).
+    pub keys: Option<&'a ClassKeys>,
     /// The diagnosis.
     pub diagnosis: &'a Diagnosis,
     /// The threshold δ used.
@@ -43,22 +48,24 @@ impl Answer<'_> {
             .map_or_else(|| Cow::Owned(format!("class_{j}")), |&c| Cow::Borrowed(c))
     }
 
-    /// The members `0..n` of a map keyed by class id in a `BTreeMap`'s order: sorted by id, and
-    /// for a repeated id the last class (whose value a `BTreeMap` keeps).
-    fn map_order(&self, n: usize) -> Vec<usize> {
-        let mut order: Vec<usize> = (0..n).collect();
-        // stable: equal ids keep class order, so the last of each run is the kept one
-        order.sort_by(|&a, &b| self.id(a).cmp(&self.id(b)));
-        let mut kept = Vec::with_capacity(n);
-        for (i, &j) in order.iter().enumerate() {
-            if order
-                .get(i + 1)
-                .is_none_or(|&next| self.id(next) != self.id(j))
-            {
-                kept.push(j);
-            }
+    /// The members `0..n` of a map keyed by class id, in its order: the kept order when `n` is
+    /// the number of classes.
+    fn map_order(&self, n: usize) -> Cow<'_, [usize]> {
+        match self.keys {
+            Some(keys) if keys.len() == n => Cow::Borrowed(keys.order()),
+            _ => Cow::Owned(map_order(n, |j| self.id(j))),
         }
-        kept
+    }
+
+    /// Writes class `j`'s id as a JSON string: the kept bytes, or through `serde_json`.
+    fn write_id(&self, out: &mut Vec<u8>, j: usize) -> serde_json::Result<()> {
+        match self.keys.and_then(|k| k.quoted(j)) {
+            Some(quoted) => {
+                out.extend_from_slice(quoted);
+                Ok(())
+            }
+            None => value(out, &*self.id(j)),
+        }
     }
 
     /// Writes the answer's JSON into `out`.
@@ -69,24 +76,23 @@ impl Answer<'_> {
         out.extend_from_slice(b",\"case\":");
         value(out, self.case)?;
         out.extend_from_slice(b",\"probabilities\":{");
-        for (i, j) in self
-            .map_order(d.probabilities.len())
-            .into_iter()
-            .enumerate()
-        {
+        for (i, &j) in self.map_order(d.probabilities.len()).iter().enumerate() {
             if i > 0 {
                 out.push(b',');
             }
-            value(out, &*self.id(j))?;
+            self.write_id(out, j)?;
             out.push(b':');
             value(out, &d.probabilities[j])?;
         }
         out.extend_from_slice(b"},\"majority\":");
-        value(out, &*self.id(d.majority))?;
+        self.write_id(out, d.majority)?;
         out.extend_from_slice(b",\"decision\":{\"healthy\":");
         value(out, &d.decision.healthy)?;
         out.extend_from_slice(b",\"fault\":");
-        value(out, &d.decision.fault.map(|f| self.id(f)))?;
+        match d.decision.fault {
+            Some(f) => self.write_id(out, f)?,
+            None => out.extend_from_slice(b"null"),
+        }
         out.extend_from_slice(b",\"unknown\":");
         value(out, &d.out_of_distribution)?;
         out.extend_from_slice(b"},\"threshold\":");
@@ -99,12 +105,12 @@ impl Answer<'_> {
                 value(out, &m.confidence)?;
                 out.extend_from_slice(b",\"classes\":{");
                 let n = m.classes.len().min(stats.len());
-                for (i, j) in self.map_order(n).into_iter().enumerate() {
+                for (i, &j) in self.map_order(n).iter().enumerate() {
                     let (limits, s) = (&m.classes[j], &stats[j]);
                     if i > 0 {
                         out.push(b',');
                     }
-                    value(out, &*self.id(j))?;
+                    self.write_id(out, j)?;
                     out.extend_from_slice(b":{\"t2\":");
                     value(out, &s.t2.is_finite().then_some(s.t2))?;
                     out.extend_from_slice(b",\"t2_limit\":");
@@ -218,8 +224,11 @@ mod tests {
             limits in prop::option::of((number(), prop::collection::vec((number(), number()), 0..8))),
             stats in prop::option::of(prop::collection::vec((number(), number(), any::<bool>()), 0..8)),
             uuid in any::<u128>(),
+            with_keys in any::<bool>(),
         ) {
             let ids: Vec<&str> = ids.iter().map(String::as_str).collect();
+            // the kept keys (as a loaded classifier has them) or none
+            let keys = ClassKeys::new(&ids).expect("writes");
             let monitor = limits.map(|(confidence, classes)| Monitor {
                 confidence,
                 classes: classes
@@ -243,6 +252,7 @@ mod tests {
                 classifier_id: Uuid::from_u128(uuid),
                 case: &case,
                 ids: &ids,
+                keys: with_keys.then_some(&keys),
                 diagnosis: &diagnosis,
                 threshold,
                 monitor: monitor.as_ref(),
@@ -271,24 +281,28 @@ mod tests {
             statistics: None,
             out_of_distribution: false,
         };
-        let answer = Answer {
-            classifier_id: Uuid::nil(),
-            case: "c",
-            ids: &ids,
-            diagnosis: &diagnosis,
-            threshold: 0.5,
-            monitor: None,
-        };
-        let mut ours = Vec::new();
-        answer.write(&mut ours).expect("writes");
-        let text = String::from_utf8(ours).expect("UTF-8");
-        assert!(
-            text.contains(r#""probabilities":{"a":0.4,"b":0.3}"#),
-            "{text}"
-        );
-        assert_eq!(
-            text.as_bytes(),
-            serde_json::to_vec(&answer.view()).expect("serialises")
-        );
+        let keys = ClassKeys::new(&ids).expect("writes");
+        for keys in [None, Some(&keys)] {
+            let answer = Answer {
+                classifier_id: Uuid::nil(),
+                case: "c",
+                ids: &ids,
+                keys,
+                diagnosis: &diagnosis,
+                threshold: 0.5,
+                monitor: None,
+            };
+            let mut ours = Vec::new();
+            answer.write(&mut ours).expect("writes");
+            let text = String::from_utf8(ours).expect("UTF-8");
+            assert!(
+                text.contains(r#""probabilities":{"a":0.4,"b":0.3}"#),
+                "{text}"
+            );
+            assert_eq!(
+                text.as_bytes(),
+                serde_json::to_vec(&answer.view()).expect("serialises")
+            );
+        }
     }
 }

@@ -191,6 +191,7 @@ pub async fn diagnose(
         classifier_id: classifier.id,
         case: &classifier.case,
         ids: &ids,
+        keys: classifier.class_keys(),
         diagnosis: &d,
         threshold,
         monitor: k.monitor.as_ref(),
