@@ -11,10 +11,11 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("dto", &[]),
     ("error", &["panics"]),
     ("extract", &["error"]),
+    ("class_keys", &[]),
     // the domain: no HTTP, no state
     ("store", &["clock"]),
     ("cases", &["clock", "store"]),
-    ("classifiers", &["cases", "store"]),
+    ("classifiers", &["cases", "class_keys", "store"]),
     ("replicas", &["cases", "classifiers", "store"]),
     (
         "jobs",
@@ -50,6 +51,7 @@ const LAYERS: &[(&str, &[&str])] = &[
         "routes",
         &[
             "cases",
+            "class_keys",
             "classifiers",
             "clock",
             "config",

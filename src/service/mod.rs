@@ -5,7 +5,8 @@
 //! a test, `layers.rs`, checks it):
 //! - foundations: [`clock`], [`config`] (flags and environment, limits), [`panics`], [`dto`]
 //!   (the JSON shapes of library values, and the job settings), [`error`] (the one HTTP error,
-//!   `application/problem+json`) and [`extract`] (request extractors answering it);
+//!   `application/problem+json`), [`extract`] (request extractors answering it) and
+//!   [`class_keys`] (a classifier's class ids as JSON keys, made once);
 //! - the domain, which knows no HTTP: [`store`] (one style for every kind, in the data
 //!   directory's atomic, versioned, checksummed files or in PostgreSQL), [`cases`] (the
 //!   built-in and user-defined cases), [`classifiers`] (trained classifiers per case),
