@@ -20,9 +20,26 @@ pub(super) struct DriveStats {
     pub(super) rejected: usize,
 }
 
-/// The adaptive step loop. After every accepted step, `accepted(stage, h, x_new, landed)` is
-/// called, where `stage\[s\]` is the converged value of the step's stage `s`; `landed` when it
-/// ended on an output time.
+/// Where an accepted step's callback may leave `∂f/∂x` at the new state (row-major `n × n`),
+/// when it evaluated it anyway, for the stepper's next step ([`Stepper::take_jacobian`]).
+pub(super) struct NextJacobian {
+    jac: Vec<f64>,
+    given: bool,
+}
+
+impl NextJacobian {
+    /// Leaves `jac`, `∂f/∂x` at the state just accepted, for the next step.
+    pub(super) fn give(&mut self, jac: &[f64]) {
+        if jac.len() == self.jac.len() {
+            self.jac.copy_from_slice(jac);
+            self.given = true;
+        }
+    }
+}
+
+/// The adaptive step loop. After every accepted step, `accepted(stage, h, x_new, landed, next)`
+/// is called, where `stage\[s\]` is the converged value of the step's stage `s`; `landed` when
+/// it ended on an output time; `next` takes the Jacobian at `x_new` if the callback has it.
 pub(super) fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
     problem: &Problem<'_, S, D>,
     x0: &[D],
@@ -30,7 +47,7 @@ pub(super) fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
     times: &[f64],
     options: &OdeOptions,
     mut w: W,
-    mut accepted: impl FnMut(&[&[f64]; STAGES], f64, &[D], bool),
+    mut accepted: impl FnMut(&[&[f64]; STAGES], f64, &[D], bool, &mut NextJacobian),
 ) -> Result<DriveStats, SolverError> {
     let mut prev = t0;
     for &t in times {
@@ -43,6 +60,10 @@ pub(super) fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
     let values = problem.with_xi(&xi_values);
     let mut x = x0.to_vec();
     let mut x_new = x0.to_vec();
+    let mut next_jacobian = NextJacobian {
+        jac: vec![0.0; x0.len() * x0.len()],
+        given: false,
+    };
     let mut stats = DriveStats {
         state_min: x.iter().map(|v| v.value()).collect(),
         state_max: x.iter().map(|v| v.value()).collect(),
@@ -87,7 +108,16 @@ pub(super) fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
                     stats.state_max[i] = stats.state_max[i].max(v.value());
                 }
                 w.accept();
-                accepted(&std::array::from_fn(|s| w.stage(s)), h_step, &x, lands);
+                accepted(
+                    &std::array::from_fn(|s| w.stage(s)),
+                    h_step,
+                    &x,
+                    lands,
+                    &mut next_jacobian,
+                );
+                if std::mem::take(&mut next_jacobian.given) {
+                    w.take_jacobian(&next_jacobian.jac);
+                }
                 if lands {
                     next += 1;
                 }
@@ -149,7 +179,7 @@ pub(super) fn drive_f64<S: OdeSystem + ?Sized>(
     t0: f64,
     times: &[f64],
     options: &OdeOptions,
-    accepted: impl FnMut(&[&[f64]; STAGES], f64, &[f64], bool),
+    accepted: impl FnMut(&[&[f64]; STAGES], f64, &[f64], bool, &mut NextJacobian),
 ) -> Result<DriveStats, SolverError> {
     macro_rules! fixed {
         ($($n:literal)*) => {

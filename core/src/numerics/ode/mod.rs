@@ -93,7 +93,7 @@ pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
     let mut states = Vec::with_capacity(times.len());
     let run = if D::CARRIES_DERIVATIVE {
         let w = Work::new(x0.len()).ok_or(SolverError::NoStates)?;
-        drive(problem, x0, t0, times, options, w, |_, _, x, landed| {
+        drive(problem, x0, t0, times, options, w, |_, _, x, landed, _| {
             if landed {
                 states.push(x.to_vec());
             }
@@ -109,7 +109,7 @@ pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
             t0,
             times,
             options,
-            |_, _, x, landed| {
+            |_, _, x, landed, _| {
                 if landed {
                     states.push(x.iter().map(|&v| D::constant(v)).collect());
                 }

@@ -94,7 +94,7 @@ fn general<S: OdeSystem + ?Sized>(
         t0,
         times,
         options,
-        |stage, h, x, landed| {
+        |stage, h, x, landed, _| {
             if failure.is_some() {
                 return;
             }
@@ -185,7 +185,7 @@ fn fixed_size<const N: usize, S: OdeSystem + ?Sized>(
         t0,
         times,
         options,
-        |stage, h, x, landed| {
+        |stage, h, x, landed, next_jacobian| {
             if failure.is_some() {
                 return;
             }
@@ -193,6 +193,11 @@ fn fixed_size<const N: usize, S: OdeSystem + ?Sized>(
             let inverse_hg = 1.0 / hg;
             for s in 0..STAGES {
                 jacobians_into(problem, stage[s], &mut jac_work, &mut jac, &mut fp);
+                if s == STAGES - 1 {
+                    // stiffly accurate: the last stage is the new state, whose Jacobian the next
+                    // (strict) step would evaluate again
+                    next_jacobian.give(&jac);
+                }
                 let mut matrix = [[0.0; N]; N];
                 for (i, row) in matrix.iter_mut().enumerate() {
                     for (j, m) in row.iter_mut().enumerate() {

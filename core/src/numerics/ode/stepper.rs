@@ -29,6 +29,10 @@ pub(super) trait Stepper<D> {
 
     /// Called when the last step is accepted.
     fn accept(&mut self) {}
+
+    /// `∂f/∂x` at the state just accepted (row-major `n × n`), evaluated by the caller: a
+    /// stepper that would evaluate it at the next step's start may take it instead.
+    fn take_jacobian(&mut self, _jac: &[f64]) {}
 }
 
 /// The generic stepper's buffers (any state size, any scalar), for [`step`].
@@ -249,6 +253,9 @@ pub(super) struct FixedWork<const N: usize> {
     /// Exactly [`step`]'s iteration: a fresh Jacobian every step, the stages started as [`step`]
     /// does and iterated until the increment is below κ.
     strict: bool,
+    /// Strict: `jac` was given at the current state ([`Stepper::take_jacobian`]), so the next
+    /// step's start need not evaluate it.
+    jac_given: bool,
 }
 
 /// Below this relative tolerance the values-only integration iterates strictly (see the
@@ -278,6 +285,7 @@ impl<const N: usize> FixedWork<N> {
             lu_hg: f64::NAN,
             fx: None,
             eta: 1.0,
+            jac_given: false,
         }
     }
 
@@ -407,7 +415,11 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
             inverse_scale[i] = 1.0 / (options.atol(i) + options.rtol * x[i].abs());
         }
         self.jac_fresh = false;
-        if !self.jac_valid || self.jac_stale || self.strict {
+        if std::mem::take(&mut self.jac_given) {
+            // the Jacobian at `x` the strict branch below would evaluate, bit for bit
+            (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
+            self.lu_hg = f64::NAN;
+        } else if !self.jac_valid || self.jac_stale || self.strict {
             state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
             (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
             self.lu_hg = f64::NAN;
@@ -466,5 +478,66 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
 
     fn accept(&mut self) {
         self.fx = Some(self.k[STAGES - 1]);
+    }
+
+    fn take_jacobian(&mut self, jac: &[f64]) {
+        // only the strict iteration evaluates a Jacobian at every step's start
+        if self.strict && jac.len() == self.jac.len() {
+            self.jac.copy_from_slice(jac);
+            self.jac_given = true;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numerics::jacobian::state_jacobian;
+    use crate::numerics::test_systems::Cascade;
+
+    /// Two steps of `h` from `x0`, the second after `between` has seen the stepper and the
+    /// state; the states and every stage of the second step, as bits.
+    fn two_steps(
+        strict: bool,
+        between: impl Fn(&mut FixedWork<3>, &[f64]),
+    ) -> (Vec<u64>, Vec<Vec<u64>>) {
+        let xi = [0.7, 1.3, 0.9, 0.4, 2.0];
+        let problem = Problem::new(&Cascade, &[1.5, 0.5], &xi);
+        let options = OdeOptions::new(1e-9, 1e-12);
+        let mut w = FixedWork::<3>::new(strict);
+        let (x0, mut x1, mut x2) = ([0.2, 0.05, 0.6], [0.0; 3], [0.0; 3]);
+        w.step(&problem, &problem, &x0, &mut x1, 0.01, &options)
+            .expect("steps");
+        w.accept();
+        between(&mut w, &x1);
+        w.step(&problem, &problem, &x1, &mut x2, 0.012, &options)
+            .expect("steps");
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let stages = (0..STAGES).map(|s| bits(w.stage(s))).collect();
+        (bits(&x2), stages)
+    }
+
+    #[test]
+    fn a_given_jacobian_is_the_one_a_strict_step_would_evaluate() {
+        let xi = [0.7, 1.3, 0.9, 0.4, 2.0];
+        let problem = Problem::new(&Cascade, &[1.5, 0.5], &xi);
+        let evaluated = two_steps(true, |_, _| {});
+        let given = two_steps(true, |w, x| {
+            w.take_jacobian(&state_jacobian(&problem, x));
+        });
+        assert_eq!(given, evaluated);
+        // the given Jacobian is the one used: a wrong one changes the step
+        let wrong = two_steps(true, |w, x| {
+            let jac: Vec<f64> = state_jacobian(&problem, x)
+                .iter()
+                .map(|j| 2.0 * j)
+                .collect();
+            w.take_jacobian(&jac);
+        });
+        assert_ne!(wrong, evaluated);
+        // the values-only iteration keeps its own Jacobian: it ignores what it is given
+        let kept = two_steps(false, |_, _| {});
+        let offered = two_steps(false, |w, _| w.take_jacobian(&[9.0; 9]));
+        assert_eq!(offered, kept);
     }
 }
