@@ -10,7 +10,7 @@
 
 use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::Arc;
 
 use nalgebra::DVector;
 use rand::rngs::ChaCha8Rng;
@@ -339,7 +339,6 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
 
 /// The criterion-free part of an evaluation (see [`Problem::measure`]): what the global stage
 /// computes once for every criterion that shares it.
-#[derive(Debug)]
 struct Measured {
     z: Vec<f64>,
     /// The switching-time constraints, scaled ([`Problem::switch_margins`]).
@@ -348,15 +347,16 @@ struct Measured {
     outcome: Result<(Vec<Margin>, Result<Information, String>), String>,
 }
 
-/// The measurements a group has made, by design point (normalised coordinates, bit for bit), so
-/// that no point is measured twice: each local search starts at a global-stage point, and the
-/// searches of criteria that start at the same point share their first simplex.
+/// The global stage's measurements, by design point (normalised coordinates, bit for bit): each
+/// local search starts at one of them, and COBYLA's first evaluation is its start, which would
+/// otherwise be measured again. Only the global stage's are kept, so the memory they take is
+/// what the global stage took before.
 ///
-/// A measurement is a deterministic function of the point, so what is found here is exactly what
-/// measuring again would give, whichever search stored it first.
+/// A measurement is a deterministic function of the point, so a kept one is exactly what
+/// measuring again would give.
 #[derive(Default)]
 struct Measurements {
-    by_point: Mutex<HashMap<Vec<u64>, Arc<Measured>>>,
+    by_point: HashMap<Vec<u64>, Arc<Measured>>,
 }
 
 impl Measurements {
@@ -364,39 +364,16 @@ impl Measurements {
         z.iter().map(|v| v.to_bits()).collect()
     }
 
-    fn insert(&self, measured: Arc<Measured>) {
-        self.by_point
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .insert(Self::key(&measured.z), measured);
+    fn insert(&mut self, measured: Arc<Measured>) {
+        self.by_point.insert(Self::key(&measured.z), measured);
     }
 
-    /// How many points have been measured.
-    #[cfg(test)]
-    fn len(&self) -> usize {
-        self.by_point
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .len()
-    }
-
-    /// The measurement at `z`, made now unless it was made before.
+    /// The measurement at `z`: the kept one, or made now.
     fn measure<P: Plant + ?Sized>(&self, problem: &Problem<'_, P>, z: &[f64]) -> Arc<Measured> {
-        let key = Self::key(z);
-        let known = self
-            .by_point
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .get(&key)
-            .cloned();
-        if let Some(m) = known {
-            return m;
+        match self.by_point.get(&Self::key(z)) {
+            Some(m) => Arc::clone(m),
+            None => Arc::new(problem.measure(z)),
         }
-        // measured outside the lock: two searches may measure the same point at once, and both
-        // get the same value
-        let m = Arc::new(problem.measure(z));
-        self.insert(Arc::clone(&m));
-        m
     }
 }
 
@@ -686,7 +663,7 @@ fn optimize_group<P: Plant + ?Sized>(
         return all(DesignError::Cancelled);
     }
     let measured: Vec<Arc<Measured>> = measured.into_iter().flatten().map(Arc::new).collect();
-    let measurements = Measurements::default();
+    let mut measurements = Measurements::default();
     for m in &measured {
         measurements.insert(Arc::clone(m));
     }
@@ -1078,7 +1055,7 @@ mod tests {
     }
 
     #[test]
-    fn a_search_through_known_measurements_measures_nothing_and_finds_the_same() {
+    fn a_search_from_a_kept_measurement_finds_what_measuring_again_finds() {
         let plant = ThreeTank::steady();
         let options = DesignOptions::new(Criterion::Ds);
         let problem = Problem::new(
@@ -1089,17 +1066,23 @@ mod tests {
             robust_points(&plant, options.constraint),
         );
         let (z0, spacing) = ([0.5, 0.25], 1.0 / 15.0);
-        let fresh = Measurements::default();
-        let (first, count, _) = local_search(&problem, &z0, spacing, &fresh, &Silent);
-        let measured = fresh.len();
-        assert!(measured > 10 && measured <= count, "{measured} of {count}");
-        let (again, count_again, _) = local_search(&problem, &z0, spacing, &fresh, &Silent);
-        assert_eq!(fresh.len(), measured, "the second search measured a point");
-        assert_eq!(count_again, count);
-        let (first, again) = (first.expect("feasible"), again.expect("feasible"));
-        assert_eq!(first.z, again.z);
-        assert_eq!(first.score.to_bits(), again.score.to_bits());
-        assert_eq!(first.scaled_margins, again.scaled_margins);
+        let search = |kept: &Measurements| {
+            let (best, count, _) = local_search(&problem, &z0, spacing, kept, &Silent);
+            let best = best.expect("feasible");
+            (best.z, best.score.to_bits(), best.scaled_margins, count)
+        };
+        let fresh = search(&Measurements::default());
+        let mut kept = Measurements::default();
+        kept.insert(Arc::new(problem.measure(&z0)));
+        assert_eq!(search(&kept), fresh);
+        // the kept measurement is the one used: a false one at the start changes the search
+        let mut false_start = Measurements::default();
+        false_start.insert(Arc::new(Measured {
+            z: z0.to_vec(),
+            order: Vec::new(),
+            outcome: Err("not measured".into()),
+        }));
+        assert_ne!(search(&false_start), fresh);
     }
 
     #[test]
