@@ -31,6 +31,9 @@ use super::pca::{Pca, PcaError};
 /// Default confidence α of the control limits.
 pub const DEFAULT_CONFIDENCE: f64 = 0.99;
 
+/// Most features whose T²/Q working rows live on the stack (more are allocated).
+const STACK_FEATURES: usize = 64;
+
 /// Why monitoring limits could not be fitted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MonitorError {
@@ -121,19 +124,30 @@ pub fn empirical_limit(values: &mut [f64], confidence: f64) -> f64 {
 impl ClassLimits {
     /// T² and Q of one feature row (length `pca.dim`) against this class (module documentation).
     pub fn statistics(&self, row: &[f64]) -> (f64, f64) {
+        // the working rows on the stack for the usual feature counts (this runs once per class
+        // for every test run of a training, and on every `/diagnose`)
+        let n = row.len().min(self.pca.dim);
+        if n <= STACK_FEATURES {
+            let mut x = [0.0; STACK_FEATURES];
+            let mut residual = [0.0; STACK_FEATURES];
+            self.statistics_in(row, &mut x[..n], &mut residual[..n])
+        } else {
+            self.statistics_in(row, &mut vec![0.0; n], &mut vec![0.0; n])
+        }
+    }
+
+    /// [`ClassLimits::statistics`] with its two working rows (each `min(row.len(), dim)` long).
+    fn statistics_in(&self, row: &[f64], x: &mut [f64], residual: &mut [f64]) -> (f64, f64) {
         let p = &self.pca;
         let dim = p.dim;
         // x / 1.0 is x, bit for bit
-        let x: Vec<f64> = row
-            .iter()
-            .zip(&p.centre)
-            .zip(&p.scale)
-            .map(|((&v, &c), &s)| if s == 1.0 { v - c } else { (v - c) / s })
-            .collect();
-        let mut residual = x.clone();
+        for (((xi, &v), &c), &s) in x.iter_mut().zip(row).zip(&p.centre).zip(&p.scale) {
+            *xi = if s == 1.0 { v - c } else { (v - c) / s };
+        }
+        residual.copy_from_slice(x);
         let mut t2 = 0.0;
         for (comp, &lambda) in p.components.chunks_exact(dim).zip(&p.eigenvalues) {
-            let t: f64 = comp.iter().zip(&x).map(|(a, b)| a * b).sum();
+            let t: f64 = comp.iter().zip(&*x).map(|(a, b)| a * b).sum();
             // a retained direction without spread: any score along it is beyond every limit
             t2 += t * t / lambda.max(f64::MIN_POSITIVE);
             for (r, &a) in residual.iter_mut().zip(comp) {
@@ -223,14 +237,23 @@ impl Monitor {
             .par_chunks_exact(dim)
             .zip(labels.par_iter())
             .map(|(row, &label)| {
-                let stats = self.statistics(row);
                 let own = label as usize;
-                let limits = &self.classes[own.min(n_classes - 1)];
-                let s = stats[own.min(n_classes - 1)];
+                let own_class = own.min(n_classes - 1);
+                // what `statistics` gives, read off class by class without collecting it
+                let (mut own_stats, mut within_any) = ((f64::NAN, f64::NAN), false);
+                for (j, c) in self.classes.iter().enumerate() {
+                    let (t2, q) = c.statistics(row);
+                    within_any |= c.within(t2, q);
+                    if j == own_class {
+                        own_stats = (t2, q);
+                    }
+                }
+                let limits = &self.classes[own_class];
+                let (s_t2, s_q) = own_stats;
                 // NaN (overflow) is outside
-                let t2 = s.t2.is_nan() || s.t2 > limits.t2_limit;
-                let q = s.q.is_nan() || s.q > limits.q_limit;
-                (own, [t2, q, t2 || q, Self::out_of_distribution(&stats)])
+                let t2 = s_t2.is_nan() || s_t2 > limits.t2_limit;
+                let q = s_q.is_nan() || s_q > limits.q_limit;
+                (own, [t2, q, t2 || q, !within_any])
             })
             .collect();
         let mut counts = vec![[0usize; 4]; n_classes];
@@ -307,6 +330,94 @@ mod tests {
             }
         }
         rows
+    }
+
+    /// T² and Q as written out longhand: the standardised row, each score, and the residual
+    /// after every retained direction, each sum over the features in order.
+    fn statistics_longhand(c: &ClassLimits, row: &[f64]) -> (f64, f64) {
+        let p = &c.pca;
+        let x: Vec<f64> = (0..p.dim)
+            .map(|i| {
+                let (v, m, s) = (row[i], p.centre[i], p.scale[i]);
+                if s == 1.0 { v - m } else { (v - m) / s }
+            })
+            .collect();
+        let mut residual = x.clone();
+        let mut t2 = 0.0;
+        for (comp, &lambda) in p.components.chunks_exact(p.dim).zip(&p.eigenvalues) {
+            let mut t = -0.0;
+            for i in 0..p.dim {
+                t += comp[i] * x[i];
+            }
+            t2 += t * t / lambda.max(f64::MIN_POSITIVE);
+            for i in 0..p.dim {
+                residual[i] -= t * comp[i];
+            }
+        }
+        let mut q = -0.0;
+        for r in residual {
+            q += r * r;
+        }
+        (t2, q)
+    }
+
+    #[test]
+    fn statistics_on_the_stack_and_on_the_heap_are_the_longhand_ones() {
+        // 5 features fit the stack buffers, 70 do not
+        for (dim, standardise) in [(5, false), (5, true), (70, true)] {
+            let sds: Vec<f64> = (0..dim).map(|i| 1.0 + 0.1 * i as f64).collect();
+            let rows = gaussian(400, &sds, 7 + dim as u64);
+            let m = Monitor::fit(&[rows.clone()], dim, 3, standardise, 0.95).unwrap();
+            let c = &m.classes[0];
+            for row in gaussian(50, &sds, 99).chunks_exact(dim) {
+                let (t2, q) = c.statistics(row);
+                let (t2_ref, q_ref) = statistics_longhand(c, row);
+                assert_eq!(
+                    (t2.to_bits(), q.to_bits()),
+                    (t2_ref.to_bits(), q_ref.to_bits())
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn assess_counts_what_the_per_class_statistics_say() {
+        let sds = [1.0, 2.0, 0.5];
+        let by_class: Vec<Vec<f64>> = (0..3)
+            .map(|j| {
+                let mut rows = gaussian(300, &sds, 11 + j);
+                for v in rows.iter_mut().step_by(3) {
+                    *v += 3.0 * j as f64;
+                }
+                rows
+            })
+            .collect();
+        let m = Monitor::fit(&by_class, 3, 2, false, 0.9).unwrap();
+        let rows = gaussian(600, &[2.0, 2.0, 2.0], 5);
+        let labels: Vec<u16> = (0..600).map(|i| (i % 3) as u16).collect();
+        let got = m.assess(&rows, &labels);
+        let mut counts = [[0usize; 4]; 3];
+        for (row, &label) in rows.chunks_exact(3).zip(&labels) {
+            let stats = m.statistics(row);
+            let own = &stats[label as usize];
+            let c = &m.classes[label as usize];
+            let t2 = own.t2.is_nan() || own.t2 > c.t2_limit;
+            let q = own.q.is_nan() || own.q > c.q_limit;
+            let flags = [t2, q, t2 || q, Monitor::out_of_distribution(&stats)];
+            for (n, f) in counts[label as usize].iter_mut().zip(flags) {
+                *n += usize::from(f);
+            }
+        }
+        for (rates, c) in got.test_outside.iter().zip(&counts) {
+            let share = |n: usize| n as f64 / 200.0;
+            assert_eq!(
+                [rates.t2, rates.q, rates.either, rates.unknown],
+                [share(c[0]), share(c[1]), share(c[2]), share(c[3])]
+            );
+        }
+        // the case holds both outcomes, so the flags are not all one way
+        assert!(counts.iter().flatten().any(|&n| n > 0));
+        assert!(counts.iter().flatten().any(|&n| n < 200));
     }
 
     #[test]

@@ -15,6 +15,7 @@
 //! sign of each eigenvector is fixed (largest-magnitude entry positive) so saved models are
 //! reproducible.
 
+use multiversion::multiversion;
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
@@ -166,7 +167,7 @@ impl Pca {
             }
         }
 
-        // Pass 3: upper triangle of the covariance, row by row (deterministic order).
+        // Pass 3: the sums of products, row by row (deterministic order).
         let mut upper = vec![0.0; dim * dim];
         let mut z = vec![0.0; dim];
         for row in rows.chunks_exact(dim) {
@@ -174,13 +175,7 @@ impl Pca {
                 // x / 1.0 is x, bit for bit
                 *zi = if standardise { (v - c) / s } else { v - c };
             }
-            for i in 0..dim {
-                let zi = z[i];
-                let acc = &mut upper[i * dim + i..(i + 1) * dim];
-                for (a, &zj) in acc.iter_mut().zip(&z[i..]) {
-                    *a += zi * zj;
-                }
-            }
+            add_products(&mut upper, &z);
         }
         let denom = n_f - 1.0;
         let cov = DMatrix::from_fn(dim, dim, |i, j| {
@@ -384,12 +379,55 @@ fn fix_sign(v: &mut [f64]) {
     }
 }
 
+/// Adds `z_i z_j` to every entry `(i, j)` of the row-major square `sums` (`z.len()` a side).
+///
+/// The whole square, not only the upper triangle that the covariance reads: rows of equal length
+/// vectorise, which more than pays for the lower half. Each entry is still its own sum over the
+/// rows in order, so the bits are those of a scalar loop; compiled for AVX2 when the CPU has it.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn add_products(sums: &mut [f64], z: &[f64]) {
+    for (acc, &zi) in sums.chunks_exact_mut(z.len().max(1)).zip(z) {
+        for (a, &zj) in acc.iter_mut().zip(z) {
+            *a += zi * zj;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
 
     const TOL: f64 = 1e-12;
+
+    #[test]
+    fn add_products_adds_the_outer_product_entry_by_entry() {
+        let mut sums = vec![1.0; 9];
+        add_products(&mut sums, &[1.0, 2.0, 3.0]);
+        assert_eq!(sums, [2.0, 3.0, 4.0, 3.0, 5.0, 7.0, 4.0, 7.0, 10.0]);
+        // many rows of many features: each entry the scalar sum over the rows in order
+        let dim = 13;
+        let rows: Vec<f64> = (0..40 * dim)
+            .map(|i| ((i * 37 % 101) as f64).sin())
+            .collect();
+        let mut sums = vec![0.0; dim * dim];
+        let mut longhand = vec![0.0; dim * dim];
+        for z in rows.chunks_exact(dim) {
+            add_products(&mut sums, z);
+            for i in 0..dim {
+                for j in 0..dim {
+                    longhand[i * dim + j] += z[i] * z[j];
+                }
+            }
+        }
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&sums), bits(&longhand));
+        for i in 0..dim {
+            for j in 0..dim {
+                assert_eq!(sums[i * dim + j].to_bits(), sums[j * dim + i].to_bits());
+            }
+        }
+    }
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
