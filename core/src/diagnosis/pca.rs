@@ -280,22 +280,17 @@ impl Pca {
         let n = row.len().min(self.dim);
         let unit = self.scale.iter().all(|&sc| sc == 1.0);
         let nc = out.len().min(self.n_components);
-        let mut sums = [0.0; MAX_INTERLEAVED];
         if nc <= MAX_INTERLEAVED && self.components.len() >= nc * self.dim {
-            let sums = &mut sums[..nc];
-            for (f, ((&v, &c), &sc)) in row[..n]
-                .iter()
-                .zip(&self.centre)
-                .zip(&self.scale)
-                .enumerate()
-            {
-                // x / 1.0 is x, bit for bit
-                let z = if unit { v - c } else { (v - c) / sc };
-                for (j, s) in sums.iter_mut().enumerate() {
-                    *s += z * self.components[j * self.dim + f];
-                }
+            // the number of sums known at compile time: they live in registers
+            macro_rules! fixed {
+                ($($c:literal)*) => {
+                    match nc {
+                        $($c => self.project_fixed::<$c>(&row[..n], unit, &mut out[..$c]),)*
+                        _ => {}
+                    }
+                };
             }
-            out[..nc].copy_from_slice(sums);
+            fixed!(1 2 3 4 5 6 7 8);
             out[nc..].fill(0.0);
             return;
         }
@@ -304,6 +299,32 @@ impl Pca {
             for (((&v, &c), &sc), &pf) in row.iter().zip(&self.centre).zip(&self.scale).zip(p) {
                 s += (v - c) / sc * pf;
             }
+            *o = s;
+        }
+    }
+
+    /// [`Pca::project_into`]'s interleaved sums for `NC` components (`row` at most `dim` long,
+    /// `out` `NC` long, `NC ≤ n_components`).
+    #[inline]
+    fn project_fixed<const NC: usize>(&self, row: &[f64], unit: bool, out: &mut [f64]) {
+        let n = row.len();
+        let comps: [&[f64]; NC] = std::array::from_fn(|j| {
+            self.components
+                .get(j * self.dim..j * self.dim + n)
+                .unwrap_or(&[])
+        });
+        if comps.iter().any(|c| c.len() != n) {
+            return;
+        }
+        let mut sums = [0.0; NC];
+        for (f, ((&v, &c), &sc)) in row.iter().zip(&self.centre).zip(&self.scale).enumerate() {
+            // x / 1.0 is x, bit for bit
+            let z = if unit { v - c } else { (v - c) / sc };
+            for (s, comp) in sums.iter_mut().zip(&comps) {
+                *s += z * comp[f];
+            }
+        }
+        for (o, s) in out.iter_mut().zip(sums) {
             *o = s;
         }
     }
@@ -490,17 +511,21 @@ mod tests {
             let rows: Vec<f64> = (0..40 * dim)
                 .map(|i| ((i * 7919 % 1013) as f64 / 97.0).sin() * (1.0 + (i % dim) as f64))
                 .collect();
-            let pca = Pca::fit(&rows, dim, comps, standardise).expect("fits");
-            let mut out = vec![0.0; pca.n_components];
-            for row in rows.chunks_exact(dim) {
-                pca.project_into(row, &mut out);
-                for (o, p) in out.iter().zip(pca.components.chunks_exact(dim)) {
-                    let mut s = 0.0;
-                    for (((&v, &c), &sc), &pf) in row.iter().zip(&pca.centre).zip(&pca.scale).zip(p)
-                    {
-                        s += (v - c) / sc * pf;
+            let full = Pca::fit(&rows, dim, comps, standardise).expect("fits");
+            // every number of components up to the fitted one (each has its own compiled path)
+            for pca in (1..=comps).map(|n| full.truncated(n).expect("truncates")) {
+                let mut out = vec![0.0; pca.n_components];
+                for row in rows.chunks_exact(dim) {
+                    pca.project_into(row, &mut out);
+                    for (o, p) in out.iter().zip(pca.components.chunks_exact(dim)) {
+                        let mut s = 0.0;
+                        for (((&v, &c), &sc), &pf) in
+                            row.iter().zip(&pca.centre).zip(&pca.scale).zip(p)
+                        {
+                            s += (v - c) / sc * pf;
+                        }
+                        assert_eq!(o.to_bits(), s.to_bits(), "dim {dim}");
                     }
-                    assert_eq!(o.to_bits(), s.to_bits(), "dim {dim}");
                 }
             }
         }
