@@ -518,6 +518,14 @@ const LEAF: usize = 12;
 /// [`Columns`] scan is faster (measured on training sets, see `benches/core.rs`).
 pub const TREE_MAX_DIM: usize = 8;
 
+/// The bits of `x` as an unsigned integer ordered as [`f64::total_cmp`] orders the numbers.
+#[inline(always)]
+fn total_order_bits(x: f64) -> u64 {
+    let b = x.to_bits();
+    // negative numbers: every bit flipped (larger magnitude, smaller); others: the sign set
+    if b >> 63 == 1 { !b } else { b | (1 << 63) }
+}
+
 /// One node of a [`KdTree`]: the points `start..end` of the tree order, and its children (none
 /// for a leaf).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -585,11 +593,13 @@ impl KdTree {
         });
         // breadth-first, with an explicit work list: node `id` covers `order[start..end]`
         let mut next = 0;
+        let mut keys: Vec<u128> = Vec::with_capacity(n);
+        let (mut lo, mut hi) = (vec![0.0; dim], vec![0.0; dim]);
         while next < tree.nodes.len() {
             let node = tree.nodes[next];
             let (start, end) = (node.start as usize, node.end as usize);
-            let mut lo = vec![f64::INFINITY; dim];
-            let mut hi = vec![f64::NEG_INFINITY; dim];
+            lo.fill(f64::INFINITY);
+            hi.fill(f64::NEG_INFINITY);
             for &i in &order[start..end] {
                 let row = &points[i as usize * dim..(i as usize + 1) * dim];
                 for j in 0..dim {
@@ -609,10 +619,16 @@ impl KdTree {
                     }
                 }
                 let mid = (end - start) / 2;
-                let coord = |i: u32| points[i as usize * dim + axis];
-                order[start..end].select_nth_unstable_by(mid, |&a, &b| {
-                    coord(a).total_cmp(&coord(b)).then(a.cmp(&b))
-                });
+                // the selection on integers whose order is (coordinate, index)
+                keys.clear();
+                keys.extend(order[start..end].iter().map(|&i| {
+                    let c = points[i as usize * dim + axis];
+                    (u128::from(total_order_bits(c)) << 32) | u128::from(i)
+                }));
+                keys.select_nth_unstable(mid);
+                for (o, &key) in order[start..end].iter_mut().zip(&keys) {
+                    *o = (key & u128::from(u32::MAX)) as u32;
+                }
                 let left = tree.nodes.len() as u32;
                 tree.nodes.push(Node {
                     start: start as u32,
@@ -1130,6 +1146,32 @@ mod tests {
 
     fn nb(distance_sq: f64, index: u32) -> Neighbour {
         Neighbour { distance_sq, index }
+    }
+
+    #[test]
+    fn total_order_bits_order_as_total_cmp() {
+        let xs = [
+            f64::NEG_INFINITY,
+            -1e300,
+            -2.5,
+            -f64::MIN_POSITIVE,
+            -0.0,
+            0.0,
+            5e-324,
+            1.0,
+            1.0 + f64::EPSILON,
+            f64::MAX,
+            f64::INFINITY,
+        ];
+        for a in xs {
+            for b in xs {
+                assert_eq!(
+                    total_order_bits(a).cmp(&total_order_bits(b)),
+                    a.total_cmp(&b),
+                    "{a} vs {b}"
+                );
+            }
+        }
     }
 
     #[test]
