@@ -367,7 +367,7 @@ mod tests {
         for (dim, standardise) in [(5, false), (5, true), (70, true)] {
             let sds: Vec<f64> = (0..dim).map(|i| 1.0 + 0.1 * i as f64).collect();
             let rows = gaussian(400, &sds, 7 + dim as u64);
-            let m = Monitor::fit(&[rows.clone()], dim, 3, standardise, 0.95).unwrap();
+            let m = Monitor::fit(std::slice::from_ref(&rows), dim, 3, standardise, 0.95).unwrap();
             let c = &m.classes[0];
             for row in gaussian(50, &sds, 99).chunks_exact(dim) {
                 let (t2, q) = c.statistics(row);
