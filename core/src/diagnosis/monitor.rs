@@ -209,17 +209,19 @@ impl Monitor {
 
     /// T², Q and whether within, against every class.
     pub fn statistics(&self, row: &[f64]) -> Vec<ClassStatistics> {
-        self.classes
-            .iter()
-            .map(|c| {
-                let (t2, q) = c.statistics(row);
-                ClassStatistics {
-                    t2,
-                    q,
-                    within: c.within(t2, q),
-                }
-            })
-            .collect()
+        self.each_statistics(row).collect()
+    }
+
+    /// [`Monitor::statistics`] class by class, computed as they are read (nothing collected).
+    fn each_statistics<'a>(&'a self, row: &'a [f64]) -> impl Iterator<Item = ClassStatistics> + 'a {
+        self.classes.iter().map(move |c| {
+            let (t2, q) = c.statistics(row);
+            ClassStatistics {
+                t2,
+                q,
+                within: c.within(t2, q),
+            }
+        })
     }
 
     /// Whether a measurement with these statistics is beyond the limits of every class.
@@ -239,20 +241,19 @@ impl Monitor {
             .map(|(row, &label)| {
                 let own = label as usize;
                 let own_class = own.min(n_classes - 1);
-                // what `statistics` gives, read off class by class without collecting it
-                let (mut own_stats, mut within_any) = ((f64::NAN, f64::NAN), false);
-                for (j, c) in self.classes.iter().enumerate() {
-                    let (t2, q) = c.statistics(row);
-                    within_any |= c.within(t2, q);
+                let (mut s, mut within_any) = (None, false);
+                for (j, stats) in self.each_statistics(row).enumerate() {
+                    within_any |= stats.within;
                     if j == own_class {
-                        own_stats = (t2, q);
+                        s = Some(stats);
                     }
                 }
                 let limits = &self.classes[own_class];
-                let (s_t2, s_q) = own_stats;
                 // NaN (overflow) is outside
-                let t2 = s_t2.is_nan() || s_t2 > limits.t2_limit;
-                let q = s_q.is_nan() || s_q > limits.q_limit;
+                let (t2, q) = s.map_or((true, true), |s| {
+                    let t2 = s.t2.is_nan() || s.t2 > limits.t2_limit;
+                    (t2, s.q.is_nan() || s.q > limits.q_limit)
+                });
                 (own, [t2, q, t2 || q, !within_any])
             })
             .collect();
