@@ -168,20 +168,18 @@ impl Pca {
         }
 
         // Pass 3: the sums of products, row by row (deterministic order).
-        let mut upper = vec![0.0; dim * dim];
+        let mut products = vec![0.0; dim * dim];
         let mut z = vec![0.0; dim];
         for row in rows.chunks_exact(dim) {
             for (((zi, &v), &c), &s) in z.iter_mut().zip(row).zip(&centre).zip(&scale) {
                 // x / 1.0 is x, bit for bit
                 *zi = if standardise { (v - c) / s } else { v - c };
             }
-            add_products(&mut upper, &z);
+            add_products(&mut products, &z);
         }
         let denom = n_f - 1.0;
-        let cov = DMatrix::from_fn(dim, dim, |i, j| {
-            let (a, b) = if i <= j { (i, j) } else { (j, i) };
-            upper[a * dim + b] / denom
-        });
+        // the square is symmetric bit for bit (z_i z_j = z_j z_i exactly), so read as it is
+        let cov = DMatrix::from_fn(dim, dim, |i, j| products[i * dim + j] / denom);
         if cov.iter().any(|v| !v.is_finite()) {
             return Err(PcaError::NonFinite);
         }
@@ -402,8 +400,8 @@ fn fix_sign(v: &mut [f64]) {
 
 /// Adds `z_i z_j` to every entry `(i, j)` of the row-major square `sums` (`z.len()` a side).
 ///
-/// The whole square, not only the upper triangle that the covariance reads: rows of equal length
-/// vectorise, which more than pays for the lower half. Each entry is still its own sum over the
+/// The whole square, not only its upper triangle: rows of equal length vectorise, which more
+/// than pays for the lower half. Each entry is still its own sum over the
 /// rows in order, so the bits are those of a scalar loop; compiled for AVX2 when the CPU has it.
 #[multiversion(targets("x86_64+avx2+fma"))]
 fn add_products(sums: &mut [f64], z: &[f64]) {
