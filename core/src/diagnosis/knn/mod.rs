@@ -782,15 +782,13 @@ impl KdTree {
                 ) else {
                     break;
                 };
-                let (near, far) = if q[axis] - a_hi < b_lo - q[axis] {
-                    (a, b)
-                } else {
-                    (b, a)
-                };
+                let a_nearer = q[axis] - a_hi < b_lo - q[axis];
+                let (near, far) = (if a_nearer { a } else { b }, if a_nearer { b } else { a });
                 let d_far = self.box_distance::<D>(far, q);
-                if !best.beyond(d_far) && top < stack.len() {
-                    stack[top] = (far as u32, d_far);
-                    top += 1;
+                // written whether kept or not, kept by advancing (no branch on the data)
+                if let Some(slot) = stack.get_mut(top) {
+                    *slot = (far as u32, d_far);
+                    top += usize::from(!best.beyond(d_far));
                 }
                 // the near child's box lies in its parent's, so the parent's box distance bounds
                 // it from below too (and was checked already)
@@ -818,15 +816,14 @@ impl KdTree {
                     let t = row[j] - q[j];
                     d += t * t;
                 }
-                if !best.beyond(d) {
-                    match batch.get_mut(m) {
-                        Some(slot) => {
-                            *slot = pack(d, index as usize);
-                            m += 1;
-                        }
-                        // a leaf holds at most LEAF points; never lose one all the same
-                        None => best.offer(d, index),
+                // written whether kept or not, kept by advancing: no branch to mispredict
+                match batch.get_mut(m) {
+                    Some(slot) => {
+                        *slot = pack(d, index as usize);
+                        m += usize::from(!best.beyond(d));
                     }
+                    // a leaf holds at most LEAF points; never lose one all the same
+                    None => best.offer(d, index),
                 }
             }
             best.merge(&mut batch[..m]);
@@ -920,7 +917,7 @@ impl<'a> Best<'a> {
         match batch {
             [] => return,
             [c] => return self.insert(*c),
-            _ => batch.sort_unstable(),
+            _ => rank_sort(batch),
         }
         let keys = &mut *self.keys;
         let (kept, m) = (keys.len(), batch.len());
@@ -930,14 +927,13 @@ impl<'a> Best<'a> {
         let (mut i, mut j, mut w, mut drop) = (kept, m, n, kept + m - n);
         keys.resize(n.max(kept), 0);
         while j > 0 {
-            let from_keys = i > 0 && keys[i - 1] > batch[j - 1];
-            let v = if from_keys {
-                i -= 1;
-                keys[i]
-            } else {
-                j -= 1;
-                batch[j]
-            };
+            let b = batch[j - 1];
+            // with none left, 0 (no key is below it), so the batch's is taken
+            let a = if i > 0 { keys[i - 1] } else { 0 };
+            let from_keys = a > b;
+            let v = if from_keys { a } else { b };
+            i -= usize::from(from_keys);
+            j -= usize::from(!from_keys);
             if drop > 0 {
                 drop -= 1;
             } else {
@@ -980,6 +976,33 @@ impl<'a> Best<'a> {
         {
             self.bound = f64::from_bits((w >> 32) as u64);
         }
+    }
+}
+
+/// Sorts up to [`LEAF`] keys by rank: each key's place is the number of keys below it.
+/// Compares and additions only, no branch on the data, where a comparison sort's branches are
+/// mispredicted about every other time. Distinct keys have the ranks `0..m`, whose sum is
+/// `m(m − 1)/2`; equal keys share a rank and lower the sum, and are sorted as usual instead (as
+/// are longer slices).
+fn rank_sort(batch: &mut [u128]) {
+    let m = batch.len();
+    if m > LEAF {
+        batch.sort_unstable();
+        return;
+    }
+    let mut sorted = [0u128; LEAF];
+    let mut rank_sum = 0;
+    for &c in batch.iter() {
+        let rank: usize = batch.iter().map(|&o| usize::from(o < c)).sum();
+        rank_sum += rank;
+        if let Some(slot) = sorted.get_mut(rank) {
+            *slot = c;
+        }
+    }
+    if rank_sum == m * (m.max(1) - 1) / 2 {
+        batch.copy_from_slice(&sorted[..m]);
+    } else {
+        batch.sort_unstable();
     }
 }
 
@@ -1348,6 +1371,16 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(500))]
+
+        #[test]
+        fn the_rank_sort_sorts_as_sort_unstable_repeats_included(
+            keys in prop::collection::vec(prop_oneof![0u128..6, any::<u128>()], 0..LEAF + 4),
+        ) {
+            let (mut ranked, mut sorted) = (keys.clone(), keys);
+            rank_sort(&mut ranked);
+            sorted.sort_unstable();
+            prop_assert_eq!(ranked, sorted);
+        }
 
         #[test]
         fn a_merged_batch_keeps_what_one_by_one_offers_keep(
