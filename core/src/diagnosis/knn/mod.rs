@@ -755,7 +755,24 @@ impl KdTree {
     /// The search with the dimension known at compile time: depth first, nearer child first,
     /// with an explicit stack of the farther children still to visit and their box distances.
     fn descend<const D: usize>(&self, q: &[f64; D], k: usize, keys: &mut Vec<u128>) {
-        let mut best = Best::new(keys, k);
+        // in one dimension a leaf's points lie in order along the query's line, so which are
+        // kept, pruned or merged first follows a pattern the branch predictor learns; in more,
+        // those branches are mispredicted about every other time, and branch-free code (always
+        // written, kept by advancing a length; selects) is faster (`benches/knn.rs`)
+        let predictable = D == 1;
+        if predictable {
+            self.descend_with::<D, true>(q, &mut Best::new(keys, k));
+        } else {
+            self.descend_with::<D, false>(q, &mut Best::new(keys, k));
+        }
+    }
+
+    /// [`KdTree::descend`] with branches on the data (`PREDICTABLE`) or without.
+    fn descend_with<const D: usize, const PREDICTABLE: bool>(
+        &self,
+        q: &[f64; D],
+        best: &mut Best<'_>,
+    ) {
         // a median split halves a node, so the depth is below 32 for any u32 count of points
         let mut stack = [(0u32, 0.0f64); 64];
         let mut top = 1;
@@ -785,10 +802,17 @@ impl KdTree {
                 let a_nearer = q[axis] - a_hi < b_lo - q[axis];
                 let (near, far) = (if a_nearer { a } else { b }, if a_nearer { b } else { a });
                 let d_far = self.box_distance::<D>(far, q);
-                // written whether kept or not, kept by advancing (no branch on the data)
                 if let Some(slot) = stack.get_mut(top) {
-                    *slot = (far as u32, d_far);
-                    top += usize::from(!best.beyond(d_far));
+                    if PREDICTABLE {
+                        if !best.beyond(d_far) {
+                            *slot = (far as u32, d_far);
+                            top += 1;
+                        }
+                    } else {
+                        // written whether kept or not, kept by advancing
+                        *slot = (far as u32, d_far);
+                        top += usize::from(!best.beyond(d_far));
+                    }
                 }
                 // the near child's box lies in its parent's, so the parent's box distance bounds
                 // it from below too (and was checked already)
@@ -816,8 +840,14 @@ impl KdTree {
                     let t = row[j] - q[j];
                     d += t * t;
                 }
-                // written whether kept or not, kept by advancing: no branch to mispredict
                 match batch.get_mut(m) {
+                    Some(slot) if PREDICTABLE => {
+                        if !best.beyond(d) {
+                            *slot = pack(d, index as usize);
+                            m += 1;
+                        }
+                    }
+                    // written whether kept or not, kept by advancing
                     Some(slot) => {
                         *slot = pack(d, index as usize);
                         m += usize::from(!best.beyond(d));
@@ -826,7 +856,7 @@ impl KdTree {
                     None => best.offer(d, index),
                 }
             }
-            best.merge(&mut batch[..m]);
+            best.merge::<PREDICTABLE>(&mut batch[..m]);
         }
     }
 
@@ -912,11 +942,14 @@ impl<'a> Best<'a> {
 
     /// Merges candidates (packed keys, distinct from the kept ones, in any order; `batch` is
     /// sorted in place) into the `k` best: the list's tail moves once, by up to `batch.len()`
-    /// places, from the back, skipping the largest of all that no longer fit.
-    fn merge(&mut self, batch: &mut [u128]) {
+    /// places, from the back, skipping the largest of all that no longer fit. `PREDICTABLE`:
+    /// with a comparison sort and branches, else with [`rank_sort`] and selects (the same
+    /// result).
+    fn merge<const PREDICTABLE: bool>(&mut self, batch: &mut [u128]) {
         match batch {
             [] => return,
             [c] => return self.insert(*c),
+            _ if PREDICTABLE => batch.sort_unstable(),
             _ => rank_sort(batch),
         }
         let keys = &mut *self.keys;
@@ -928,12 +961,22 @@ impl<'a> Best<'a> {
         keys.resize(n.max(kept), 0);
         while j > 0 {
             let b = batch[j - 1];
-            // with none left, 0 (no key is below it), so the batch's is taken
-            let a = if i > 0 { keys[i - 1] } else { 0 };
-            let from_keys = a > b;
-            let v = if from_keys { a } else { b };
-            i -= usize::from(from_keys);
-            j -= usize::from(!from_keys);
+            let v = if PREDICTABLE {
+                if i > 0 && keys[i - 1] > b {
+                    i -= 1;
+                    keys[i]
+                } else {
+                    j -= 1;
+                    b
+                }
+            } else {
+                // by selects; with no key left, 0 (no key is below it), so the batch's is taken
+                let a = if i > 0 { keys[i - 1] } else { 0 };
+                let from_keys = a > b;
+                i -= usize::from(from_keys);
+                j -= usize::from(!from_keys);
+                if from_keys { a } else { b }
+            };
             if drop > 0 {
                 drop -= 1;
             } else {
@@ -1387,10 +1430,12 @@ mod tests {
             k in 1usize..25,
             rounds in prop::collection::vec(prop::collection::vec((0u8..20, any::<bool>()), 0..14), 1..8),
         ) {
-            // distances from a small set, so ties are common; each point offered once
-            let (mut merged, mut single) = (Vec::new(), Vec::new());
+            // distances from a small set, so ties are common; each point offered once; merged
+            // with branches (a) and with selects (c)
+            let (mut merged, mut single, mut selected) = (Vec::new(), Vec::new(), Vec::new());
             let mut a = Best::new(&mut merged, k);
             let mut b = Best::new(&mut single, k);
+            let mut c = Best::new(&mut selected, k);
             let mut index = 0u32;
             for round in &rounds {
                 let mut batch = Vec::new();
@@ -1407,9 +1452,13 @@ mod tests {
                 if round.first().is_some_and(|&(_, reversed)| reversed) {
                     batch.reverse();
                 }
-                a.merge(&mut batch);
+                let mut same_batch = batch.clone();
+                a.merge::<true>(&mut batch);
+                c.merge::<false>(&mut same_batch);
                 prop_assert_eq!(&*a.keys, &*b.keys);
                 prop_assert_eq!(a.bound.to_bits(), b.bound.to_bits());
+                prop_assert_eq!(&*c.keys, &*b.keys);
+                prop_assert_eq!(c.bound.to_bits(), b.bound.to_bits());
             }
         }
 
