@@ -146,12 +146,27 @@ async fn a_replica_starting_leaves_the_running_job_of_another_alone_and_cancels_
     use afdi::service::store::Store;
 
     let url = test_database();
-    let (_da, a) = replica(&url).await;
-    // long enough to be running while B starts
+    // leases of 6 s, renewed every 2 s: A sees B's cancellation within 2 s of it (with the
+    // default 15 s, within 5 s, which a fast machine's training could outrun)
+    let with_lease = |url: &str| {
+        let url = url.to_string();
+        async move {
+            let unused = tempfile::tempdir().expect("tempdir");
+            let app = spawn_app_with(unused.path(), move |args| {
+                args.store = Some(url);
+                args.job_lease_seconds = 6;
+            })
+            .await;
+            (unused, app)
+        }
+    };
+    let (_da, a) = with_lease(&url).await;
+    // long enough to be running while B starts, and after: the dynamic test's 180,000
+    // integrations in shards (about 3 s of a 2-core machine in one process, more in shards)
     let r = a
         .post(
             "/trainings",
-            &json!({"case": "three-tank", "design": {"u1": 8e-5, "u2": 0.0}, "runs_per_scenario": 20000}),
+            &json!({"case": "three-tank-dynamic", "design": {"u1": 8e-5, "u2": 0.0}, "runs_per_scenario": 20000}),
         )
         .await;
     assert_eq!(r.status(), 202);
@@ -164,7 +179,7 @@ async fn a_replica_starting_leaves_the_running_job_of_another_alone_and_cancels_
 
     // B starts on the same database: A holds the job's lease, so B neither closes the record
     // as interrupted (what a lone server does with unfinished records at start) nor runs it
-    let (_db, b) = replica(&url).await;
+    let (_db, b) = with_lease(&url).await;
     let stored = {
         let (url, id) = (url.clone(), id.clone());
         tokio::task::spawn_blocking(move || {
