@@ -4,6 +4,7 @@
 
 use std::time::{Duration, Instant};
 
+use afdi::service::ServeArgs;
 use afdi::service::store::postgres::test_database;
 use serde_json::{Value, json};
 
@@ -11,9 +12,21 @@ use crate::helpers::{TestApp, simulated_samples, spawn_app_with};
 
 /// A server on the PostgreSQL database `url` (its data directory is never used).
 async fn replica(url: &str) -> (tempfile::TempDir, TestApp) {
+    replica_with(url, |_| {}).await
+}
+
+/// [`replica`] with `configure` applied to its arguments too.
+async fn replica_with(
+    url: &str,
+    configure: impl FnOnce(&mut ServeArgs),
+) -> (tempfile::TempDir, TestApp) {
     let unused = tempfile::tempdir().expect("tempdir");
     let url = url.to_string();
-    let app = spawn_app_with(unused.path(), move |args| args.store = Some(url)).await;
+    let app = spawn_app_with(unused.path(), move |args| {
+        args.store = Some(url);
+        configure(args);
+    })
+    .await;
     (unused, app)
 }
 
@@ -148,19 +161,8 @@ async fn a_replica_starting_leaves_the_running_job_of_another_alone_and_cancels_
     let url = test_database();
     // leases of 6 s, renewed every 2 s: A sees B's cancellation within 2 s of it (with the
     // default 15 s, within 5 s, which a fast machine's training could outrun)
-    let with_lease = |url: &str| {
-        let url = url.to_string();
-        async move {
-            let unused = tempfile::tempdir().expect("tempdir");
-            let app = spawn_app_with(unused.path(), move |args| {
-                args.store = Some(url);
-                args.job_lease_seconds = 6;
-            })
-            .await;
-            (unused, app)
-        }
-    };
-    let (_da, a) = with_lease(&url).await;
+    let short_lease = |args: &mut ServeArgs| args.job_lease_seconds = 6;
+    let (_da, a) = replica_with(&url, short_lease).await;
     // long enough to be running while B starts, and after: the dynamic test's 180,000
     // integrations in shards (about 3 s of a 2-core machine in one process, more in shards)
     let r = a
@@ -179,7 +181,7 @@ async fn a_replica_starting_leaves_the_running_job_of_another_alone_and_cancels_
 
     // B starts on the same database: A holds the job's lease, so B neither closes the record
     // as interrupted (what a lone server does with unfinished records at start) nor runs it
-    let (_db, b) = with_lease(&url).await;
+    let (_db, b) = replica_with(&url, short_lease).await;
     let stored = {
         let (url, id) = (url.clone(), id.clone());
         tokio::task::spawn_blocking(move || {
