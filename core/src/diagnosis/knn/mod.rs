@@ -759,8 +759,7 @@ impl KdTree {
         // kept, pruned or merged first follows a pattern the branch predictor learns; in more,
         // those branches are mispredicted about every other time, and branch-free code (always
         // written, kept by advancing a length; selects) is faster (`benches/knn.rs`)
-        let predictable = D == 1;
-        if predictable {
+        if D == 1 {
             self.descend_with::<D, true>(q, &mut Best::new(keys, k));
         } else {
             self.descend_with::<D, false>(q, &mut Best::new(keys, k));
@@ -802,18 +801,12 @@ impl KdTree {
                 let a_nearer = q[axis] - a_hi < b_lo - q[axis];
                 let (near, far) = (if a_nearer { a } else { b }, if a_nearer { b } else { a });
                 let d_far = self.box_distance::<D>(far, q);
-                if let Some(slot) = stack.get_mut(top) {
-                    if PREDICTABLE {
-                        if !best.beyond(d_far) {
-                            *slot = (far as u32, d_far);
-                            top += 1;
-                        }
-                    } else {
-                        // written whether kept or not, kept by advancing
-                        *slot = (far as u32, d_far);
-                        top += usize::from(!best.beyond(d_far));
-                    }
-                }
+                push_if::<_, PREDICTABLE>(
+                    &mut stack,
+                    &mut top,
+                    (far as u32, d_far),
+                    !best.beyond(d_far),
+                );
                 // the near child's box lies in its parent's, so the parent's box distance bounds
                 // it from below too (and was checked already)
                 id = near;
@@ -840,20 +833,10 @@ impl KdTree {
                     let t = row[j] - q[j];
                     d += t * t;
                 }
-                match batch.get_mut(m) {
-                    Some(slot) if PREDICTABLE => {
-                        if !best.beyond(d) {
-                            *slot = pack(d, index as usize);
-                            m += 1;
-                        }
-                    }
-                    // written whether kept or not, kept by advancing
-                    Some(slot) => {
-                        *slot = pack(d, index as usize);
-                        m += usize::from(!best.beyond(d));
-                    }
+                let kept = !best.beyond(d);
+                if !push_if::<_, PREDICTABLE>(&mut batch, &mut m, pack(d, index as usize), kept) {
                     // a leaf holds at most LEAF points; never lose one all the same
-                    None => best.offer(d, index),
+                    best.offer(d, index);
                 }
             }
             best.merge::<PREDICTABLE>(&mut batch[..m]);
@@ -1020,6 +1003,31 @@ impl<'a> Best<'a> {
             self.bound = f64::from_bits((w >> 32) as u64);
         }
     }
+}
+
+/// Appends `value` to `slots[..*len]` when `keep`; `false` when there is no room. `PREDICTABLE`:
+/// by a branch on `keep`; else written whatever `keep` and kept by advancing `len` (no branch
+/// on the data).
+#[inline(always)]
+fn push_if<T, const PREDICTABLE: bool>(
+    slots: &mut [T],
+    len: &mut usize,
+    value: T,
+    keep: bool,
+) -> bool {
+    let Some(slot) = slots.get_mut(*len) else {
+        return false;
+    };
+    if PREDICTABLE {
+        if keep {
+            *slot = value;
+            *len += 1;
+        }
+    } else {
+        *slot = value;
+        *len += usize::from(keep);
+    }
+    true
 }
 
 /// Sorts up to [`LEAF`] keys by rank: each key's place is the number of keys below it.
@@ -1414,6 +1422,21 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(500))]
+
+        #[test]
+        fn both_pushes_keep_the_same_prefix(values in prop::collection::vec((0u8..9, any::<bool>()), 0..12)) {
+            let (mut branchy, mut free) = ([0u8; 8], [0u8; 8]);
+            let (mut a, mut b) = (0, 0);
+            for &(v, keep) in &values {
+                let room = a < 8;
+                prop_assert_eq!(push_if::<_, true>(&mut branchy, &mut a, v, keep), room);
+                prop_assert_eq!(push_if::<_, false>(&mut free, &mut b, v, keep), room);
+                prop_assert_eq!(a, b);
+            }
+            let kept: Vec<u8> = values.iter().filter(|p| p.1).map(|p| p.0).take(8).collect();
+            prop_assert_eq!(&branchy[..a], &kept[..]);
+            prop_assert_eq!(&free[..b], &kept[..]);
+        }
 
         #[test]
         fn the_rank_sort_sorts_as_sort_unstable_repeats_included(
