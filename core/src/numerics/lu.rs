@@ -101,8 +101,8 @@ impl DenseLu {
 #[derive(Debug, Clone, Copy)]
 pub struct FixedLu<const N: usize> {
     lu: [[f64; N]; N],
-    /// Row swapped with row k at elimination step k.
-    swaps: [usize; N],
+    /// The row swaps of the elimination composed: row `i` of the pivoted system is row `order[i]` of the original.
+    order: [usize; N],
     /// The reciprocals of the pivots, as [`DenseLu`]'s.
     inverse_pivots: [f64; N],
 }
@@ -111,7 +111,7 @@ impl<const N: usize> Default for FixedLu<N> {
     fn default() -> Self {
         Self {
             lu: [[0.0; N]; N],
-            swaps: [0; N],
+            order: std::array::from_fn(|i| i),
             inverse_pivots: [0.0; N],
         }
     }
@@ -123,6 +123,7 @@ impl<const N: usize> FixedLu<N> {
     #[inline]
     pub fn refactor(&mut self, a: &[[f64; N]; N]) -> bool {
         self.lu = *a;
+        self.order = std::array::from_fn(|i| i);
         let lu = &mut self.lu;
         let scale = lu.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
         if !scale.is_finite() || scale == 0.0 {
@@ -139,10 +140,10 @@ impl<const N: usize> FixedLu<N> {
             if !pivot.is_finite() || pivot <= 1e-14 * scale {
                 return false;
             }
-            self.swaps[k] = p;
             if p != k {
                 lu.swap(k, p);
             }
+            self.order.swap(k, p);
             let inverse = 1.0 / lu[k][k];
             self.inverse_pivots[k] = inverse;
             let pivot_row = lu[k];
@@ -160,9 +161,21 @@ impl<const N: usize> FixedLu<N> {
     /// Solves `A x = b` in place (as [`DenseLu::solve`] for `f64`).
     #[inline]
     pub fn solve(&self, b: &mut [f64; N]) {
-        for k in 0..N {
-            b.swap(k, self.swaps[k]);
-        }
+        *b = self.order.map(|r| b[r]);
+        self.solve_ordered(b);
+    }
+
+    /// The pivot order: row `i` of the pivoted system is row `order()[i]` of `A`.
+    #[inline]
+    pub fn order(&self) -> &[usize; N] {
+        &self.order
+    }
+
+    /// Solves `A x = b` in place, `b` given in [`Self::order`] (`b[i]` is the original row
+    /// `order()[i]`): [`Self::solve`] without its gather, for a caller that builds `b` in that
+    /// order anyway; `x` comes out in the original order.
+    #[inline]
+    pub fn solve_ordered(&self, b: &mut [f64; N]) {
         for i in 0..N {
             for j in 0..i {
                 let (l, bj) = (self.lu[i][j], b[j]);
@@ -231,6 +244,7 @@ mod tests {
             state ^= state << 17;
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
+        let mut pivoted = 0;
         for _ in 0..200 {
             let a: Vec<f64> = (0..16).map(|_| next()).collect();
             let mut fixed = FixedLu::<4>::default();
@@ -243,12 +257,18 @@ mod tests {
             let Some(dense) = dense else { continue };
             let mut b1: Vec<f64> = (0..4).map(|_| next()).collect();
             let mut b2 = [b1[0], b1[1], b1[2], b1[3]];
+            // the same right-hand side given in pivot order
+            let mut b3 = fixed.order().map(|r| b2[r]);
+            pivoted += usize::from(fixed.order() != &[0, 1, 2, 3]);
             dense.solve(&mut b1);
             fixed.solve(&mut b2);
-            for (x, y) in b1.iter().zip(&b2) {
+            fixed.solve_ordered(&mut b3);
+            for ((x, y), z) in b1.iter().zip(&b2).zip(&b3) {
                 assert_eq!(x.to_bits(), y.to_bits());
+                assert_eq!(x.to_bits(), z.to_bits());
             }
         }
+        assert!(pivoted > 150, "{pivoted} of 200 systems pivoted");
         let mut fixed = FixedLu::<2>::default();
         assert!(!fixed.refactor(&[[1.0, 2.0], [2.0, 4.0]]));
         assert!(!fixed.refactor(&[[0.0; 2]; 2]));

@@ -351,10 +351,11 @@ impl<const N: usize> FixedWork<N> {
             };
             for iteration in 0..12 {
                 problem.rhs(&z, &mut f);
-                for i in 0..N {
-                    g[i] = -(z[i] - base[i] - f[i] * hg);
+                // the residual built in pivot order, so the solve needs no gather
+                for (gi, &r) in g.iter_mut().zip(self.lu.order()) {
+                    *gi = -(z[r] - base[r] - f[r] * hg);
                 }
-                self.lu.solve(&mut g);
+                self.lu.solve_ordered(&mut g);
                 let mut norm = 0.0;
                 for i in 0..N {
                     z[i] += g[i];
