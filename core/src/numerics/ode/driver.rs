@@ -49,64 +49,20 @@ pub(super) fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
     mut w: W,
     mut accepted: impl FnMut(&[&[f64]; STAGES], f64, &[D], bool, &mut NextJacobian),
 ) -> Result<DriveStats, SolverError> {
-    let mut prev = t0;
-    for &t in times {
-        if t.partial_cmp(&prev) != Some(std::cmp::Ordering::Greater) || !t.is_finite() {
-            return Err(SolverError::InvalidTimes);
-        }
-        prev = t;
-    }
     let xi_values: Vec<f64> = problem.xi.iter().map(|v| v.value()).collect();
     let values = problem.with_xi(&xi_values);
+    let mut control = Control::new(problem, x0, t0, times, options)?;
     let mut x = x0.to_vec();
     let mut x_new = x0.to_vec();
     let mut next_jacobian = NextJacobian {
         jac: vec![0.0; x0.len() * x0.len()],
         given: false,
     };
-    let mut stats = DriveStats {
-        state_min: x.iter().map(|v| v.value()).collect(),
-        state_max: x.iter().map(|v| v.value()).collect(),
-        steps: 0,
-        rejected: 0,
-    };
-    let Some(&t_end) = times.last() else {
-        return Ok(stats);
-    };
-    let span = t_end - t0;
-    let mut t = t0;
-    let mut h = initial_step(problem, &x, options, span);
-    let mut next = 0;
-    let mut last_rejected = false;
-    while next < times.len() {
-        if stats.steps + stats.rejected >= options.max_steps {
-            return Err(SolverError::StepFailed {
-                time_s: t,
-                reason: format!("step budget of {} exhausted", options.max_steps),
-            });
-        }
-        if let Some(hmax) = options.max_step_s {
-            h = h.min(hmax);
-        }
-        let target = times[next];
-        let remaining = target - t;
-        let lands = h >= remaining * (1.0 - 1e-12) || remaining - h < 1e-3 * h;
-        let h_step = if lands { remaining } else { h };
-        if h_step <= 1e-12 * t.abs().max(span) {
-            return Err(SolverError::StepFailed {
-                time_s: t,
-                reason: "step size underflow".into(),
-            });
-        }
+    while let Some((h_step, lands)) = control.plan(times, options)? {
         match w.step(problem, &values, &x, &mut x_new, h_step, options) {
             Some(err) if err <= 1.0 => {
                 std::mem::swap(&mut x, &mut x_new);
-                t = if lands { target } else { t + h_step };
-                stats.steps += 1;
-                for (i, v) in x.iter().enumerate() {
-                    stats.state_min[i] = stats.state_min[i].min(v.value());
-                    stats.state_max[i] = stats.state_max[i].max(v.value());
-                }
+                control.accepted(err, h_step, lands, x.iter().map(|v| v.value()));
                 w.accept();
                 accepted(
                     &std::array::from_fn(|s| w.stage(s)),
@@ -118,32 +74,144 @@ pub(super) fn drive<D: Scalar, S: OdeSystem + ?Sized, W: Stepper<D>>(
                 if std::mem::take(&mut next_jacobian.given) {
                     w.take_jacobian(&next_jacobian.jac);
                 }
-                if lands {
-                    next += 1;
-                }
-                let fac = if err > 0.0 {
-                    0.9 * err.powf(-0.25)
-                } else {
-                    5.0
-                };
-                let fac_max = if last_rejected { 1.0 } else { 5.0 };
-                // a step shortened to land on an output time does not shrink the next one
-                h = h.max(h_step) * fac.clamp(0.2, fac_max);
-                last_rejected = false;
             }
-            Some(err) => {
-                stats.rejected += 1;
-                h = h_step * (0.9 * err.powf(-0.25)).clamp(0.1, 0.9);
-                last_rejected = true;
-            }
-            None => {
-                stats.rejected += 1;
-                h = h_step * 0.25;
-                last_rejected = true;
-            }
+            Some(err) => control.rejected(err, h_step),
+            None => control.failed(h_step),
         }
     }
-    Ok(stats)
+    Ok(control.stats)
+}
+
+/// The step-size control of [`drive`]: where the integration is, the next step's size, and
+/// what it did so far.
+pub(super) struct Control {
+    pub(super) stats: DriveStats,
+    t: f64,
+    h: f64,
+    span: f64,
+    /// The next output time's index.
+    next: usize,
+    /// The output time the planned step would land on.
+    target: f64,
+    last_rejected: bool,
+}
+
+impl Control {
+    /// Checks the output times (increasing, finite, after `t0`) and sizes the first step.
+    pub(super) fn new<D: Scalar, S: OdeSystem + ?Sized>(
+        problem: &Problem<'_, S, D>,
+        x0: &[D],
+        t0: f64,
+        times: &[f64],
+        options: &OdeOptions,
+    ) -> Result<Self, SolverError> {
+        let mut prev = t0;
+        for &t in times {
+            if t.partial_cmp(&prev) != Some(std::cmp::Ordering::Greater) || !t.is_finite() {
+                return Err(SolverError::InvalidTimes);
+            }
+            prev = t;
+        }
+        let stats = DriveStats {
+            state_min: x0.iter().map(|v| v.value()).collect(),
+            state_max: x0.iter().map(|v| v.value()).collect(),
+            steps: 0,
+            rejected: 0,
+        };
+        let span = times.last().map_or(0.0, |&t_end| t_end - t0);
+        let h = if times.is_empty() {
+            0.0
+        } else {
+            initial_step(problem, x0, options, span)
+        };
+        Ok(Self {
+            stats,
+            t: t0,
+            h,
+            span,
+            next: 0,
+            target: t0,
+            last_rejected: false,
+        })
+    }
+
+    /// The next step's size, and whether it lands on the next output time; `None` when the
+    /// last output time is reached.
+    ///
+    /// # Errors
+    /// [`SolverError::StepFailed`] when the step budget is spent or the step size underflows.
+    pub(super) fn plan(
+        &mut self,
+        times: &[f64],
+        options: &OdeOptions,
+    ) -> Result<Option<(f64, bool)>, SolverError> {
+        let Some(&target) = times.get(self.next) else {
+            return Ok(None);
+        };
+        if self.stats.steps + self.stats.rejected >= options.max_steps {
+            return Err(SolverError::StepFailed {
+                time_s: self.t,
+                reason: format!("step budget of {} exhausted", options.max_steps),
+            });
+        }
+        if let Some(hmax) = options.max_step_s {
+            self.h = self.h.min(hmax);
+        }
+        self.target = target;
+        let h = self.h;
+        let remaining = target - self.t;
+        let lands = h >= remaining * (1.0 - 1e-12) || remaining - h < 1e-3 * h;
+        let h_step = if lands { remaining } else { h };
+        if h_step <= 1e-12 * self.t.abs().max(self.span) {
+            return Err(SolverError::StepFailed {
+                time_s: self.t,
+                reason: "step size underflow".into(),
+            });
+        }
+        Ok(Some((h_step, lands)))
+    }
+
+    /// The planned step was accepted with scaled error `err`; `x` is the new state.
+    pub(super) fn accepted(
+        &mut self,
+        err: f64,
+        h_step: f64,
+        lands: bool,
+        x: impl Iterator<Item = f64>,
+    ) {
+        self.t = if lands { self.target } else { self.t + h_step };
+        self.stats.steps += 1;
+        for (i, v) in x.enumerate() {
+            self.stats.state_min[i] = self.stats.state_min[i].min(v);
+            self.stats.state_max[i] = self.stats.state_max[i].max(v);
+        }
+        if lands {
+            self.next += 1;
+        }
+        let fac = if err > 0.0 {
+            0.9 * err.powf(-0.25)
+        } else {
+            5.0
+        };
+        let fac_max = if self.last_rejected { 1.0 } else { 5.0 };
+        // a step shortened to land on an output time does not shrink the next one
+        self.h = self.h.max(h_step) * fac.clamp(0.2, fac_max);
+        self.last_rejected = false;
+    }
+
+    /// The planned step was rejected by its error estimate `err`.
+    pub(super) fn rejected(&mut self, err: f64, h_step: f64) {
+        self.stats.rejected += 1;
+        self.h = h_step * (0.9 * err.powf(-0.25)).clamp(0.1, 0.9);
+        self.last_rejected = true;
+    }
+
+    /// The planned step failed (a stage's Newton iteration, or a singular matrix).
+    pub(super) fn failed(&mut self, h_step: f64) {
+        self.stats.rejected += 1;
+        self.h = h_step * 0.25;
+        self.last_rejected = true;
+    }
 }
 
 fn initial_step<D: Scalar, S: OdeSystem + ?Sized>(

@@ -270,6 +270,32 @@ const SLOW_NEWTON: usize = 2;
 /// The Newton tolerance κ, on the scaled norm of the iteration error (the usual 0.03).
 const NEWTON_KAPPA: f64 = 0.03;
 
+/// A stage's Newton iteration in progress, between its increments ([`FixedWork::judge`]).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Newton {
+    /// Increments taken before the current one.
+    iteration: usize,
+    /// The last increment's scaled norm (∞ before the first).
+    previous: f64,
+    /// η = θ/(1 − θ) bounds the error left after an increment by η × the increment (θ the
+    /// contraction factor); the first increment uses the previous stage's (Hairer).
+    eta: f64,
+}
+
+/// What an increment leaves a stage's Newton iteration at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Verdict {
+    /// Another increment is needed.
+    Continue,
+    /// Converged; `slow` when it took more than [`SLOW_NEWTON`] increments.
+    Converged { slow: bool },
+    /// Diverged, or not converged within its increments: the step fails.
+    Failed,
+}
+
+/// Increments a stage's Newton iteration may take.
+const MAX_NEWTON: usize = 12;
+
 impl<const N: usize> FixedWork<N> {
     pub(super) fn new(strict: bool) -> Self {
         Self {
@@ -305,111 +331,16 @@ impl<const N: usize> FixedWork<N> {
         ok
     }
 
-    /// The stages of one step with the current Newton matrix: `Some(slow)` when every stage
-    /// converged (`slow` when one needed more than [`SLOW_NEWTON`] iterations), `None` when one
-    /// did not.
-    #[inline(always)]
-    fn stages<S: OdeSystem + ?Sized>(
+    /// The start of a step of size `h` from `x`: the Jacobian kept, given or evaluated, and
+    /// `I − hγJ` factorised; the Newton increments' weights, or `None` when that matrix is
+    /// singular (the step fails).
+    pub(super) fn begin<S: OdeSystem + ?Sized>(
         &mut self,
         problem: &Problem<'_, S, f64>,
         x: &[f64; N],
-        inverse_scale: &[f64; N],
-        h: f64,
-        hg: f64,
-    ) -> Option<bool> {
-        let inverse_hg = 1.0 / hg;
-        let mut z = [0.0; N];
-        let mut base = [0.0; N];
-        let mut f = [0.0; N];
-        let mut g = [0.0; N];
-        let mut slow = false;
-        for s in 0..STAGES {
-            for i in 0..N {
-                let mut b = x[i];
-                for j in 0..s {
-                    b += self.k[j][i] * (h * A[s][j]);
-                }
-                base[i] = b;
-                z[i] = if s > 0 {
-                    b + self.k[s - 1][i] * hg
-                } else if let (Some(fx), false) = (&self.fx, self.strict) {
-                    b + fx[i] * hg
-                } else {
-                    b
-                };
-            }
-            let mut converged = false;
-            let mut previous = f64::INFINITY;
-            // η = θ/(1 − θ) bounds the error left after an increment by η × the increment (θ the
-            // contraction factor); the first iteration uses the previous stage's (Hairer)
-            let mut eta = if self.strict {
-                f64::INFINITY
-            } else {
-                // η_old^0.75 (Hairer uses the power 0.8)
-                let e = self.eta.max(f64::EPSILON).sqrt();
-                e * e.sqrt()
-            };
-            for iteration in 0..12 {
-                problem.rhs(&z, &mut f);
-                // the residual built in pivot order, so the solve needs no gather
-                for (gi, &r) in g.iter_mut().zip(self.lu.order()) {
-                    *gi = -(z[r] - base[r] - f[r] * hg);
-                }
-                self.lu.solve_ordered(&mut g);
-                let mut norm = 0.0;
-                for i in 0..N {
-                    z[i] += g[i];
-                    norm += (g[i] * inverse_scale[i]).powi(2);
-                }
-                let norm = (norm / N as f64).sqrt();
-                if !norm.is_finite() || norm > 2.0 * previous {
-                    return None;
-                }
-                if iteration > 0 && !self.strict {
-                    let theta = norm / previous;
-                    eta = if theta < 0.99 {
-                        theta / (1.0 - theta)
-                    } else {
-                        f64::INFINITY
-                    };
-                }
-                if norm < NEWTON_KAPPA || eta * norm < NEWTON_KAPPA {
-                    converged = true;
-                    slow |= iteration >= SLOW_NEWTON;
-                    break;
-                }
-                previous = norm;
-            }
-            if !self.strict {
-                self.eta = eta;
-            }
-            if !converged {
-                return None;
-            }
-            for i in 0..N {
-                self.k[s][i] = (z[i] - base[i]) * inverse_hg;
-            }
-            self.stages[s] = z;
-        }
-        Some(slow)
-    }
-}
-
-impl<const N: usize> Stepper<f64> for FixedWork<N> {
-    #[inline(never)]
-    fn step<S: OdeSystem + ?Sized>(
-        &mut self,
-        problem: &Problem<'_, S, f64>,
-        _values: &Problem<'_, S, f64>,
-        x: &[f64],
-        x_new: &mut [f64],
         h: f64,
         options: &OdeOptions,
-    ) -> Option<f64> {
-        let (Ok(x), Ok(x_new)) = (<&[f64; N]>::try_from(x), <&mut [f64; N]>::try_from(x_new))
-        else {
-            return None;
-        };
+    ) -> Option<[f64; N]> {
         let hg = h * GAMMA;
         let mut inverse_scale = [0.0; N];
         for i in 0..N {
@@ -430,28 +361,147 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
         if self.lu_hg != hg && !self.factor(hg) {
             return None;
         }
-        let slow = match self.stages(problem, x, &inverse_scale, h, hg) {
-            Some(slow) => slow,
-            None if self.jac_fresh => {
-                self.jac_stale = true;
-                return None;
+        Some(inverse_scale)
+    }
+
+    /// Stage `s` of a step of size `h` (`hg` = hγ) from `x`: its base point
+    /// `x + h Σ_{j<s} a_sj K_j`, its first iterate and its Newton iteration's start.
+    #[inline(always)]
+    pub(super) fn stage_start(
+        &self,
+        s: usize,
+        x: &[f64; N],
+        h: f64,
+        hg: f64,
+    ) -> ([f64; N], [f64; N], Newton) {
+        let mut z = [0.0; N];
+        let mut base = [0.0; N];
+        for i in 0..N {
+            let mut b = x[i];
+            for j in 0..s {
+                b += self.k[j][i] * (h * A[s][j]);
             }
-            None => {
-                // retry at once with a fresh Jacobian
-                state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
-                (self.jac_fresh, self.jac_stale) = (true, false);
-                if !self.factor(hg) {
-                    return None;
-                }
-                match self.stages(problem, x, &inverse_scale, h, hg) {
-                    Some(slow) => slow,
-                    None => {
-                        self.jac_stale = true;
-                        return None;
-                    }
-                }
-            }
+            base[i] = b;
+            z[i] = if s > 0 {
+                b + self.k[s - 1][i] * hg
+            } else if let (Some(fx), false) = (&self.fx, self.strict) {
+                b + fx[i] * hg
+            } else {
+                b
+            };
+        }
+        let eta = if self.strict {
+            f64::INFINITY
+        } else {
+            // η_old^0.75 (Hairer uses the power 0.8)
+            let e = self.eta.max(f64::EPSILON).sqrt();
+            e * e.sqrt()
         };
+        let newton = Newton {
+            iteration: 0,
+            previous: f64::INFINITY,
+            eta,
+        };
+        (base, z, newton)
+    }
+
+    /// One Newton increment of a stage from iterate `z`, where `f = f(z)`: `z` moves by it, and
+    /// its scaled norm is returned.
+    #[inline(always)]
+    pub(super) fn increment(
+        &self,
+        z: &mut [f64; N],
+        base: &[f64; N],
+        f: &[f64; N],
+        hg: f64,
+        inverse_scale: &[f64; N],
+    ) -> f64 {
+        // the residual built in pivot order, so the solve needs no gather
+        let mut g = [0.0; N];
+        for (gi, &r) in g.iter_mut().zip(self.lu.order()) {
+            *gi = -(z[r] - base[r] - f[r] * hg);
+        }
+        self.lu.solve_ordered(&mut g);
+        let mut norm = 0.0;
+        for i in 0..N {
+            z[i] += g[i];
+            norm += (g[i] * inverse_scale[i]).powi(2);
+        }
+        (norm / N as f64).sqrt()
+    }
+
+    /// Judges an increment of scaled norm `norm` of the Newton iteration `newton`.
+    #[inline(always)]
+    pub(super) fn judge(&mut self, newton: &mut Newton, norm: f64) -> Verdict {
+        if !norm.is_finite() || norm > 2.0 * newton.previous {
+            return Verdict::Failed;
+        }
+        if newton.iteration > 0 && !self.strict {
+            let theta = norm / newton.previous;
+            newton.eta = if theta < 0.99 {
+                theta / (1.0 - theta)
+            } else {
+                f64::INFINITY
+            };
+        }
+        if norm < NEWTON_KAPPA || newton.eta * norm < NEWTON_KAPPA {
+            if !self.strict {
+                self.eta = newton.eta;
+            }
+            return Verdict::Converged {
+                slow: newton.iteration >= SLOW_NEWTON,
+            };
+        }
+        newton.previous = norm;
+        newton.iteration += 1;
+        if newton.iteration == MAX_NEWTON {
+            if !self.strict {
+                self.eta = newton.eta;
+            }
+            return Verdict::Failed;
+        }
+        Verdict::Continue
+    }
+
+    /// Stage `s` converged at `z` from its base point `base`.
+    #[inline(always)]
+    pub(super) fn stage_end(&mut self, s: usize, z: &[f64; N], base: &[f64; N], hg: f64) {
+        let inverse_hg = 1.0 / hg;
+        for i in 0..N {
+            self.k[s][i] = (z[i] - base[i]) * inverse_hg;
+        }
+        self.stages[s] = *z;
+    }
+
+    /// After a stage failed in a step from `x`: `true` when the step is to be tried again at
+    /// once, with a fresh Jacobian (now evaluated and factorised); `false` when it fails (its
+    /// Jacobian was fresh, so it is marked stale, or the fresh one is singular).
+    pub(super) fn retry<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        x: &[f64; N],
+        hg: f64,
+    ) -> bool {
+        if self.jac_fresh {
+            self.jac_stale = true;
+            return false;
+        }
+        state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
+        (self.jac_fresh, self.jac_stale) = (true, false);
+        self.factor(hg)
+    }
+
+    /// The end of a step of size `h` from `x` whose stages all converged (`slow` when one was
+    /// slow): the new state into `x_new` and the scaled error norm, `None` when either is not
+    /// finite.
+    pub(super) fn finish(
+        &mut self,
+        x: &[f64; N],
+        x_new: &mut [f64; N],
+        h: f64,
+        options: &OdeOptions,
+        slow: bool,
+    ) -> Option<f64> {
         self.jac_stale |= slow;
         *x_new = self.stages[STAGES - 1];
         let mut err = [0.0; N];
@@ -471,6 +521,67 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
             return None;
         }
         Some(e)
+    }
+
+    /// The stages of one step with the current Newton matrix: `Some(slow)` when every stage
+    /// converged (`slow` when one needed more than [`SLOW_NEWTON`] iterations), `None` when one
+    /// did not.
+    #[inline(always)]
+    fn stages<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        x: &[f64; N],
+        inverse_scale: &[f64; N],
+        h: f64,
+        hg: f64,
+    ) -> Option<bool> {
+        let mut f = [0.0; N];
+        let mut slow = false;
+        for s in 0..STAGES {
+            let (base, mut z, mut newton) = self.stage_start(s, x, h, hg);
+            loop {
+                problem.rhs(&z, &mut f);
+                let norm = self.increment(&mut z, &base, &f, hg, inverse_scale);
+                match self.judge(&mut newton, norm) {
+                    Verdict::Continue => {}
+                    Verdict::Converged { slow: this } => {
+                        slow |= this;
+                        break;
+                    }
+                    Verdict::Failed => return None,
+                }
+            }
+            self.stage_end(s, &z, &base, hg);
+        }
+        Some(slow)
+    }
+}
+
+impl<const N: usize> Stepper<f64> for FixedWork<N> {
+    #[inline(never)]
+    fn step<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        _values: &Problem<'_, S, f64>,
+        x: &[f64],
+        x_new: &mut [f64],
+        h: f64,
+        options: &OdeOptions,
+    ) -> Option<f64> {
+        let (Ok(x), Ok(x_new)) = (<&[f64; N]>::try_from(x), <&mut [f64; N]>::try_from(x_new))
+        else {
+            return None;
+        };
+        let inverse_scale = self.begin(problem, x, h, options)?;
+        let hg = h * GAMMA;
+        let slow = loop {
+            match self.stages(problem, x, &inverse_scale, h, hg) {
+                Some(slow) => break slow,
+                None if self.retry(problem, x, hg) => {}
+                None => return None,
+            }
+        };
+        self.finish(x, x_new, h, options, slow)
     }
 
     fn stage(&self, s: usize) -> &[f64] {
