@@ -6,6 +6,7 @@
 //! stream — ChaCha8 seeded with the master seed, stream number (set, scenario, run) — so results
 //! are bit-identical whatever the number of threads and however rayon schedules the work.
 
+use std::cell::RefCell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rand::SeedableRng;
@@ -14,8 +15,10 @@ use rand_distr::{Distribution as _, StandardNormal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::model::simulate::{Fidelity, run_test};
+use crate::model::simulate::{Fidelity, run_test_with};
 use crate::model::{Distribution, Plant};
+use crate::numerics::ode::lanes::{Direct, InLane, Integrator, finish, run_lanes};
+use crate::numerics::ode::lockstep::Lockstep;
 use crate::progress::Progress;
 
 /// Which of the three independent Monte Carlo sets (training, k selection, assessment).
@@ -117,9 +120,24 @@ pub fn simulate_run<P: Plant + ?Sized>(
     run: usize,
     row: &mut [f64],
 ) -> bool {
+    let id = (set, scenario, run);
+    finish(simulate_run_with(plant, u, sd, seed, id, row, &Direct))
+}
+
+/// [`simulate_run`] of run `(set, scenario, run)` with its integrations run by `integrator`:
+/// the same bits.
+async fn simulate_run_with<P: Plant + ?Sized, I: Integrator<P>>(
+    plant: &P,
+    u: &[f64],
+    sd: &[f64],
+    seed: u64,
+    (set, scenario, run): (McSet, usize, usize),
+    row: &mut [f64],
+    integrator: &I,
+) -> bool {
     let mut rng = run_rng(seed, set, scenario, run);
     let xi = draw_xi(&plant.spec().scenarios[scenario].xi, &mut rng);
-    match run_test(plant, u, &xi, Fidelity::MonteCarlo) {
+    match run_test_with(plant, u, &xi, Fidelity::MonteCarlo, integrator).await {
         Ok(test) => {
             for ((out, y), s) in row.iter_mut().zip(&test.samples).zip(sd) {
                 let z: f64 = StandardNormal.sample(&mut rng);
@@ -129,6 +147,84 @@ pub fn simulate_run<P: Plant + ?Sized>(
         }
         Err(_) => false,
     }
+}
+
+/// Runs a rayon task takes at a time, shared among its [`LANES`].
+const RUNS_PER_TASK: usize = 16;
+
+/// Runs a thread integrates together ([`Lockstep`]).
+const LANES: usize = 2;
+
+/// Simulates one run per row of `rows` (`dim` values each), row `i` being run `id(i)` =
+/// `(set, scenario, run)`, in parallel on the current rayon pool, [`LANES`] runs integrated
+/// together on each thread; whether each run succeeded (false too when `progress` asked to stop
+/// before it). `done` is called after each run. Each row is [`simulate_run`]'s, bit for bit,
+/// whichever runs it was computed beside.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn simulate_rows<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    sd: &[f64],
+    seed: u64,
+    rows: &mut [f64],
+    dim: usize,
+    id: &(dyn Fn(usize) -> (McSet, usize, usize) + Sync),
+    progress: &dyn Progress,
+    done: &(dyn Fn() + Sync),
+) -> Vec<bool> {
+    macro_rules! by_size {
+        ($($n:literal)*) => {
+            match plant.spec().states.len() {
+                $($n => rows_in_lanes::<P, $n>(plant, u, sd, seed, rows, dim, id, progress, done),)*
+                // no lockstep engine for this size: its lanes integrate directly
+                _ => rows_in_lanes::<P, 1>(plant, u, sd, seed, rows, dim, id, progress, done),
+            }
+        };
+    }
+    by_size!(2 3 4 5 6 7 8)
+}
+
+/// [`simulate_rows`] with an engine for `N` states per thread.
+#[allow(clippy::too_many_arguments)]
+fn rows_in_lanes<P: Plant + ?Sized, const N: usize>(
+    plant: &P,
+    u: &[f64],
+    sd: &[f64],
+    seed: u64,
+    rows: &mut [f64],
+    dim: usize,
+    id: &(dyn Fn(usize) -> (McSet, usize, usize) + Sync),
+    progress: &dyn Progress,
+    done: &(dyn Fn() + Sync),
+) -> Vec<bool> {
+    let dim = dim.max(1);
+    let mut ok = vec![false; rows.len() / dim];
+    rows.par_chunks_mut(dim * RUNS_PER_TASK)
+        .zip(ok.par_chunks_mut(RUNS_PER_TASK))
+        .enumerate()
+        .for_each(|(task, (rows, ok))| {
+            let engine = RefCell::new(Lockstep::<P, N, LANES>::default());
+            let queue = RefCell::new(rows.chunks_mut(dim).zip(ok).enumerate());
+            let lane = |lane: usize| {
+                let (engine, queue) = (&engine, &queue);
+                async move {
+                    let integrator = InLane::new(engine, plant, lane);
+                    loop {
+                        let Some((j, (row, good))) = queue.borrow_mut().next() else {
+                            return;
+                        };
+                        if progress.cancelled() {
+                            return;
+                        }
+                        let run = id(task * RUNS_PER_TASK + j);
+                        *good = simulate_run_with(plant, u, sd, seed, run, row, &integrator).await;
+                        done();
+                    }
+                }
+            };
+            run_lanes(&engine, (0..LANES).map(lane));
+        });
+    ok
 }
 
 /// The run was cancelled.
@@ -155,22 +251,22 @@ pub fn simulate_set<P: Plant + ?Sized>(
     let mut rows = vec![0.0; total * dim];
     let done = AtomicUsize::new(0);
     let report_every = (total / 100).max(1);
-    let ok: Vec<bool> = rows
-        .par_chunks_mut(dim)
-        .enumerate()
-        .map(|(index, row)| {
-            if progress.cancelled() {
-                return false;
-            }
-            let (scenario, run) = (index / runs, index % runs);
-            let good = simulate_run(plant, u, &sd, seed, set, scenario, run, row);
+    let ok = simulate_rows(
+        plant,
+        u,
+        &sd,
+        seed,
+        &mut rows,
+        dim,
+        &|index| (set, index / runs, index % runs),
+        progress,
+        &|| {
             let k = done.fetch_add(1, Ordering::Relaxed) + 1;
             if k.is_multiple_of(report_every) {
                 progress.report(k as f64 / total as f64);
             }
-            good
-        })
-        .collect();
+        },
+    );
     if progress.cancelled() {
         return Err(Cancelled);
     }
@@ -197,6 +293,7 @@ pub fn simulate_set<P: Plant + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::simulate::run_test;
     use crate::model::three_tank::ThreeTank;
     use crate::progress::Silent;
 
@@ -206,6 +303,40 @@ mod tests {
         let b = stream_id(McSet::Training, 1, 0);
         let c = stream_id(McSet::Validation, 0, 1);
         assert!(a != b && a != c && b != c);
+    }
+
+    #[test]
+    fn runs_integrated_in_lockstep_are_the_runs_integrated_alone() {
+        // the dynamic test integrates every run: the set's rows come from lanes of a lockstep
+        // engine, these from `simulate_run` one at a time
+        let plant = ThreeTank::dynamic();
+        let u = plant.spec().nominal_design();
+        let sd = row_noise_sd(&plant);
+        let runs = 21;
+        let set = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("pool")
+            .install(|| simulate_set(&plant, &u, runs, 11, McSet::Validation, &Silent))
+            .expect("not cancelled");
+        assert_eq!(set.len(), runs * plant.spec().scenarios.len());
+        let dim = set.dim;
+        for (i, got) in set.rows.chunks(dim).enumerate() {
+            let mut want = vec![0.0; dim];
+            let (scenario, run) = (i / runs, i % runs);
+            assert!(simulate_run(
+                &plant,
+                &u,
+                &sd,
+                11,
+                McSet::Validation,
+                scenario,
+                run,
+                &mut want
+            ));
+            let bits = |r: &[f64]| r.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(got), bits(&want), "row {i}");
+        }
     }
 
     #[test]

@@ -11,9 +11,7 @@
 
 use std::ops::Range;
 
-use rayon::prelude::*;
-
-use super::monte_carlo::{Cancelled, McData, McSet, row_noise_sd, simulate_run};
+use super::monte_carlo::{Cancelled, McData, McSet, row_noise_sd, simulate_rows};
 use crate::model::Plant;
 use crate::progress::Progress;
 
@@ -158,23 +156,17 @@ pub fn simulate_shard<P: Plant + ?Sized>(
     let sd = row_noise_sd(plant);
     let n = key.runs.len();
     let mut rows = vec![0.0; n * dim];
-    let ok: Vec<bool> = rows
-        .par_chunks_mut(dim.max(1))
-        .enumerate()
-        .map(|(i, row)| {
-            !progress.cancelled()
-                && simulate_run(
-                    plant,
-                    u,
-                    &sd,
-                    seed,
-                    key.set,
-                    key.scenario,
-                    key.runs.start + i,
-                    row,
-                )
-        })
-        .collect();
+    let ok = simulate_rows(
+        plant,
+        u,
+        &sd,
+        seed,
+        &mut rows,
+        dim,
+        &|i| (key.set, key.scenario, key.runs.start + i),
+        progress,
+        &|| {},
+    );
     if progress.cancelled() {
         return Err(Cancelled);
     }

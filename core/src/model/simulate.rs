@@ -6,7 +6,8 @@ use num_dual::Dual64;
 use crate::Scalar;
 use crate::model::{DynamicTest, InitialState, ModelError, Plant, PlantScalar, TestSpec};
 use crate::numerics::Problem;
-use crate::numerics::ode::{OdeOptions, integrate, integrate_with_sensitivities};
+use crate::numerics::ode::lanes::{Direct, Integrator, finish};
+use crate::numerics::ode::{OdeOptions, integrate_with_sensitivities};
 
 /// The noise-free result of one test.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,14 +42,30 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
     xi: &[D],
     fidelity: Fidelity,
 ) -> Result<TestRun<D>, ModelError> {
+    finish(run_test_with(plant, u, xi, fidelity, &Direct))
+}
+
+/// [`run_test`] with its integrations run by `integrator` (as a lane of a thread's lockstep
+/// engine, say): the same result, bit for bit.
+///
+/// # Errors
+/// As [`run_test`].
+pub async fn run_test_with<D: PlantScalar, P: Plant + ?Sized, I: Integrator<P>>(
+    plant: &P,
+    u: &[f64],
+    xi: &[D],
+    fidelity: Fidelity,
+    integrator: &I,
+) -> Result<TestRun<D>, ModelError> {
     let spec = plant.spec();
     check_shape(plant, u.len(), xi.len())?;
     if spec.extra_tests.is_empty() {
-        return run_one(plant, &spec.test, u, xi, fidelity);
+        return run_one(plant, &spec.test, u, xi, fidelity, integrator).await;
     }
     let mut all: Option<TestRun<D>> = None;
     for (k, test) in spec.tests().enumerate() {
-        let run = run_one(plant, test, spec.test_design(u, k), xi, fidelity)?;
+        let design = spec.test_design(u, k);
+        let run = run_one(plant, test, design, xi, fidelity, integrator).await?;
         match &mut all {
             None => all = Some(run),
             Some(a) => {
@@ -95,12 +112,13 @@ fn check_shape<P: Plant + ?Sized>(plant: &P, design: usize, xi: usize) -> Result
 ///
 /// # Errors
 /// [`ModelError`] from the steady-state solve or the integrator.
-fn run_one<D: PlantScalar, P: Plant + ?Sized>(
+async fn run_one<D: PlantScalar, P: Plant + ?Sized, I: Integrator<P>>(
     plant: &P,
     test: &TestSpec,
     u: &[f64],
     xi: &[D],
     fidelity: Fidelity,
+    integrator: &I,
 ) -> Result<TestRun<D>, ModelError> {
     let spec = plant.spec();
     let ny = spec.outputs.len();
@@ -129,13 +147,15 @@ fn run_one<D: PlantScalar, P: Plant + ?Sized>(
                 InitialState::SteadyAtNominal => D::steady_state(plant, &nominal, xi)?,
                 InitialState::Given { state } => {
                     let x0: Vec<D> = state.iter().map(|&v| D::constant(v)).collect();
-                    let pre = integrate(
-                        &Problem::new(plant, &nominal, xi),
-                        &x0,
-                        0.0,
-                        &[test.switch_time_s],
-                        options,
-                    )?;
+                    let pre = integrator
+                        .integrate(
+                            &Problem::new(plant, &nominal, xi),
+                            &x0,
+                            0.0,
+                            &[test.switch_time_s],
+                            options,
+                        )
+                        .await?;
                     pre.states.into_iter().next().ok_or_else(|| {
                         ModelError::InvalidArgument("empty pre-test trajectory".into())
                     })?
@@ -152,13 +172,15 @@ fn run_one<D: PlantScalar, P: Plant + ?Sized>(
                 .enumerate()
             {
                 let uj = spec.step_inputs(u, j);
-                let run = integrate(
-                    &Problem::new(plant, uj, xi),
-                    &x,
-                    step.start,
-                    &step.times,
-                    options,
-                )?;
+                let run = integrator
+                    .integrate(
+                        &Problem::new(plant, uj, xi),
+                        &x,
+                        step.start,
+                        &step.times,
+                        options,
+                    )
+                    .await?;
                 for (xt, &sampled) in run.states.iter().zip(&step.sampled) {
                     if sampled {
                         D::outputs(plant, xt, uj, xi, &mut y);
@@ -290,7 +312,15 @@ fn sensitivities_one<P: Plant + ?Sized>(
             let mut samples = Vec::new();
             let mut columns = Vec::with_capacity(p);
             for k in 0..p {
-                let run = run_one(plant, test, u, &direction(k), Fidelity::Design)?;
+                let direction = direction(k);
+                let run = finish(run_one(
+                    plant,
+                    test,
+                    u,
+                    &direction,
+                    Fidelity::Design,
+                    &Direct,
+                ))?;
                 if k == 0 {
                     samples = run.samples.iter().map(|v| v.re).collect();
                 }

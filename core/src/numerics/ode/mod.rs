@@ -14,6 +14,8 @@
 //! sensitivities of the `f64` solution).
 
 mod driver;
+pub mod lanes;
+pub mod lockstep;
 mod sensitivity;
 mod stepper;
 mod tableau;

@@ -271,7 +271,7 @@ const SLOW_NEWTON: usize = 2;
 const NEWTON_KAPPA: f64 = 0.03;
 
 /// A stage's Newton iteration in progress, between its increments ([`FixedWork::judge`]).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Newton {
     /// Increments taken before the current one.
     iteration: usize,
