@@ -15,9 +15,9 @@ use rand_distr::{Distribution as _, StandardNormal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::model::simulate::{Fidelity, run_test_with};
-use crate::model::{Distribution, Plant};
-use crate::numerics::ode::lanes::{Direct, InLane, Integrator, finish, run_lanes};
+use crate::model::simulate::{Fidelity, TestRun, run_test, run_test_with};
+use crate::model::{Distribution, ModelError, Plant, TestSpec};
+use crate::numerics::ode::lanes::{InLane, Integrator, run_lanes};
 use crate::numerics::ode::lockstep::Lockstep;
 use crate::progress::Progress;
 
@@ -120,8 +120,14 @@ pub fn simulate_run<P: Plant + ?Sized>(
     run: usize,
     row: &mut [f64],
 ) -> bool {
-    let id = (set, scenario, run);
-    finish(simulate_run_with(plant, u, sd, seed, id, row, &Direct))
+    let mut rng = run_rng(seed, set, scenario, run);
+    let xi = draw_xi(&plant.spec().scenarios[scenario].xi, &mut rng);
+    add_noise(
+        run_test(plant, u, &xi, Fidelity::MonteCarlo),
+        sd,
+        &mut rng,
+        row,
+    )
 }
 
 /// [`simulate_run`] of run `(set, scenario, run)` with its integrations run by `integrator`:
@@ -137,10 +143,22 @@ async fn simulate_run_with<P: Plant + ?Sized, I: Integrator<P>>(
 ) -> bool {
     let mut rng = run_rng(seed, set, scenario, run);
     let xi = draw_xi(&plant.spec().scenarios[scenario].xi, &mut rng);
-    match run_test_with(plant, u, &xi, Fidelity::MonteCarlo, integrator).await {
+    let test = run_test_with(plant, u, &xi, Fidelity::MonteCarlo, integrator).await;
+    add_noise(test, sd, &mut rng, row)
+}
+
+/// The noisy measurements of a run's noise-free `test` into `row` (noise from the run's stream
+/// `rng`, after its ξ); false when the simulation failed.
+fn add_noise(
+    test: Result<TestRun<f64>, ModelError>,
+    sd: &[f64],
+    rng: &mut ChaCha8Rng,
+    row: &mut [f64],
+) -> bool {
+    match test {
         Ok(test) => {
             for ((out, y), s) in row.iter_mut().zip(&test.samples).zip(sd) {
-                let z: f64 = StandardNormal.sample(&mut rng);
+                let z: f64 = StandardNormal.sample(rng);
                 *out = y + s * z;
             }
             true
@@ -157,9 +175,9 @@ const LANES: usize = 2;
 
 /// Simulates one run per row of `rows` (`dim` values each), row `i` being run `id(i)` =
 /// `(set, scenario, run)`, in parallel on the current rayon pool, [`LANES`] runs integrated
-/// together on each thread; whether each run succeeded (false too when `progress` asked to stop
-/// before it). `done` is called after each run. Each row is [`simulate_run`]'s, bit for bit,
-/// whichever runs it was computed beside.
+/// together on each thread when the case's tests integrate; whether each run succeeded (false
+/// too when `progress` asked to stop before it). `done` is called after each run. Each row is
+/// [`simulate_run`]'s, bit for bit, whichever runs it was computed beside.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate_rows<P: Plant + ?Sized>(
     plant: &P,
@@ -172,6 +190,27 @@ pub(crate) fn simulate_rows<P: Plant + ?Sized>(
     progress: &dyn Progress,
     done: &(dyn Fn() + Sync),
 ) -> Vec<bool> {
+    let dim = dim.max(1);
+    if !plant
+        .spec()
+        .tests()
+        .any(|t| matches!(t, TestSpec::Dynamic(_)))
+    {
+        // steady tests: nothing to integrate, so nothing to gain from lanes
+        return rows
+            .par_chunks_mut(dim)
+            .enumerate()
+            .map(|(i, row)| {
+                if progress.cancelled() {
+                    return false;
+                }
+                let (set, scenario, run) = id(i);
+                let good = simulate_run(plant, u, sd, seed, set, scenario, run, row);
+                done();
+                good
+            })
+            .collect();
+    }
     macro_rules! by_size {
         ($($n:literal)*) => {
             match plant.spec().states.len() {
@@ -197,7 +236,6 @@ fn rows_in_lanes<P: Plant + ?Sized, const N: usize>(
     progress: &dyn Progress,
     done: &(dyn Fn() + Sync),
 ) -> Vec<bool> {
-    let dim = dim.max(1);
     let mut ok = vec![false; rows.len() / dim];
     rows.par_chunks_mut(dim * RUNS_PER_TASK)
         .zip(ok.par_chunks_mut(RUNS_PER_TASK))
@@ -293,7 +331,6 @@ pub fn simulate_set<P: Plant + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::simulate::run_test;
     use crate::model::three_tank::ThreeTank;
     use crate::progress::Silent;
 

@@ -42,6 +42,12 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
     xi: &[D],
     fidelity: Fidelity,
 ) -> Result<TestRun<D>, ModelError> {
+    let spec = plant.spec();
+    if let (TestSpec::Steady { samples }, true) = (&spec.test, spec.extra_tests.is_empty()) {
+        // the common steady test: nothing to integrate, so no need of the async machinery
+        check_shape(plant, u.len(), xi.len())?;
+        return run_steady(plant, u, xi, *samples);
+    }
     finish(run_test_with(plant, u, xi, fidelity, &Direct))
 }
 
@@ -123,18 +129,7 @@ async fn run_one<D: PlantScalar, P: Plant + ?Sized, I: Integrator<P>>(
     let spec = plant.spec();
     let ny = spec.outputs.len();
     match test {
-        TestSpec::Steady { samples } => {
-            let x = D::steady_state(plant, u, xi)?;
-            let mut y = vec![D::constant(0.0); ny];
-            D::outputs(plant, &x, u, xi, &mut y);
-            check_finite(&y)?;
-            let xv: Vec<f64> = x.iter().map(|v| v.value()).collect();
-            Ok(TestRun {
-                samples: y.iter().copied().cycle().take(samples * ny).collect(),
-                state_min: xv.clone(),
-                state_max: xv,
-            })
-        }
+        TestSpec::Steady { samples } => run_steady(plant, u, xi, *samples),
         TestSpec::Dynamic(test) => {
             let options: &OdeOptions = match fidelity {
                 Fidelity::MonteCarlo => &test.ode,
@@ -204,6 +199,28 @@ async fn run_one<D: PlantScalar, P: Plant + ?Sized, I: Integrator<P>>(
             })
         }
     }
+}
+
+/// A steady test at design `u`: the steady state, sampled `samples` times.
+///
+/// # Errors
+/// [`ModelError`] from the steady-state solve, or non-finite outputs.
+fn run_steady<D: PlantScalar, P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    xi: &[D],
+    samples: usize,
+) -> Result<TestRun<D>, ModelError> {
+    let x = D::steady_state(plant, u, xi)?;
+    let mut y = vec![D::constant(0.0); plant.spec().outputs.len()];
+    D::outputs(plant, &x, u, xi, &mut y);
+    check_finite(&y)?;
+    let xv: Vec<f64> = x.iter().map(|v| v.value()).collect();
+    Ok(TestRun {
+        samples: y.iter().copied().cycle().take(samples * y.len()).collect(),
+        state_min: xv.clone(),
+        state_max: xv,
+    })
 }
 
 /// One input level of a dynamic test: integrated from `start` through `times`, the last of

@@ -10,8 +10,10 @@
 //! iteration, so their steps can differ from a dual run's within the tolerances.)
 //!
 //! One idea a file: `tableau` (the coefficients), `stepper` (one step, for any state size and
-//! scalar or fixed-size in `f64`), `driver` (the adaptive step loop) and `sensitivity` (forward
-//! sensitivities of the `f64` solution).
+//! scalar, or fixed-size in `f64` in named pieces), `driver` (the adaptive step loop and its
+//! step-size control), `sensitivity` (forward sensitivities of the `f64` solution), `lockstep`
+//! (several fixed-size `f64` integrations stepped together, a Newton increment at a time) and
+//! `lanes` (a test's integrations run at once or as a lane of a thread's lockstep engine).
 
 mod driver;
 pub mod lanes;
