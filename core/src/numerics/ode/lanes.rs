@@ -46,7 +46,8 @@ impl<S: OdeSystem + ?Sized> Integrator<S> for Direct {
 }
 
 /// Integrates values-only runs of `system` with `N` states in lane `lane` of `engine`, waiting
-/// for it; anything else (derivatives, another size, another system) at once.
+/// for it; anything else (derivatives, another size, another system, a lane the engine does not
+/// have) at once. One integrator a lane: two on the same lane would overwrite each other's job.
 pub struct InLane<'e, 'p, S: ?Sized, const N: usize, const L: usize> {
     engine: &'e RefCell<Lockstep<'p, S, N, L>>,
     system: &'p S,
@@ -75,7 +76,10 @@ impl<S: OdeSystem + ?Sized, const N: usize, const L: usize> Integrator<S>
         times: &[f64],
         options: &OdeOptions,
     ) -> Result<Trajectory<D>, SolverError> {
-        if D::CARRIES_DERIVATIVE || x0.len() != N || !std::ptr::addr_eq(problem.system, self.system)
+        if D::CARRIES_DERIVATIVE
+            || x0.len() != N
+            || self.lane >= L
+            || !std::ptr::addr_eq(problem.system, self.system)
         {
             return integrate(problem, x0, t0, times, options);
         }
@@ -151,5 +155,74 @@ pub fn run_lanes<S: OdeSystem + ?Sized, const N: usize, const L: usize, F: Futur
     while !lanes.is_empty() {
         lanes.retain_mut(|work| work.as_mut().poll(&mut cx).is_pending());
         engine.borrow_mut().advance();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use num_dual::Dual64;
+
+    use super::*;
+    use crate::model::Plant;
+    use crate::model::simulate::{Fidelity, TestRun, run_test, run_test_with};
+    use crate::model::three_tank::ThreeTank;
+
+    fn bits<D: Scalar>(run: &TestRun<D>) -> Vec<u64> {
+        let mut b: Vec<u64> = run.samples.iter().map(|v| v.value().to_bits()).collect();
+        b.extend(
+            run.state_min
+                .iter()
+                .chain(&run.state_max)
+                .map(|v| v.to_bits()),
+        );
+        b
+    }
+
+    #[test]
+    fn tests_run_in_lanes_are_the_tests_run_alone() {
+        let plant = ThreeTank::dynamic();
+        let spec = plant.spec();
+        let u = spec.nominal_design();
+        let xis: Vec<Vec<f64>> = (0..7)
+            .map(|k| {
+                let scenario = &spec.scenarios[k % spec.scenarios.len()];
+                let mut xi: Vec<f64> = scenario.xi.iter().map(|d| d.mean()).collect();
+                xi[0] *= 1.0 - 0.01 * k as f64;
+                xi
+            })
+            .collect();
+        let want: Vec<Vec<u64>> = xis
+            .iter()
+            .map(|xi| bits(&run_test(&plant, &u, xi, Fidelity::MonteCarlo).expect("runs")))
+            .collect();
+        // a dual run and a lane the engine lacks take the direct path, with the same result
+        let dual: Vec<Dual64> = xis[0].iter().map(|&v| Dual64::new(v, 1.0)).collect();
+        let dual_want = bits(&run_test(&plant, &u, &dual, Fidelity::Design).expect("runs"));
+        let engine = RefCell::new(Lockstep::<_, 3, 2>::default());
+        let got = RefCell::new(vec![Vec::new(); xis.len()]);
+        let dual_got = RefCell::new(Vec::new());
+        let next = RefCell::new(0..xis.len());
+        let lane = |lane: usize| {
+            let (engine, got, dual_got, next, xis) = (&engine, &got, &dual_got, &next, &xis);
+            let (plant, u, dual) = (&plant, &u, &dual);
+            async move {
+                let integrator = InLane::new(engine, plant, lane);
+                if lane == 2 {
+                    let r = run_test_with(plant, u, dual, Fidelity::Design, &integrator).await;
+                    *dual_got.borrow_mut() = bits(&r.expect("runs"));
+                }
+                loop {
+                    let Some(i) = next.borrow_mut().next() else {
+                        return;
+                    };
+                    let r = run_test_with(plant, u, &xis[i], Fidelity::MonteCarlo, &integrator);
+                    let r = r.await.expect("runs");
+                    got.borrow_mut()[i] = bits(&r);
+                }
+            }
+        };
+        run_lanes(&engine, (0..3).map(lane));
+        assert_eq!(got.into_inner(), want);
+        assert_eq!(dual_got.into_inner(), dual_want);
     }
 }
