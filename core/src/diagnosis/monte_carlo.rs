@@ -173,96 +173,97 @@ const RUNS_PER_TASK: usize = 16;
 /// Runs a thread integrates together ([`Lockstep`]).
 const LANES: usize = 2;
 
-/// Simulates one run per row of `rows` (`dim` values each), row `i` being run `id(i)` =
-/// `(set, scenario, run)`, in parallel on the current rayon pool, [`LANES`] runs integrated
-/// together on each thread when the case's tests integrate; whether each run succeeded (false
-/// too when `progress` asked to stop before it). `done` is called after each run. Each row is
-/// [`simulate_run`]'s, bit for bit, whichever runs it was computed beside.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn simulate_rows<P: Plant + ?Sized>(
-    plant: &P,
-    u: &[f64],
-    sd: &[f64],
-    seed: u64,
-    rows: &mut [f64],
-    dim: usize,
-    id: &(dyn Fn(usize) -> (McSet, usize, usize) + Sync),
-    progress: &dyn Progress,
-    done: &(dyn Fn() + Sync),
-) -> Vec<bool> {
-    let dim = dim.max(1);
-    if !plant
-        .spec()
-        .tests()
-        .any(|t| matches!(t, TestSpec::Dynamic(_)))
-    {
-        // steady tests: nothing to integrate, so nothing to gain from lanes
-        return rows
-            .par_chunks_mut(dim)
-            .enumerate()
-            .map(|(i, row)| {
-                if progress.cancelled() {
-                    return false;
-                }
-                let (set, scenario, run) = id(i);
-                let good = simulate_run(plant, u, sd, seed, set, scenario, run, row);
-                done();
-                good
-            })
-            .collect();
-    }
-    macro_rules! by_size {
-        ($($n:literal)*) => {
-            match plant.spec().states.len() {
-                $($n => rows_in_lanes::<P, $n>(plant, u, sd, seed, rows, dim, id, progress, done),)*
-                // no lockstep engine for this size: its lanes integrate directly
-                _ => rows_in_lanes::<P, 1>(plant, u, sd, seed, rows, dim, id, progress, done),
-            }
-        };
-    }
-    by_size!(2 3 4 5 6 7 8)
+/// Runs to simulate one per row: row `i` is run `id(i)` = `(set, scenario, run)` of `plant` at
+/// design `u`, with measurement noise `sd` per value and master seed `seed`; `done` is called
+/// after each run.
+pub(crate) struct Runs<'a, P: ?Sized> {
+    pub(crate) plant: &'a P,
+    pub(crate) u: &'a [f64],
+    pub(crate) sd: &'a [f64],
+    pub(crate) seed: u64,
+    pub(crate) id: &'a (dyn Fn(usize) -> (McSet, usize, usize) + Sync),
+    pub(crate) done: &'a (dyn Fn() + Sync),
 }
 
-/// [`simulate_rows`] with an engine for `N` states per thread.
-#[allow(clippy::too_many_arguments)]
-fn rows_in_lanes<P: Plant + ?Sized, const N: usize>(
-    plant: &P,
-    u: &[f64],
-    sd: &[f64],
-    seed: u64,
-    rows: &mut [f64],
-    dim: usize,
-    id: &(dyn Fn(usize) -> (McSet, usize, usize) + Sync),
-    progress: &dyn Progress,
-    done: &(dyn Fn() + Sync),
-) -> Vec<bool> {
-    let mut ok = vec![false; rows.len() / dim];
-    rows.par_chunks_mut(dim * RUNS_PER_TASK)
-        .zip(ok.par_chunks_mut(RUNS_PER_TASK))
-        .enumerate()
-        .for_each(|(task, (rows, ok))| {
-            let engine = RefCell::new(Lockstep::<P, N, LANES>::default());
-            let queue = RefCell::new(rows.chunks_mut(dim).zip(ok).enumerate());
-            let lane = |lane: usize| {
-                let (engine, queue) = (&engine, &queue);
-                async move {
-                    let integrator = InLane::new(engine, plant, lane);
-                    loop {
-                        let Some((j, (row, good))) = queue.borrow_mut().next() else {
-                            return;
-                        };
-                        if progress.cancelled() {
-                            return;
-                        }
-                        let run = id(task * RUNS_PER_TASK + j);
-                        *good = simulate_run_with(plant, u, sd, seed, run, row, &integrator).await;
-                        done();
+impl<P: Plant + ?Sized> Runs<'_, P> {
+    /// Simulates the runs into `rows` (`dim` values each) in parallel on the current rayon pool,
+    /// [`LANES`] runs integrated together on each thread when the case's tests integrate;
+    /// whether each run succeeded (false too when `progress` asked to stop before it). Each row
+    /// is [`simulate_run`]'s, bit for bit, whichever runs it was computed beside.
+    pub(crate) fn simulate(
+        &self,
+        rows: &mut [f64],
+        dim: usize,
+        progress: &dyn Progress,
+    ) -> Vec<bool> {
+        let dim = dim.max(1);
+        let spec = self.plant.spec();
+        if !spec.tests().any(|t| matches!(t, TestSpec::Dynamic(_))) {
+            // steady tests: nothing to integrate, so nothing to gain from lanes
+            return rows
+                .par_chunks_mut(dim)
+                .enumerate()
+                .map(|(i, row)| {
+                    if progress.cancelled() {
+                        return false;
                     }
+                    let (set, scenario, run) = (self.id)(i);
+                    let (plant, u, sd, seed) = (self.plant, self.u, self.sd, self.seed);
+                    let good = simulate_run(plant, u, sd, seed, set, scenario, run, row);
+                    (self.done)();
+                    good
+                })
+                .collect();
+        }
+        macro_rules! by_size {
+            ($($n:literal)*) => {
+                match spec.states.len() {
+                    $($n => self.in_lanes::<$n>(rows, dim, progress),)*
+                    // no lockstep engine for this size: its lanes integrate directly
+                    _ => self.in_lanes::<1>(rows, dim, progress),
                 }
             };
-            run_lanes(&engine, (0..LANES).map(lane));
-        });
-    ok
+        }
+        by_size!(2 3 4 5 6 7 8)
+    }
+
+    /// [`Self::simulate`] with an engine for `N` states per thread.
+    fn in_lanes<const N: usize>(
+        &self,
+        rows: &mut [f64],
+        dim: usize,
+        progress: &dyn Progress,
+    ) -> Vec<bool> {
+        let mut ok = vec![false; rows.len() / dim];
+        rows.par_chunks_mut(dim * RUNS_PER_TASK)
+            .zip(ok.par_chunks_mut(RUNS_PER_TASK))
+            .enumerate()
+            .for_each(|(task, (rows, ok))| {
+                let engine = RefCell::new(Lockstep::<P, N, LANES>::default());
+                let queue = RefCell::new(rows.chunks_mut(dim).zip(ok).enumerate());
+                let lane = |lane: usize| {
+                    let (engine, queue) = (&engine, &queue);
+                    async move {
+                        let integrator = InLane::new(engine, self.plant, lane);
+                        loop {
+                            let Some((j, (row, good))) = queue.borrow_mut().next() else {
+                                return;
+                            };
+                            if progress.cancelled() {
+                                return;
+                            }
+                            let run = (self.id)(task * RUNS_PER_TASK + j);
+                            let (plant, u, sd, seed) = (self.plant, self.u, self.sd, self.seed);
+                            *good =
+                                simulate_run_with(plant, u, sd, seed, run, row, &integrator).await;
+                            (self.done)();
+                        }
+                    }
+                };
+                run_lanes(&engine, (0..LANES).map(lane));
+            });
+        ok
+    }
 }
 
 /// The run was cancelled.
@@ -289,22 +290,21 @@ pub fn simulate_set<P: Plant + ?Sized>(
     let mut rows = vec![0.0; total * dim];
     let done = AtomicUsize::new(0);
     let report_every = (total / 100).max(1);
-    let ok = simulate_rows(
+    let report = || {
+        let k = done.fetch_add(1, Ordering::Relaxed) + 1;
+        if k.is_multiple_of(report_every) {
+            progress.report(k as f64 / total as f64);
+        }
+    };
+    let all = Runs {
         plant,
         u,
-        &sd,
+        sd: &sd,
         seed,
-        &mut rows,
-        dim,
-        &|index| (set, index / runs, index % runs),
-        progress,
-        &|| {
-            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if k.is_multiple_of(report_every) {
-                progress.report(k as f64 / total as f64);
-            }
-        },
-    );
+        id: &|index| (set, index / runs, index % runs),
+        done: &report,
+    };
+    let ok = all.simulate(&mut rows, dim, progress);
     if progress.cancelled() {
         return Err(Cancelled);
     }

@@ -11,7 +11,7 @@
 
 use std::ops::Range;
 
-use super::monte_carlo::{Cancelled, McData, McSet, row_noise_sd, simulate_rows};
+use super::monte_carlo::{Cancelled, McData, McSet, Runs, row_noise_sd};
 use crate::model::Plant;
 use crate::progress::Progress;
 
@@ -156,17 +156,15 @@ pub fn simulate_shard<P: Plant + ?Sized>(
     let sd = row_noise_sd(plant);
     let n = key.runs.len();
     let mut rows = vec![0.0; n * dim];
-    let ok = simulate_rows(
+    let shard = Runs {
         plant,
         u,
-        &sd,
+        sd: &sd,
         seed,
-        &mut rows,
-        dim,
-        &|i| (key.set, key.scenario, key.runs.start + i),
-        progress,
-        &|| {},
-    );
+        id: &|i| (key.set, key.scenario, key.runs.start + i),
+        done: &|| {},
+    };
+    let ok = shard.simulate(&mut rows, dim, progress);
     if progress.cancelled() {
         return Err(Cancelled);
     }
