@@ -72,7 +72,8 @@ impl ThreeTank {
                 steps: 1,
                 sample_times_s: (1..=10).map(|i| 3000.0 + 300.0 * i as f64).collect(),
                 initial: InitialState::SteadyAtNominal,
-                // Monte Carlo: errors below 3e-6 m, under 0.3 % of the sensor noise
+                // Monte Carlo: output errors below 4e-5 m over the box around the scenarios at
+                // the reproduction's designs, 4 % of the sensor noise (test below)
                 ode: OdeOptions::new(1e-4, 1e-6),
                 ode_design: OdeOptions::new(1e-8, 1e-10),
             }),
@@ -547,6 +548,44 @@ mod tests {
         assert!(h1.windows(2).all(|w| w[1] >= w[0]));
         assert!(h1[9] < target[0] && h1[9] > 0.9 * target[0]);
         assert!(run.state_max[0] <= target[0] + 1e-9);
+    }
+
+    /// The Monte Carlo runs' outputs against design-fidelity runs (rtol 1e-8), at the dynamic
+    /// reproduction's designs and the box around the scenarios (each ξ at its mean or ±3σ, the
+    /// leak radius at 0 or 5 mm): the comment on [`ThreeTank::dynamic`]'s tolerances.
+    #[test]
+    fn monte_carlo_runs_are_within_their_stated_error() {
+        let plant = ThreeTank::dynamic();
+        let designs = [
+            [1e-5, 4e-5],
+            [7.2697e-5, 2.0060e-5],
+            [5.4452e-5, 5.3641e-5],
+            [2.2261e-5, 1e-4],
+            [5.9783e-6, 1.2894e-5],
+        ];
+        let mut worst: f64 = 0.0;
+        for u in designs {
+            for corner in 0..32 {
+                let pick =
+                    |bit: usize, lo: f64, hi: f64| if corner >> bit & 1 == 0 { lo } else { hi };
+                let xi = [
+                    pick(0, 0.45, 1.0),
+                    pick(1, 0.0, 5e-3),
+                    pick(2, 0.8, 1.1),
+                    pick(3, 0.65, 0.95),
+                    pick(4, 0.8, 1.1),
+                ];
+                let mc = run_test(&plant, &u, &xi, Fidelity::MonteCarlo).expect("integrates");
+                let reference = run_test(&plant, &u, &xi, Fidelity::Design).expect("integrates");
+                for (a, b) in mc.samples.iter().zip(&reference.samples) {
+                    worst = worst.max((a - b).abs());
+                }
+            }
+        }
+        // 3.66e-5 m with the Rosenbrock runs; the SDIRK runs at the same tolerance, which
+        // stopped their simplified Newton iterations early, measured 7.56e-4 m
+        eprintln!("largest Monte Carlo output error: {worst:.3e} m");
+        assert!(worst < 4e-5, "{worst:.3e} m");
     }
 
     /// The ceiling docs/method.md §11 quotes (independent quadrature agrees to 1e-4); the same

@@ -30,6 +30,21 @@ pub fn state_jacobian_into<S: OdeSystem + ?Sized>(
     jacobians_into(problem, x, work, jac, &mut []);
 }
 
+/// [`state_jacobian_into`], and `f(x)` into `f` (the pass's values): a Jacobian and the
+/// right-hand side for the price of the Jacobian.
+pub fn state_jacobian_and_rhs_into<S: OdeSystem + ?Sized>(
+    problem: &Problem<'_, S, f64>,
+    x: &[f64],
+    work: &mut JacobianWork,
+    jac: &mut [f64],
+    f: &mut [f64],
+) {
+    jacobians_into(problem, x, work, jac, &mut []);
+    for (out, d) in f.iter_mut().zip(&work.f) {
+        *out = d.re;
+    }
+}
+
 /// The unit directions `c0 .. c0 + DIRECTIONS` restricted to element `i`: 1 where `i` is one of
 /// them.
 #[inline]

@@ -7,9 +7,12 @@
 //! then their increments, then judges each, so the core works on one lane's chain while another's
 //! waits. Each lane runs exactly the operations of [`super::integrate`] in `f64` (the same
 //! [`FixedWork`] pieces and the same [`Control`]), so its trajectory is the same, bit for bit,
-//! whatever runs beside it.
+//! whatever runs beside it. A job at a tolerance that `integrate` takes with the Rosenbrock
+//! method (rtol at or above [`STRICT_NEWTON_BELOW_RTOL`]) has no Newton iteration to
+//! interleave: it is integrated when it starts.
 
 use super::driver::Control;
+use super::rosenbrock::drive_rosenbrock;
 use super::stepper::{FixedWork, Newton, STRICT_NEWTON_BELOW_RTOL, Stepper, Verdict};
 use super::tableau::{GAMMA, STAGES};
 use super::{OdeOptions, Trajectory};
@@ -68,6 +71,20 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
     fn start(job: Job<'p, S>) -> Result<Result<Self, Trajectory<f64>>, SolverError> {
         let x = <[f64; N]>::try_from(job.x0.as_slice()).map_err(|_| SolverError::NoStates)?;
         let problem = Problem::new(job.system, &job.u, &job.xi);
+        if job.options.rtol >= STRICT_NEWTON_BELOW_RTOL {
+            // no Newton iteration to interleave: `integrate`'s Rosenbrock run, at once
+            let mut states = Vec::with_capacity(job.times.len());
+            let stats = drive_rosenbrock(&problem, &x, job.t0, &job.times, &job.options, |x| {
+                states.push(x.to_vec());
+            })?;
+            return Ok(Err(Trajectory {
+                states,
+                state_min: stats.state_min,
+                state_max: stats.state_max,
+                steps: stats.steps,
+                rejected: stats.rejected,
+            }));
+        }
         let control = Control::new(&problem, &job.x0, job.t0, &job.times, &job.options)?;
         let strict = job.options.rtol < STRICT_NEWTON_BELOW_RTOL;
         let mut run = Self {

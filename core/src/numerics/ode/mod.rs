@@ -1,23 +1,29 @@
 //! An L-stable, stiffly accurate SDIRK method of order 4 with an embedded order-3 error estimate
-//! (Hairer & Wanner, *Solving ODEs II*, Table 6.5, γ = 1/4), with adaptive steps that land exactly
-//! on the requested output times.
+//! (Hairer & Wanner, *Solving ODEs II*, Table 6.5, γ = 1/4), and Shampine's Rosenbrock method of
+//! order 4 for values-only runs, with adaptive steps that land exactly on the requested output
+//! times.
 //!
 //! The integrator is generic over [`Scalar`]. With `Dual64` every stage equation is solved by full
 //! Newton iterations (the Jacobian is re-evaluated at each iterate), so the derivative parts are the
 //! exact derivatives of the discrete solution: forward sensitivities by internal differentiation.
 //! Step sizes and error estimates use the values only, so runs that differ only in their derivative
-//! directions take identical steps. (`f64` runs reuse one Jacobian per step, a simplified Newton
-//! iteration, so their steps can differ from a dual run's within the tolerances.)
+//! directions take identical steps. Values-only (`f64`) runs below
+//! [`STRICT_NEWTON_BELOW_RTOL`] take the same SDIRK steps with strict Newton iterations; at looser
+//! tolerances (the Monte Carlo runs), a state of 1 to 8 elements is integrated by the Rosenbrock
+//! method (`rosenbrock`: one exact Jacobian and factorisation a step, four linear solves, no
+//! Newton iteration), larger ones by the SDIRK steps.
 //!
 //! One idea a file: `tableau` (the coefficients), `stepper` (one step, for any state size and
 //! scalar, or fixed-size in `f64` in named pieces), `driver` (the adaptive step loop and its
-//! step-size control), `sensitivity` (forward sensitivities of the `f64` solution), `lockstep`
-//! (several fixed-size `f64` integrations stepped together, a Newton increment at a time) and
-//! `lanes` (a test's integrations run at once or as a lane of a thread's lockstep engine).
+//! step-size control), `rosenbrock` (the values-only Rosenbrock step and its loop),
+//! `sensitivity` (forward sensitivities of the `f64` solution), `lockstep` (several fixed-size
+//! `f64` integrations stepped together, a Newton increment at a time) and `lanes` (a test's
+//! integrations run at once or as a lane of a thread's lockstep engine).
 
 mod driver;
 pub mod lanes;
 pub mod lockstep;
+mod rosenbrock;
 mod sensitivity;
 mod stepper;
 mod tableau;
@@ -106,8 +112,28 @@ pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
         // values only: the fixed-size path (identical arithmetic, converted back losslessly)
         let xi_values: Vec<f64> = problem.xi.iter().map(|v| v.value()).collect();
         let x0_values: Vec<f64> = x0.iter().map(|v| v.value()).collect();
+        let strict = options.rtol < STRICT_NEWTON_BELOW_RTOL;
+        if !strict {
+            if let Some(run) = rosenbrock::drive_fixed(
+                &problem.with_xi(&xi_values),
+                &x0_values,
+                t0,
+                times,
+                options,
+                |x| states.push(x.iter().map(|&v| D::constant(v)).collect()),
+            ) {
+                let run = run?;
+                return Ok(Trajectory {
+                    states,
+                    state_min: run.state_min,
+                    state_max: run.state_max,
+                    steps: run.steps,
+                    rejected: run.rejected,
+                });
+            }
+        }
         drive_f64(
-            options.rtol < STRICT_NEWTON_BELOW_RTOL,
+            strict,
             &problem.with_xi(&xi_values),
             &x0_values,
             t0,

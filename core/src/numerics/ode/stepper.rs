@@ -261,7 +261,8 @@ pub(super) struct FixedWork<const N: usize> {
 /// Below this relative tolerance the values-only integration iterates strictly (see the
 /// fixed-size stepper): tight tolerances serve finite-difference sensitivities, which need the
 /// solution to depend smoothly on the parameters, so the Newton iteration must not stop at a
-/// point that a perturbation could move.
+/// point that a perturbation could move. At or above it, a values-only run of 1 to 8 states is
+/// integrated by the Rosenbrock method instead, which has no iteration to stop.
 pub const STRICT_NEWTON_BELOW_RTOL: f64 = 1e-6;
 
 /// More simplified-Newton iterations than this in a stage mark the Jacobian as stale.
