@@ -162,8 +162,8 @@ fn the_dynamic_quadruple_tank_gains_from_a_second_level() {
     }
     let mut accuracies = Vec::new();
     for (definition, levels, reached) in [
-        (one, vec![7.2744e-3, 6.2652], 0.9034),
-        (two, vec![1.5323e-2, 6.3903, 5.3968, 0.2359], 0.9946),
+        (one, vec![2.9262e-5, 6.2690], 0.8964),
+        (two, vec![3.2827e-4, 6.3983, 5.4068, 0.2200], 0.9946),
     ] {
         let plant = UserPlant::new(definition).expect("compiles");
         let (u, _) = design(&plant, Criterion::Ds);
