@@ -13,9 +13,10 @@ pub struct JacobianWork {
     x: Vec<DualMulti>,
     xi: Vec<DualMulti>,
     f: Vec<DualMulti>,
-    /// The pass `x` and `xi` hold the unit derivatives of: the state size, ξ's length and the
-    /// pass's first column. A system of at most [`DIRECTIONS`] columns has one pass, so its
-    /// seeds stay and only the values change from one call to the next.
+    /// The pass `x` and `xi` hold the unit derivatives of: the state size, ξ's length (0 when
+    /// ξ carries no derivatives) and the pass's first column. A system of at most
+    /// [`DIRECTIONS`] columns has one pass, so its seeds stay and only the values change from
+    /// one call to the next.
     seeded: Option<(usize, usize, usize)>,
 }
 
@@ -76,13 +77,20 @@ pub fn jacobians_into<S: OdeSystem + ?Sized>(
     work.f.resize(n, DualMulti::from_re(0.0));
     let mut c0 = 0;
     while c0 < columns {
-        let pass = (n, problem.xi.len(), c0);
+        let pass = (n, p, c0);
         if work.seeded == Some(pass) {
             set_values(&mut work.x, x);
             set_values(&mut work.xi, problem.xi);
         } else {
             seed(&mut work.x, x, 0, c0);
-            seed(&mut work.xi, problem.xi, n, c0);
+            if p == 0 {
+                // no ξ columns: ξ as constants, whose products skip their zero derivatives
+                work.xi.clear();
+                work.xi
+                    .extend(problem.xi.iter().map(|&v| DualMulti::from_re(v)));
+            } else {
+                seed(&mut work.xi, problem.xi, n, c0);
+            }
             work.seeded = Some(pass);
         }
         problem
@@ -199,6 +207,12 @@ mod tests {
         let mut only = vec![0.0; 9];
         state_jacobian_into(&problem, &x, &mut work, &mut only);
         assert_eq!(bits(&only), bits(&jx));
+        // with the pass's values: f(x) as the values-only evaluation gives it
+        let (mut with_f, mut f, mut values) = (vec![0.0; 9], vec![0.0; 3], vec![0.0; 3]);
+        state_jacobian_and_rhs_into(&problem, &x, &mut work, &mut with_f, &mut f);
+        problem.rhs(&x, &mut values);
+        assert_eq!(bits(&with_f), bits(&jx));
+        assert_eq!(bits(&f), bits(&values));
         // several passes (9 + 11 = 20 directions), through the trait's default
         let chain = Chain(9);
         let xi: Vec<f64> = (0..11).map(|k| 0.3 + 0.1 * k as f64).collect();
