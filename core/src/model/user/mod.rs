@@ -37,6 +37,7 @@ use crate::numerics::jacobian::state_jacobian;
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::{OdeOptions, integrate};
 use crate::numerics::pseudo_transient::{PseudoTransientOptions, solve_by_pseudo_transient};
+use crate::numerics::scalar::DualMulti;
 use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 /// Scaled residual below which a point is a steady state (see [`UserPlant::residual_scale`]).
@@ -47,6 +48,7 @@ const POLISH_TOLERANCE: f64 = 1e-15;
 thread_local! {
     static VALUE_REGISTERS: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
     static DUAL_REGISTERS: RefCell<Vec<Dual64>> = const { RefCell::new(Vec::new()) };
+    static MULTI_REGISTERS: RefCell<Vec<DualMulti>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Scratch registers per thread and scalar type, so evaluations allocate nothing.
@@ -66,6 +68,15 @@ impl Registers for f64 {
 impl Registers for Dual64 {
     fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
         DUAL_REGISTERS.with(|r| match r.try_borrow_mut() {
+            Ok(mut regs) => f(&mut regs),
+            Err(_) => f(&mut Vec::new()),
+        })
+    }
+}
+
+impl Registers for DualMulti {
+    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
+        MULTI_REGISTERS.with(|r| match r.try_borrow_mut() {
             Ok(mut regs) => f(&mut regs),
             Err(_) => f(&mut Vec::new()),
         })
@@ -262,6 +273,12 @@ impl OdeSystem for UserPlant {
     fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]) {
         Self::eval(&self.compiled.rhs, x, u, xi, dx);
     }
+
+    /// The tape once in [`DualMulti`] (a Jacobian pass), where the trait's default runs it once
+    /// per direction.
+    fn rhs_multi(&self, x: &[DualMulti], u: &[f64], xi: &[DualMulti], dx: &mut [DualMulti]) {
+        Self::eval(&self.compiled.rhs, x, u, xi, dx);
+    }
 }
 
 impl Plant for UserPlant {
@@ -420,6 +437,58 @@ mod tests {
                 .iter()
                 .any(|d| d.weights.iter().any(|w| w.name == "rf"))
         );
+    }
+
+    /// The tape run once in `DualMulti` gives the derivatives of the trait's default (one
+    /// `Dual64` run per direction), bit for bit, on the example files, with ξ seeded and as
+    /// constants (the state-only Jacobian's pass).
+    #[test]
+    fn one_multi_direction_pass_equals_the_passes_by_direction() {
+        use crate::numerics::scalar::{DIRECTIONS, multi, rhs_multi_by_directions};
+        for text in [
+            include_str!("../../../../examples/quadruple-tank-dynamic.json"),
+            include_str!("../../../../examples/three-tank-dynamic.json"),
+        ] {
+            let plant = example(text);
+            let spec = plant.spec();
+            let n = spec.states.len();
+            let u = spec.nominal_inputs();
+            let xi0: Vec<f64> = spec.xi.iter().map(|x| x.anticipated).collect();
+            let x0 = plant.steady_state(&u, &xi0).expect("steady state");
+            for seeded_xi in [true, false] {
+                let unit = |c: usize| std::array::from_fn(|d| if d == c { 1.0 } else { 0.0 });
+                let x: Vec<DualMulti> = x0
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &v)| multi(v * 1.1, unit(i)))
+                    .collect();
+                let xi: Vec<DualMulti> = xi0
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &v)| match (seeded_xi, n + k < DIRECTIONS) {
+                        (true, true) => multi(v, unit(n + k)),
+                        _ => DualMulti::from_re(v),
+                    })
+                    .collect();
+                let mut once = vec![DualMulti::from_re(0.0); n];
+                let mut by_direction = once.clone();
+                plant.rhs_multi(&x, &u, &xi, &mut once);
+                rhs_multi_by_directions(&plant, &x, &u, &xi, &mut by_direction);
+                let bits = |v: &[DualMulti]| -> Vec<u64> {
+                    v.iter()
+                        .flat_map(|d| {
+                            let eps: Vec<f64> = (0..DIRECTIONS)
+                                .map(|c| crate::numerics::scalar::multi_derivative(d, c))
+                                .collect();
+                            std::iter::once(d.re).chain(eps)
+                        })
+                        // a zero's sign may differ where one side skips an exact zero term
+                        .map(|v| if v == 0.0 { 0 } else { v.to_bits() })
+                        .collect()
+                };
+                assert_eq!(bits(&once), bits(&by_direction), "ξ seeded: {seeded_xi}");
+            }
+        }
     }
 
     #[test]
