@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ModelError, Plant, PlantSpec, TestSpec};
 use crate::numerics::SteadySystem;
-use crate::numerics::scalar::{DualMulti, OdeSystem};
+use crate::numerics::scalar::{DualMulti, DualState, OdeSystem};
 
 /// Most tests a diagnosis may use.
 pub const MAX_TESTS: usize = 4;
@@ -216,6 +216,10 @@ impl OdeSystem for MultiTest {
 
     fn rhs_multi(&self, x: &[DualMulti], u: &[f64], xi: &[DualMulti], dx: &mut [DualMulti]) {
         self.inner.rhs_multi(x, u, xi, dx);
+    }
+
+    fn rhs_state(&self, x: &[DualState], u: &[f64], xi: &[DualState], dx: &mut [DualState]) {
+        self.inner.rhs_state(x, u, xi, dx);
     }
 }
 

@@ -4,7 +4,10 @@
 
 use num_dual::Dual64;
 
-use super::scalar::{DIRECTIONS, DualMulti, multi};
+use nalgebra::SVector;
+use num_dual::Derivative;
+
+use super::scalar::{DIRECTIONS, DualMulti, DualState, STATE_DIRECTIONS, multi};
 use super::system::{OdeSystem, Problem};
 
 /// Reusable buffers for [`state_jacobian_into`] and [`jacobians_into`].
@@ -18,6 +21,12 @@ pub struct JacobianWork {
     /// [`DIRECTIONS`] columns has one pass, so its seeds stay and only the values change from
     /// one call to the next.
     seeded: Option<(usize, usize, usize)>,
+    /// The [`DualState`] pass of a state Jacobian of at most [`STATE_DIRECTIONS`] states: `x`
+    /// seeded, ξ as constants, `f`; and the state and ξ sizes it is seeded for.
+    x_state: Vec<DualState>,
+    xi_state: Vec<DualState>,
+    f_state: Vec<DualState>,
+    seeded_state: Option<(usize, usize)>,
 }
 
 /// `∂f/∂x` at `(x, u, ξ)` into `jac` (row-major `n × n`), exact to rounding, allocating nothing
@@ -28,7 +37,59 @@ pub fn state_jacobian_into<S: OdeSystem + ?Sized>(
     work: &mut JacobianWork,
     jac: &mut [f64],
 ) {
-    jacobians_into(problem, x, work, jac, &mut []);
+    if !state_pass(problem, x, work, jac, &mut []) {
+        jacobians_into(problem, x, work, jac, &mut []);
+    }
+}
+
+/// `∂f/∂x` into `jac` and `f(x)` into `f` (unless empty) by one [`DualState`] pass, when the
+/// state has at most [`STATE_DIRECTIONS`] elements (`false`, nothing done, otherwise). Each
+/// column is the one a [`DualMulti`] pass gives, bit for bit.
+fn state_pass<S: OdeSystem + ?Sized>(
+    problem: &Problem<'_, S, f64>,
+    x: &[f64],
+    work: &mut JacobianWork,
+    jac: &mut [f64],
+    f: &mut [f64],
+) -> bool {
+    let n = x.len();
+    if n > STATE_DIRECTIONS {
+        return false;
+    }
+    let sizes = (n, problem.xi.len());
+    if work.seeded_state == Some(sizes) {
+        for (d, &v) in work.x_state.iter_mut().zip(x) {
+            d.re = v;
+        }
+        for (d, &v) in work.xi_state.iter_mut().zip(problem.xi) {
+            d.re = v;
+        }
+    } else {
+        work.x_state.clear();
+        work.x_state.extend(x.iter().enumerate().map(|(i, &v)| {
+            let e: [f64; STATE_DIRECTIONS] =
+                std::array::from_fn(|d| if d == i { 1.0 } else { 0.0 });
+            DualState::new(v, Derivative::some(SVector::from(e)))
+        }));
+        work.xi_state.clear();
+        work.xi_state
+            .extend(problem.xi.iter().map(|&v| DualState::from_re(v)));
+        work.seeded_state = Some(sizes);
+    }
+    work.f_state.resize(n, DualState::from_re(0.0));
+    problem
+        .system
+        .rhs_state(&work.x_state, problem.u, &work.xi_state, &mut work.f_state);
+    for (i, fi) in work.f_state.iter().enumerate() {
+        match fi.eps.0.as_ref() {
+            Some(d) => jac[i * n..(i + 1) * n].copy_from_slice(&d.as_slice()[..n]),
+            None => jac[i * n..(i + 1) * n].fill(0.0),
+        }
+    }
+    for (out, fi) in f.iter_mut().zip(&work.f_state) {
+        *out = fi.re;
+    }
+    true
 }
 
 /// [`state_jacobian_into`], and `f(x)` into `f` (the pass's values): a Jacobian and the
@@ -40,9 +101,11 @@ pub fn state_jacobian_and_rhs_into<S: OdeSystem + ?Sized>(
     jac: &mut [f64],
     f: &mut [f64],
 ) {
-    jacobians_into(problem, x, work, jac, &mut []);
-    for (out, d) in f.iter_mut().zip(&work.f) {
-        *out = d.re;
+    if !state_pass(problem, x, work, jac, f) {
+        jacobians_into(problem, x, work, jac, &mut []);
+        for (out, d) in f.iter_mut().zip(&work.f) {
+            *out = d.re;
+        }
     }
 }
 
@@ -223,6 +286,43 @@ mod tests {
         jacobians_into(&problem, &x, &mut work, &mut gx, &mut gxi);
         assert_eq!(bits(&gx), bits(&jx));
         assert_eq!(bits(&gxi), bits(&jxi));
+    }
+
+    /// The cascade through the trait's defaults only (`rhs_multi` by directions, `rhs_state`
+    /// widened to it).
+    struct Defaults;
+
+    impl OdeSystem for Defaults {
+        fn rhs(&self, x: &[f64], u: &[f64], xi: &[f64], dx: &mut [f64]) {
+            Cascade.rhs(x, u, xi, dx);
+        }
+        fn rhs_dual(&self, x: &[Dual64], u: &[f64], xi: &[Dual64], dx: &mut [Dual64]) {
+            Cascade.rhs_dual(x, u, xi, dx);
+        }
+    }
+
+    #[test]
+    fn the_small_state_pass_equals_dual_passes_through_the_defaults_too() {
+        let mut work = JacobianWork::default();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let xi = [0.7, 1.3, 0.9, 0.4, 2.0];
+        let x = [0.2, 0.05, 0.6];
+        let (want, _) = by_dual_passes(&Problem::new(&Cascade, &[1.5, 0.5], &xi), &x);
+        for generated in [true, false] {
+            let mut jac = vec![0.0; 9];
+            let mut f = vec![0.0; 3];
+            if generated {
+                let problem = Problem::new(&Cascade, &[1.5, 0.5], &xi);
+                state_jacobian_and_rhs_into(&problem, &x, &mut work, &mut jac, &mut f);
+            } else {
+                let problem = Problem::new(&Defaults, &[1.5, 0.5], &xi);
+                state_jacobian_and_rhs_into(&problem, &x, &mut work, &mut jac, &mut f);
+            }
+            assert_eq!(bits(&jac), bits(&want), "forward_rhs!: {generated}");
+            let mut values = vec![0.0; 3];
+            Cascade.rhs(&x, &[1.5, 0.5], &xi, &mut values);
+            assert_eq!(bits(&f), bits(&values));
+        }
     }
 
     #[test]

@@ -21,6 +21,15 @@ pub const DIRECTIONS: usize = 8;
 /// is exactly zero).
 pub type DualMulti = DualSVec64<DIRECTIONS>;
 
+/// Directional derivatives a [`DualState`] carries: the state Jacobian of a plant of up to four
+/// states in one pass, its derivatives one 256-bit vector.
+pub const STATE_DIRECTIONS: usize = 4;
+
+/// [`DualMulti`] with [`STATE_DIRECTIONS`] directions: the state Jacobians of small plants
+/// (the Rosenbrock steps evaluate one a step), the same per-direction arithmetic at half the
+/// width.
+pub type DualState = DualSVec64<STATE_DIRECTIONS>;
+
 /// A system `dx/dt = f(x, u, ξ)` (Eq. 1) with constant inputs `u` and parameters ξ, in `f64` and
 /// in [`Dual64`]: all that the integrator, the Jacobians and Newton evaluate.
 ///
@@ -38,6 +47,27 @@ pub trait OdeSystem {
     /// `rhs_generic` once in [`DualMulti`], which gives the same derivatives.
     fn rhs_multi(&self, x: &[DualMulti], u: &[f64], xi: &[DualMulti], dx: &mut [DualMulti]) {
         rhs_multi_by_directions(self, x, u, xi, dx);
+    }
+
+    /// `dx = f(x, u, ξ)` with [`STATE_DIRECTIONS`] directional derivatives. The default widens
+    /// to [`OdeSystem::rhs_multi`]; [`forward_rhs!`](crate::forward_rhs) evaluates
+    /// `rhs_generic` once in [`DualState`], which gives the same derivatives.
+    fn rhs_state(&self, x: &[DualState], u: &[f64], xi: &[DualState], dx: &mut [DualState]) {
+        let widen = |v: &DualState| {
+            let mut e = [0.0; DIRECTIONS];
+            if let Some(d) = v.eps.0.as_ref() {
+                e[..STATE_DIRECTIONS].copy_from_slice(d.as_slice());
+            }
+            multi(v.re, e)
+        };
+        let xm: Vec<DualMulti> = x.iter().map(widen).collect();
+        let xim: Vec<DualMulti> = xi.iter().map(widen).collect();
+        let mut fm = vec![DualMulti::from_re(0.0); dx.len()];
+        self.rhs_multi(&xm, u, &xim, &mut fm);
+        for (out, f) in dx.iter_mut().zip(&fm) {
+            let e: [f64; STATE_DIRECTIONS] = std::array::from_fn(|d| multi_derivative(f, d));
+            *out = DualState::new(f.re, Derivative::some(SVector::from(e)));
+        }
     }
 }
 
@@ -175,6 +205,37 @@ impl Scalar for DualMulti {
         dx: &mut [DualMulti],
     ) {
         system.rhs_multi(x, u, xi, dx);
+    }
+}
+
+impl Scalar for DualState {
+    const CARRIES_DERIVATIVE: bool = true;
+
+    fn value(self) -> f64 {
+        self.re
+    }
+    /// The first direction's derivative.
+    fn derivative(self) -> f64 {
+        self.eps.0.as_ref().map_or(0.0, |e| e[0])
+    }
+    /// A number whose first direction has the given derivative (the others none).
+    fn from_parts(value: f64, derivative: f64) -> Self {
+        if derivative == 0.0 {
+            DualState::from_re(value)
+        } else {
+            let mut e = [0.0; STATE_DIRECTIONS];
+            e[0] = derivative;
+            DualState::new(value, Derivative::some(SVector::from(e)))
+        }
+    }
+    fn rhs<S: OdeSystem + ?Sized>(
+        system: &S,
+        x: &[DualState],
+        u: &[f64],
+        xi: &[DualState],
+        dx: &mut [DualState],
+    ) {
+        system.rhs_state(x, u, xi, dx);
     }
 }
 

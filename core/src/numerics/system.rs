@@ -78,5 +78,14 @@ macro_rules! forward_rhs {
         ) {
             self.rhs_generic(x, u, xi, dx)
         }
+        fn rhs_state(
+            &self,
+            x: &[$crate::numerics::scalar::DualState],
+            u: &[f64],
+            xi: &[$crate::numerics::scalar::DualState],
+            dx: &mut [$crate::numerics::scalar::DualState],
+        ) {
+            self.rhs_generic(x, u, xi, dx)
+        }
     };
 }

@@ -37,7 +37,7 @@ use crate::numerics::jacobian::state_jacobian;
 use crate::numerics::newton::{NewtonOptions, solve_steady_state};
 use crate::numerics::ode::{OdeOptions, integrate};
 use crate::numerics::pseudo_transient::{PseudoTransientOptions, solve_by_pseudo_transient};
-use crate::numerics::scalar::DualMulti;
+use crate::numerics::scalar::{DualMulti, DualState};
 use crate::numerics::{OdeSystem, Problem, SteadySystem};
 
 /// Scaled residual below which a point is a steady state (see [`UserPlant::residual_scale`]).
@@ -49,6 +49,7 @@ thread_local! {
     static VALUE_REGISTERS: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
     static DUAL_REGISTERS: RefCell<Vec<Dual64>> = const { RefCell::new(Vec::new()) };
     static MULTI_REGISTERS: RefCell<Vec<DualMulti>> = const { RefCell::new(Vec::new()) };
+    static STATE_REGISTERS: RefCell<Vec<DualState>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Scratch registers per thread and scalar type, so evaluations allocate nothing.
@@ -77,6 +78,15 @@ impl Registers for Dual64 {
 impl Registers for DualMulti {
     fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
         MULTI_REGISTERS.with(|r| match r.try_borrow_mut() {
+            Ok(mut regs) => f(&mut regs),
+            Err(_) => f(&mut Vec::new()),
+        })
+    }
+}
+
+impl Registers for DualState {
+    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
+        STATE_REGISTERS.with(|r| match r.try_borrow_mut() {
             Ok(mut regs) => f(&mut regs),
             Err(_) => f(&mut Vec::new()),
         })
@@ -277,6 +287,11 @@ impl OdeSystem for UserPlant {
     /// The tape once in [`DualMulti`] (a Jacobian pass), where the trait's default runs it once
     /// per direction.
     fn rhs_multi(&self, x: &[DualMulti], u: &[f64], xi: &[DualMulti], dx: &mut [DualMulti]) {
+        Self::eval(&self.compiled.rhs, x, u, xi, dx);
+    }
+
+    /// The tape once in [`DualState`] (a small plant's state Jacobian).
+    fn rhs_state(&self, x: &[DualState], u: &[f64], xi: &[DualState], dx: &mut [DualState]) {
         Self::eval(&self.compiled.rhs, x, u, xi, dx);
     }
 }
