@@ -47,7 +47,7 @@ impl<S: OdeSystem + ?Sized> Integrator<S> for Direct {
 
 /// Integrates values-only runs of `system` with `N` states in lane `lane` of `engine`, waiting
 /// for it; anything else (derivatives, another size, another system, a lane the engine does not
-/// have, a tolerance that [`integrate`] takes with the Rosenbrock method) at once. One integrator a lane: two on the same lane would overwrite each other's job.
+/// have) at once. One integrator a lane: two on the same lane would overwrite each other's job.
 pub struct InLane<'e, 'p, S: ?Sized, const N: usize, const L: usize> {
     engine: &'e RefCell<Lockstep<'p, S, N, L>>,
     system: &'p S,
@@ -80,7 +80,6 @@ impl<S: OdeSystem + ?Sized, const N: usize, const L: usize> Integrator<S>
             || x0.len() != N
             || self.lane >= L
             || !std::ptr::addr_eq(problem.system, self.system)
-            || options.rtol >= super::STRICT_NEWTON_BELOW_RTOL
         {
             return integrate(problem, x0, t0, times, options);
         }

@@ -8,11 +8,11 @@
 //! waits. Each lane runs exactly the operations of [`super::integrate`] in `f64` (the same
 //! [`FixedWork`] pieces and the same [`Control`]), so its trajectory is the same, bit for bit,
 //! whatever runs beside it. A job at a tolerance that `integrate` takes with the Rosenbrock
-//! method (rtol at or above [`STRICT_NEWTON_BELOW_RTOL`]) has no Newton iteration to
-//! interleave: it is integrated when it starts.
+//! method (rtol at or above [`STRICT_NEWTON_BELOW_RTOL`]) runs its steps in pieces (a stage's
+//! right-hand side and solve) in the same rounds, interleaved with the other lanes' pieces.
 
 use super::driver::Control;
-use super::rosenbrock::drive_rosenbrock;
+use super::rosenbrock::RosenbrockWork;
 use super::stepper::{FixedWork, Newton, STRICT_NEWTON_BELOW_RTOL, Stepper, Verdict};
 use super::tableau::{GAMMA, STAGES};
 use super::{OdeOptions, Trajectory};
@@ -71,20 +71,6 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
     fn start(job: Job<'p, S>) -> Result<Result<Self, Trajectory<f64>>, SolverError> {
         let x = <[f64; N]>::try_from(job.x0.as_slice()).map_err(|_| SolverError::NoStates)?;
         let problem = Problem::new(job.system, &job.u, &job.xi);
-        if job.options.rtol >= STRICT_NEWTON_BELOW_RTOL {
-            // no Newton iteration to interleave: `integrate`'s Rosenbrock run, at once
-            let mut states = Vec::with_capacity(job.times.len());
-            let stats = drive_rosenbrock(&problem, &x, job.t0, &job.times, &job.options, |x| {
-                states.push(x.to_vec());
-            })?;
-            return Ok(Err(Trajectory {
-                states,
-                state_min: stats.state_min,
-                state_max: stats.state_max,
-                steps: stats.steps,
-                rejected: stats.rejected,
-            }));
-        }
         let control = Control::new(&problem, &job.x0, job.t0, &job.times, &job.options)?;
         let strict = job.options.rtol < STRICT_NEWTON_BELOW_RTOL;
         let mut run = Self {
@@ -222,10 +208,105 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
     }
 }
 
+/// A Rosenbrock integration in progress (a job at a tolerance that [`super::integrate`] takes
+/// with the Rosenbrock method): that method's adaptive loop, a piece of a step at a time.
+struct RosenbrockRun<'p, S: ?Sized, const N: usize> {
+    job: Job<'p, S>,
+    w: RosenbrockWork<N>,
+    control: Control,
+    x: [f64; N],
+    x_new: [f64; N],
+    states: Vec<Vec<f64>>,
+    /// The step begun: its size, whether it lands on an output time, and whether its second
+    /// stage is done.
+    h_step: f64,
+    lands: bool,
+    second_done: bool,
+}
+
+impl<'p, S: OdeSystem + ?Sized, const N: usize> RosenbrockRun<'p, S, N> {
+    /// The run of `job` with its first step begun, or its trajectory when it has none.
+    fn start(job: Job<'p, S>, x: [f64; N]) -> Result<Result<Self, Trajectory<f64>>, SolverError> {
+        let problem = Problem::new(job.system, &job.u, &job.xi);
+        let control = Control::new(&problem, &job.x0, job.t0, &job.times, &job.options)?;
+        let mut run = Self {
+            states: Vec::with_capacity(job.times.len()),
+            job,
+            w: RosenbrockWork::new(),
+            control,
+            x,
+            x_new: x,
+            h_step: 0.0,
+            lands: false,
+            second_done: false,
+        };
+        Ok(if run.next_step()? {
+            Ok(run)
+        } else {
+            Err(run.trajectory())
+        })
+    }
+
+    /// Plans and begins steps until one has begun (`true`) or the run is over.
+    fn next_step(&mut self) -> Result<bool, SolverError> {
+        loop {
+            let Some((h_step, lands)) = self.control.plan(&self.job.times, &self.job.options)?
+            else {
+                return Ok(false);
+            };
+            let problem = Problem::new(self.job.system, &self.job.u, &self.job.xi);
+            if self.w.begin(&problem, &self.x, h_step) {
+                (self.h_step, self.lands, self.second_done) = (h_step, lands, false);
+                return Ok(true);
+            }
+            self.control.failed(h_step);
+        }
+    }
+
+    /// The next piece of the step: its second stage, or its third and fourth, its end and the
+    /// next step's start; `false` when the run is over. (Two pieces a step interleaved better
+    /// than three, the start on its own: 1.72-1.76 against 1.77-1.80 s user for the dynamic
+    /// reproduction.)
+    fn piece(&mut self) -> Result<bool, SolverError> {
+        let problem = Problem::new(self.job.system, &self.job.u, &self.job.xi);
+        if !self.second_done {
+            self.w.second(&problem, &self.x);
+            self.second_done = true;
+            return Ok(true);
+        }
+        self.w.third(&problem, &self.x);
+        match self.w.finish(&self.x, &mut self.x_new, &self.job.options) {
+            Some(err) if err <= 1.0 => {
+                self.x = self.x_new;
+                let x = self.x.iter().copied();
+                self.control.accepted(err, self.h_step, self.lands, x);
+                if self.lands {
+                    self.states.push(self.x.to_vec());
+                }
+            }
+            Some(err) => self.control.rejected(err, self.h_step),
+            None => self.control.failed(self.h_step),
+        }
+        self.next_step()
+    }
+
+    fn trajectory(self) -> Trajectory<f64> {
+        let stats = self.control.stats;
+        Trajectory {
+            states: self.states,
+            state_min: stats.state_min,
+            state_max: stats.state_max,
+            steps: stats.steps,
+            rejected: stats.rejected,
+        }
+    }
+}
+
 /// A lane of [`Lockstep`].
 enum Lane<'p, S: ?Sized, const N: usize> {
     Idle,
     Running(Box<Run<'p, S, N>>),
+    Rosenbrock(Box<RosenbrockRun<'p, S, N>>),
     Done(Result<Trajectory<f64>, SolverError>),
 }
 
@@ -250,8 +331,17 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize, const L: usize> Lockstep<'p, S, 
         let Some(slot) = self.lanes.get_mut(lane) else {
             return;
         };
-        *slot = match Run::start(job) {
-            Ok(Ok(run)) => Lane::Running(Box::new(run)),
+        let started = if job.options.rtol >= STRICT_NEWTON_BELOW_RTOL {
+            match <[f64; N]>::try_from(job.x0.as_slice()) {
+                Ok(x) => RosenbrockRun::start(job, x)
+                    .map(|r| r.map(|run| Lane::Rosenbrock(Box::new(run)))),
+                Err(_) => Err(SolverError::NoStates),
+            }
+        } else {
+            Run::start(job).map(|r| r.map(|run| Lane::Running(Box::new(run))))
+        };
+        *slot = match started {
+            Ok(Ok(lane)) => lane,
             Ok(Err(trajectory)) => Lane::Done(Ok(trajectory)),
             Err(e) => Lane::Done(Err(e)),
         };
@@ -271,7 +361,9 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize, const L: usize> Lockstep<'p, S, 
 
     /// Whether some lane is running.
     pub fn running(&self) -> bool {
-        self.lanes.iter().any(|l| matches!(l, Lane::Running(_)))
+        self.lanes
+            .iter()
+            .any(|l| matches!(l, Lane::Running(_) | Lane::Rosenbrock(_)))
     }
 
     /// Steps the running lanes together until one of them is done (at once when none runs).
@@ -279,9 +371,12 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize, const L: usize> Lockstep<'p, S, 
         while self.running() {
             // the right-hand sides, then the increments, then the verdicts: each phase's lanes
             // are independent of each other
-            for lane in &mut self.lanes {
-                if let Lane::Running(run) = lane {
-                    run.evaluate();
+            let mut pieces: [Option<Result<bool, SolverError>>; L] = std::array::from_fn(|_| None);
+            for (lane, piece) in self.lanes.iter_mut().zip(&mut pieces) {
+                match lane {
+                    Lane::Running(run) => run.evaluate(),
+                    Lane::Rosenbrock(run) => *piece = Some(run.piece()),
+                    _ => {}
                 }
             }
             let mut norms = [0.0; L];
@@ -291,7 +386,20 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize, const L: usize> Lockstep<'p, S, 
                 }
             }
             let mut done = false;
-            for (lane, &norm) in self.lanes.iter_mut().zip(&norms) {
+            for ((lane, &norm), piece) in self.lanes.iter_mut().zip(&norms).zip(pieces) {
+                if let Some(piece) = piece {
+                    match piece {
+                        Ok(true) => continue,
+                        Ok(false) => {
+                            if let Lane::Rosenbrock(run) = std::mem::replace(lane, Lane::Idle) {
+                                *lane = Lane::Done(Ok(run.trajectory()));
+                            }
+                        }
+                        Err(e) => *lane = Lane::Done(Err(e)),
+                    }
+                    done = true;
+                    continue;
+                }
                 let Lane::Running(run) = lane else { continue };
                 match run.judge(norm) {
                     Ok(true) => continue,

@@ -33,12 +33,18 @@ const M: [f64; 4] = [19.0 / 9.0, 1.0 / 2.0, 25.0 / 108.0, 125.0 / 108.0];
 /// The error weights `e_i = m_i − m̂_i` (order 4 minus order 3).
 const E: [f64; 4] = [17.0 / 54.0, 7.0 / 36.0, 0.0, 125.0 / 108.0];
 
-/// One fixed-size Rosenbrock step's buffers.
+/// One fixed-size Rosenbrock step's buffers. A step is [`Self::begin`], [`Self::second`],
+/// [`Self::third`] and [`Self::finish`] in turn ([`Self::step`]), so that a lockstep engine can
+/// interleave the pieces of several runs.
 pub(super) struct RosenbrockWork<const N: usize> {
     jac: Vec<f64>,
     f0: Vec<f64>,
     jac_work: JacobianWork,
     lu: FixedLu<N>,
+    /// The step's `γh` and stages `g_i`, and the point `f` is evaluated at next.
+    hg: f64,
+    g: [[f64; N]; 4],
+    y: [f64; N],
 }
 
 impl<const N: usize> RosenbrockWork<N> {
@@ -48,6 +54,9 @@ impl<const N: usize> RosenbrockWork<N> {
             f0: vec![0.0; N],
             jac_work: JacobianWork::default(),
             lu: FixedLu::default(),
+            hg: 0.0,
+            g: [[0.0; N]; 4],
+            y: [0.0; N],
         }
     }
 
@@ -61,8 +70,25 @@ impl<const N: usize> RosenbrockWork<N> {
         h: f64,
         options: &OdeOptions,
     ) -> Option<f64> {
+        if !self.begin(problem, x, h) {
+            return None;
+        }
+        self.second(problem, x);
+        self.third(problem, x);
+        self.finish(x, x_new, options)
+    }
+
+    /// The step's start: `J` and `f(x)` by one dual pass, `I − γhJ` factorised, stage 1;
+    /// `false` when that matrix is singular (the step fails).
+    pub(super) fn begin<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        x: &[f64; N],
+        h: f64,
+    ) -> bool {
         state_jacobian_and_rhs_into(problem, x, &mut self.jac_work, &mut self.jac, &mut self.f0);
         let hg = h * GAMMA;
+        self.hg = hg;
         let mut matrix = [[0.0; N]; N];
         for (i, row) in matrix.iter_mut().enumerate() {
             for (j, m) in row.iter_mut().enumerate() {
@@ -71,7 +97,7 @@ impl<const N: usize> RosenbrockWork<N> {
             row[i] += 1.0;
         }
         if !self.lu.refactor(&matrix) {
-            return None;
+            return false;
         }
         // γ h (I/(γh) − J)⁻¹ (f + Σ c g / h) = (I − γhJ)⁻¹ (γh f + γ Σ c g)
         let mut g1 = [0.0; N];
@@ -79,21 +105,42 @@ impl<const N: usize> RosenbrockWork<N> {
             g1[i] = hg * self.f0[i];
         }
         self.lu.solve(&mut g1);
-        let mut y = [0.0; N];
-        let mut f = [0.0; N];
         for i in 0..N {
-            y[i] = x[i] + A21 * g1[i];
+            self.y[i] = x[i] + A21 * g1[i];
         }
-        problem.rhs(&y, &mut f);
+        self.g[0] = g1;
+        true
+    }
+
+    /// Stage 2, after [`Self::begin`].
+    pub(super) fn second<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        x: &[f64; N],
+    ) {
+        let (hg, g1) = (self.hg, self.g[0]);
+        let mut f = [0.0; N];
+        problem.rhs(&self.y, &mut f);
         let mut g2 = [0.0; N];
         for i in 0..N {
             g2[i] = hg * f[i] + GAMMA * (C21 * g1[i]);
         }
         self.lu.solve(&mut g2);
         for i in 0..N {
-            y[i] = x[i] + A31 * g1[i] + A32 * g2[i];
+            self.y[i] = x[i] + A31 * g1[i] + A32 * g2[i];
         }
-        problem.rhs(&y, &mut f);
+        self.g[1] = g2;
+    }
+
+    /// Stages 3 and 4 (one evaluation of `f`), after [`Self::second`].
+    pub(super) fn third<S: OdeSystem + ?Sized>(
+        &mut self,
+        problem: &Problem<'_, S, f64>,
+        _x: &[f64; N],
+    ) {
+        let (hg, g1, g2) = (self.hg, self.g[0], self.g[1]);
+        let mut f = [0.0; N];
+        problem.rhs(&self.y, &mut f);
         let mut g3 = [0.0; N];
         let mut g4 = [0.0; N];
         for i in 0..N {
@@ -104,6 +151,19 @@ impl<const N: usize> RosenbrockWork<N> {
             g4[i] = hg * f[i] + GAMMA * (C41 * g1[i] + C42 * g2[i] + C43 * g3[i]);
         }
         self.lu.solve(&mut g4);
+        self.g[2] = g3;
+        self.g[3] = g4;
+    }
+
+    /// The step's end, after [`Self::third`]: the new state into `x_new` and the scaled RMS
+    /// norm of the error estimate, `None` when a value is not finite.
+    pub(super) fn finish(
+        &self,
+        x: &[f64; N],
+        x_new: &mut [f64; N],
+        options: &OdeOptions,
+    ) -> Option<f64> {
+        let [g1, g2, g3, g4] = &self.g;
         let mut e = 0.0;
         for i in 0..N {
             let xn = x[i] + M[0] * g1[i] + M[1] * g2[i] + M[2] * g3[i] + M[3] * g4[i];
