@@ -113,24 +113,27 @@ pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
         let xi_values: Vec<f64> = problem.xi.iter().map(|v| v.value()).collect();
         let x0_values: Vec<f64> = x0.iter().map(|v| v.value()).collect();
         let strict = options.rtol < STRICT_NEWTON_BELOW_RTOL;
-        if !strict {
-            if let Some(run) = rosenbrock::drive_fixed(
+        let by_rosenbrock = if strict {
+            None
+        } else {
+            rosenbrock::drive_fixed(
                 &problem.with_xi(&xi_values),
                 &x0_values,
                 t0,
                 times,
                 options,
                 |x| states.push(x.iter().map(|&v| D::constant(v)).collect()),
-            ) {
-                let run = run?;
-                return Ok(Trajectory {
-                    states,
-                    state_min: run.state_min,
-                    state_max: run.state_max,
-                    steps: run.steps,
-                    rejected: run.rejected,
-                });
-            }
+            )
+        };
+        if let Some(run) = by_rosenbrock {
+            let run = run?;
+            return Ok(Trajectory {
+                states,
+                state_min: run.state_min,
+                state_max: run.state_max,
+                steps: run.steps,
+                rejected: run.rejected,
+            });
         }
         drive_f64(
             strict,
