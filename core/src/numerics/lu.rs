@@ -118,6 +118,22 @@ impl<const N: usize> Default for FixedLu<N> {
 }
 
 impl<const N: usize> FixedLu<N> {
+    /// Factorises `I − c J` for `J` row-major `N × N` (the implicit steps' matrix, `c = γh`);
+    /// `false` when singular.
+    #[inline]
+    pub fn refactor_identity_minus(&mut self, c: f64, jac: &[f64]) -> bool {
+        let mut matrix = [[0.0; N]; N];
+        for (i, row) in matrix.iter_mut().enumerate() {
+            for (j, m) in row.iter_mut().enumerate() {
+                *m = -c * jac[i * N + j];
+            }
+        }
+        for i in 0..N {
+            matrix[i][i] += 1.0;
+        }
+        self.refactor(&matrix)
+    }
+
     /// Factorises `a` into this value's storage; `false` when singular, exactly as
     /// [`DenseLu::refactor`] (the stored factorisation is then unusable).
     #[inline]

@@ -57,41 +57,26 @@ trait Registers: Scalar {
     fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R;
 }
 
-impl Registers for f64 {
-    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
-        VALUE_REGISTERS.with(|r| match r.try_borrow_mut() {
-            Ok(mut regs) => f(&mut regs),
-            Err(_) => f(&mut Vec::new()),
-        })
-    }
+/// [`Registers`] for a scalar type from its thread-local register file.
+macro_rules! registers {
+    ($($scalar:ty => $file:ident),* $(,)?) => {$(
+        impl Registers for $scalar {
+            fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
+                $file.with(|r| match r.try_borrow_mut() {
+                    Ok(mut regs) => f(&mut regs),
+                    Err(_) => f(&mut Vec::new()),
+                })
+            }
+        }
+    )*};
 }
 
-impl Registers for Dual64 {
-    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
-        DUAL_REGISTERS.with(|r| match r.try_borrow_mut() {
-            Ok(mut regs) => f(&mut regs),
-            Err(_) => f(&mut Vec::new()),
-        })
-    }
-}
-
-impl Registers for DualMulti {
-    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
-        MULTI_REGISTERS.with(|r| match r.try_borrow_mut() {
-            Ok(mut regs) => f(&mut regs),
-            Err(_) => f(&mut Vec::new()),
-        })
-    }
-}
-
-impl Registers for DualState {
-    fn with_registers<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R {
-        STATE_REGISTERS.with(|r| match r.try_borrow_mut() {
-            Ok(mut regs) => f(&mut regs),
-            Err(_) => f(&mut Vec::new()),
-        })
-    }
-}
+registers!(
+    f64 => VALUE_REGISTERS,
+    Dual64 => DUAL_REGISTERS,
+    DualMulti => MULTI_REGISTERS,
+    DualState => STATE_REGISTERS,
+);
 
 /// A plant compiled from a [`ModelDefinition`].
 #[derive(Debug, Clone)]

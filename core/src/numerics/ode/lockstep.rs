@@ -177,34 +177,67 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
     /// All stages converged: the step is accepted or rejected, and the next one begun.
     fn end_step(&mut self) -> Result<bool, SolverError> {
         let options = &self.job.options;
-        match self
+        let err = self
             .w
-            .finish(&self.x, &mut self.x_new, self.h_step, options, self.slow)
-        {
-            Some(err) if err <= 1.0 => {
-                std::mem::swap(&mut self.x, &mut self.x_new);
-                let x = self.x.iter().copied();
-                self.control.accepted(err, self.h_step, self.lands, x);
-                self.w.accept();
-                if self.lands {
-                    self.states.push(self.x.to_vec());
-                }
-            }
-            Some(err) => self.control.rejected(err, self.h_step),
-            None => self.control.failed(self.h_step),
+            .finish(&self.x, &mut self.x_new, self.h_step, options, self.slow);
+        if settle(
+            &mut self.control,
+            &mut self.states,
+            err,
+            self.h_step,
+            self.lands,
+            &self.x_new,
+        ) {
+            std::mem::swap(&mut self.x, &mut self.x_new);
+            self.w.accept();
         }
         self.next_step()
     }
 
     fn trajectory(self) -> Trajectory<f64> {
-        let stats = self.control.stats;
-        Trajectory {
-            states: self.states,
-            state_min: stats.state_min,
-            state_max: stats.state_max,
-            steps: stats.steps,
-            rejected: stats.rejected,
+        trajectory(self.states, self.control)
+    }
+}
+
+/// A finished step's verdict given to `control` (`err`: the scaled error estimate, `None`
+/// when the step failed); `true` when accepted, its new state `x_new` then kept in `states`
+/// if it landed on an output time.
+fn settle<const N: usize>(
+    control: &mut Control,
+    states: &mut Vec<Vec<f64>>,
+    err: Option<f64>,
+    h_step: f64,
+    lands: bool,
+    x_new: &[f64; N],
+) -> bool {
+    match err {
+        Some(err) if err <= 1.0 => {
+            control.accepted(err, h_step, lands, x_new.iter().copied());
+            if lands {
+                states.push(x_new.to_vec());
+            }
+            true
         }
+        Some(err) => {
+            control.rejected(err, h_step);
+            false
+        }
+        None => {
+            control.failed(h_step);
+            false
+        }
+    }
+}
+
+/// A lane's run's trajectory: its states at the output times and its control's counts.
+fn trajectory(states: Vec<Vec<f64>>, control: Control) -> Trajectory<f64> {
+    let stats = control.stats;
+    Trajectory {
+        states,
+        state_min: stats.state_min,
+        state_max: stats.state_max,
+        steps: stats.steps,
+        rejected: stats.rejected,
     }
 }
 
@@ -275,30 +308,22 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> RosenbrockRun<'p, S, N> {
             return Ok(true);
         }
         self.w.third(&problem, &self.x);
-        match self.w.finish(&self.x, &mut self.x_new, &self.job.options) {
-            Some(err) if err <= 1.0 => {
-                self.x = self.x_new;
-                let x = self.x.iter().copied();
-                self.control.accepted(err, self.h_step, self.lands, x);
-                if self.lands {
-                    self.states.push(self.x.to_vec());
-                }
-            }
-            Some(err) => self.control.rejected(err, self.h_step),
-            None => self.control.failed(self.h_step),
+        let err = self.w.finish(&self.x, &mut self.x_new, &self.job.options);
+        if settle(
+            &mut self.control,
+            &mut self.states,
+            err,
+            self.h_step,
+            self.lands,
+            &self.x_new,
+        ) {
+            self.x = self.x_new;
         }
         self.next_step()
     }
 
     fn trajectory(self) -> Trajectory<f64> {
-        let stats = self.control.stats;
-        Trajectory {
-            states: self.states,
-            state_min: stats.state_min,
-            state_max: stats.state_max,
-            steps: stats.steps,
-            rejected: stats.rejected,
-        }
+        trajectory(self.states, self.control)
     }
 }
 

@@ -89,14 +89,7 @@ impl<const N: usize> RosenbrockWork<N> {
         state_jacobian_and_rhs_into(problem, x, &mut self.jac_work, &mut self.jac, &mut self.f0);
         let hg = h * GAMMA;
         self.hg = hg;
-        let mut matrix = [[0.0; N]; N];
-        for (i, row) in matrix.iter_mut().enumerate() {
-            for (j, m) in row.iter_mut().enumerate() {
-                *m = -hg * self.jac[i * N + j];
-            }
-            row[i] += 1.0;
-        }
-        if !self.lu.refactor(&matrix) {
+        if !self.lu.refactor_identity_minus(hg, &self.jac) {
             return false;
         }
         // γ h (I/(γh) − J)⁻¹ (f + Σ c g / h) = (I − γhJ)⁻¹ (γh f + γ Σ c g)

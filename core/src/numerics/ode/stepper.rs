@@ -318,16 +318,7 @@ impl<const N: usize> FixedWork<N> {
 
     /// Factorises `I − hγ J` into `lu`; `false` when singular.
     fn factor(&mut self, hg: f64) -> bool {
-        let mut matrix = [[0.0; N]; N];
-        for (i, row) in matrix.iter_mut().enumerate() {
-            for (j, m) in row.iter_mut().enumerate() {
-                *m = -hg * self.jac[i * N + j];
-            }
-        }
-        for i in 0..N {
-            matrix[i][i] += 1.0;
-        }
-        let ok = self.lu.refactor(&matrix);
+        let ok = self.lu.refactor_identity_minus(hg, &self.jac);
         self.lu_hg = if ok { hg } else { f64::NAN };
         ok
     }
