@@ -239,9 +239,8 @@ fn initial_step<D: Scalar, S: OdeSystem + ?Sized>(
 }
 
 /// Runs [`drive`] in `f64` with the fixed-size stepper when the state size has one (1 to 8
-/// states), else with the generic one; `strict` as [`FixedWork`]'s.
+/// states), else with the generic one.
 pub(super) fn drive_f64<S: OdeSystem + ?Sized>(
-    strict: bool,
     problem: &Problem<'_, S, f64>,
     x0: &[f64],
     t0: f64,
@@ -252,7 +251,7 @@ pub(super) fn drive_f64<S: OdeSystem + ?Sized>(
     macro_rules! fixed {
         ($($n:literal)*) => {
             match x0.len() {
-                $($n => drive(problem, x0, t0, times, options, FixedWork::<$n>::new(strict), accepted),)*
+                $($n => drive(problem, x0, t0, times, options, FixedWork::<$n>::new(), accepted),)*
                 n => {
                     let w = Work::new(n).ok_or(SolverError::NoStates)?;
                     drive(problem, x0, t0, times, options, w, accepted)

@@ -54,8 +54,6 @@ struct Run<'p, S: ?Sized, const N: usize> {
     lands: bool,
     hg: f64,
     inverse_scale: [f64; N],
-    /// Whether a stage of this step converged slowly.
-    slow: bool,
     /// The stage being solved: its index, base point, iterate, `f` at the iterate, and Newton
     /// iteration.
     s: usize,
@@ -72,11 +70,10 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
         let x = <[f64; N]>::try_from(job.x0.as_slice()).map_err(|_| SolverError::NoStates)?;
         let problem = Problem::new(job.system, &job.u, &job.xi);
         let control = Control::new(&problem, &job.x0, job.t0, &job.times, &job.options)?;
-        let strict = job.options.rtol < STRICT_NEWTON_BELOW_RTOL;
         let mut run = Self {
             states: Vec::with_capacity(job.times.len()),
             job,
-            w: FixedWork::new(strict),
+            w: FixedWork::new(),
             control,
             x,
             x_new: x,
@@ -84,7 +81,6 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
             lands: false,
             hg: 0.0,
             inverse_scale: [0.0; N],
-            slow: false,
             s: 0,
             base: [0.0; N],
             z: [0.0; N],
@@ -110,7 +106,6 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
                 Some(inverse_scale) => {
                     (self.h_step, self.lands, self.hg) = (h_step, lands, h_step * GAMMA);
                     self.inverse_scale = inverse_scale;
-                    self.slow = false;
                     self.start_stage(0);
                     return Ok(true);
                 }
@@ -150,8 +145,7 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
     fn judge(&mut self, norm: f64) -> Result<bool, SolverError> {
         match self.w.judge(&mut self.newton, norm) {
             Verdict::Continue => Ok(true),
-            Verdict::Converged { slow } => {
-                self.slow |= slow;
+            Verdict::Converged => {
                 self.w.stage_end(self.s, &self.z, &self.base, self.hg);
                 if self.s + 1 < STAGES {
                     self.start_stage(self.s + 1);
@@ -161,15 +155,8 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
                 }
             }
             Verdict::Failed => {
-                let problem = Problem::new(self.job.system, &self.job.u, &self.job.xi);
-                if self.w.retry(&problem, &self.x, self.hg) {
-                    self.slow = false;
-                    self.start_stage(0);
-                    Ok(true)
-                } else {
-                    self.control.failed(self.h_step);
-                    self.next_step()
-                }
+                self.control.failed(self.h_step);
+                self.next_step()
             }
         }
     }
@@ -179,7 +166,7 @@ impl<'p, S: OdeSystem + ?Sized, const N: usize> Run<'p, S, N> {
         let options = &self.job.options;
         let err = self
             .w
-            .finish(&self.x, &mut self.x_new, self.h_step, options, self.slow);
+            .finish(&self.x, &mut self.x_new, self.h_step, options);
         if settle(
             &mut self.control,
             &mut self.states,
@@ -450,7 +437,7 @@ mod tests {
     use crate::numerics::ode::integrate;
     use crate::numerics::test_systems::Cascade;
 
-    /// Varied jobs of the three-state cascade: strict and simplified Newton iterations, several
+    /// Varied jobs of the three-state cascade: strict SDIRK and Rosenbrock runs (rtol 1e-4), several
     /// output grids, a step budget too small to finish, bad times, no times, a wrong size.
     fn jobs() -> Vec<Job<'static, Cascade>> {
         let mut jobs = Vec::new();

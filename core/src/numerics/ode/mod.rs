@@ -136,7 +136,6 @@ pub fn integrate<D: Scalar, S: OdeSystem + ?Sized>(
             });
         }
         drive_f64(
-            strict,
             &problem.with_xi(&xi_values),
             &x0_values,
             t0,

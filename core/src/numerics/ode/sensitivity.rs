@@ -87,61 +87,53 @@ fn general<S: OdeSystem + ?Sized>(
     let mut lu = DenseLu::factor(&identity(n), n).ok_or(SolverError::NoStates)?;
     let mut failure: Option<SolverError> = None;
     // strict: the stage derivatives are exact only at stages solved to convergence
-    let run = drive_f64(
-        true,
-        problem,
-        x0,
-        t0,
-        times,
-        options,
-        |stage, h, x, landed, _| {
-            if failure.is_some() {
+    let run = drive_f64(problem, x0, t0, times, options, |stage, h, x, landed, _| {
+        if failure.is_some() {
+            return;
+        }
+        let hg = h * GAMMA;
+        let inverse_hg = 1.0 / hg;
+        for s in 0..STAGES {
+            let z = stage[s];
+            // ∂f/∂x and ∂f/∂ξ at the stage, in one multi-direction pass for small systems
+            jacobians_into(problem, z, &mut jac_work, &mut jac, &mut fp);
+            for (m, j) in matrix.iter_mut().zip(&jac) {
+                *m = -hg * j;
+            }
+            for i in 0..n {
+                matrix[i * n + i] += 1.0;
+            }
+            if !lu.refactor(&matrix) {
+                failure = Some(SolverError::SingularJacobian {
+                    context: "sensitivity stage matrix".into(),
+                });
                 return;
             }
-            let hg = h * GAMMA;
-            let inverse_hg = 1.0 / hg;
-            for s in 0..STAGES {
-                let z = stage[s];
-                // ∂f/∂x and ∂f/∂ξ at the stage, in one multi-direction pass for small systems
-                jacobians_into(problem, z, &mut jac_work, &mut jac, &mut fp);
-                for (m, j) in matrix.iter_mut().zip(&jac) {
-                    *m = -hg * j;
+            for i in 0..n * p {
+                let mut b = sens[i];
+                for j in 0..s {
+                    b += h * A[s][j] * dk[j][i];
                 }
+                dbase[i] = b;
+            }
+            for k in 0..p {
                 for i in 0..n {
-                    matrix[i * n + i] += 1.0;
+                    column[i] = dbase[i * p + k] + hg * fp[i * p + k];
                 }
-                if !lu.refactor(&matrix) {
-                    failure = Some(SolverError::SingularJacobian {
-                        context: "sensitivity stage matrix".into(),
-                    });
-                    return;
-                }
-                for i in 0..n * p {
-                    let mut b = sens[i];
-                    for j in 0..s {
-                        b += h * A[s][j] * dk[j][i];
-                    }
-                    dbase[i] = b;
-                }
-                for k in 0..p {
-                    for i in 0..n {
-                        column[i] = dbase[i * p + k] + hg * fp[i * p + k];
-                    }
-                    lu.solve(&mut column);
-                    for i in 0..n {
-                        dk[s][i * p + k] = (column[i] - dbase[i * p + k]) * inverse_hg;
-                        if s == STAGES - 1 {
-                            sens[i * p + k] = column[i];
-                        }
+                lu.solve(&mut column);
+                for i in 0..n {
+                    dk[s][i * p + k] = (column[i] - dbase[i * p + k]) * inverse_hg;
+                    if s == STAGES - 1 {
+                        sens[i * p + k] = column[i];
                     }
                 }
             }
-            if landed {
-                states.push(x.to_vec());
-                sensitivities.push(sens.clone());
-            }
-        },
-    )?;
+        }
+        if landed {
+            states.push(x.to_vec());
+            sensitivities.push(sens.clone());
+        }
+    })?;
     if let Some(e) = failure {
         return Err(e);
     }
@@ -179,7 +171,6 @@ fn fixed_size<const N: usize, S: OdeSystem + ?Sized>(
     let mut failure: Option<SolverError> = None;
     // strict: the stage derivatives are exact only at stages solved to convergence
     let run = drive_f64(
-        true,
         problem,
         x0,
         t0,

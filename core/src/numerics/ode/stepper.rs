@@ -217,44 +217,20 @@ fn step<D: Scalar, S: OdeSystem + ?Sized>(
     Some(e)
 }
 
-/// The `f64` step for a state size `N` known at compile time, on stack arrays.
-///
-/// It iterates a simplified Newton method as [`step`] does, with two savings a values-only run
-/// can afford (its steps are controlled by the error estimate whatever the Newton matrix):
-///
-/// - the Jacobian is kept from step to step and re-evaluated only when the Newton iteration
-///   converged slowly (more than [`SLOW_NEWTON`] iterations in a stage) or failed, in which case
-///   the step is retried at once with a fresh Jacobian; `I − hγJ` is refactorised whenever `h`
-///   changes (a 3 × 3 LU costs little next to a Jacobian);
-/// - the first stage starts from `x + hγ f(x)`, with `f(x)` the last stage derivative of the
-///   previous step (the method is stiffly accurate, so that stage is the new state), instead of
-///   from `x`.
-///
-/// The stages still converge to the Newton tolerance, so the result differs from [`step`]'s only
-/// within the integration tolerances.
+/// The `f64` step for a state size `N` known at compile time, on stack arrays, in named pieces
+/// (the lockstep engine interleaves them): exactly [`step`]'s iteration, a Jacobian at every
+/// step's start (evaluated, or the one [`Stepper::take_jacobian`] gave at that state), the stages
+/// started as [`step`] starts them and iterated until the increment is below κ. The values-only
+/// runs below [`STRICT_NEWTON_BELOW_RTOL`] and the sensitivity runs take it; looser values-only
+/// runs take the Rosenbrock method.
 pub(super) struct FixedWork<const N: usize> {
     k: [[f64; N]; STAGES],
     stages: [[f64; N]; STAGES],
     jac: Vec<f64>,
     lu: FixedLu<N>,
     jac_work: JacobianWork,
-    /// Whether `jac` holds a Jacobian that may be reused.
-    jac_valid: bool,
-    /// Whether `jac` was evaluated at the current step's start.
-    jac_fresh: bool,
-    /// Re-evaluate the Jacobian at the next step.
-    jac_stale: bool,
-    /// The `hγ` that `lu` factorises `I − hγJ` for (NaN: none).
-    lu_hg: f64,
-    /// `f(x)` at the current state, when known (after an accepted step).
-    fx: Option<[f64; N]>,
-    /// The last convergence measure η = θ/(1 − θ) of the Newton iteration.
-    eta: f64,
-    /// Exactly [`step`]'s iteration: a fresh Jacobian every step, the stages started as [`step`]
-    /// does and iterated until the increment is below κ.
-    strict: bool,
-    /// Strict: `jac` was given at the current state ([`Stepper::take_jacobian`]), so the next
-    /// step's start need not evaluate it.
+    /// `jac` was given at the current state ([`Stepper::take_jacobian`]), so the next step's
+    /// start need not evaluate it.
     jac_given: bool,
 }
 
@@ -264,9 +240,6 @@ pub(super) struct FixedWork<const N: usize> {
 /// point that a perturbation could move. At or above it, a values-only run of 1 to 8 states is
 /// integrated by the Rosenbrock method instead, which has no iteration to stop.
 pub const STRICT_NEWTON_BELOW_RTOL: f64 = 1e-6;
-
-/// More simplified-Newton iterations than this in a stage mark the Jacobian as stale.
-const SLOW_NEWTON: usize = 2;
 
 /// The Newton tolerance κ, on the scaled norm of the iteration error (the usual 0.03).
 const NEWTON_KAPPA: f64 = 0.03;
@@ -278,9 +251,6 @@ pub(super) struct Newton {
     iteration: usize,
     /// The last increment's scaled norm (∞ before the first).
     previous: f64,
-    /// η = θ/(1 − θ) bounds the error left after an increment by η × the increment (θ the
-    /// contraction factor); the first increment uses the previous stage's (Hairer).
-    eta: f64,
 }
 
 /// What an increment leaves a stage's Newton iteration at.
@@ -288,8 +258,8 @@ pub(super) struct Newton {
 pub(super) enum Verdict {
     /// Another increment is needed.
     Continue,
-    /// Converged; `slow` when it took more than [`SLOW_NEWTON`] increments.
-    Converged { slow: bool },
+    /// Converged.
+    Converged,
     /// Diverged, or not converged within its increments: the step fails.
     Failed,
 }
@@ -298,34 +268,20 @@ pub(super) enum Verdict {
 const MAX_NEWTON: usize = 12;
 
 impl<const N: usize> FixedWork<N> {
-    pub(super) fn new(strict: bool) -> Self {
+    pub(super) fn new() -> Self {
         Self {
-            strict,
             k: [[0.0; N]; STAGES],
             stages: [[0.0; N]; STAGES],
             jac: vec![0.0; N * N],
             lu: FixedLu::default(),
             jac_work: JacobianWork::default(),
-            jac_valid: false,
-            jac_fresh: false,
-            jac_stale: true,
-            lu_hg: f64::NAN,
-            fx: None,
-            eta: 1.0,
             jac_given: false,
         }
     }
 
-    /// Factorises `I − hγ J` into `lu`; `false` when singular.
-    fn factor(&mut self, hg: f64) -> bool {
-        let ok = self.lu.refactor_identity_minus(hg, &self.jac);
-        self.lu_hg = if ok { hg } else { f64::NAN };
-        ok
-    }
-
-    /// The start of a step of size `h` from `x`: the Jacobian kept, given or evaluated, and
-    /// `I − hγJ` factorised; the Newton increments' weights, or `None` when that matrix is
-    /// singular (the step fails).
+    /// The start of a step of size `h` from `x`: the Jacobian given or evaluated, and `I − hγJ`
+    /// factorised; the Newton increments' weights, or `None` when that matrix is singular (the
+    /// step fails).
     pub(super) fn begin<S: OdeSystem + ?Sized>(
         &mut self,
         problem: &Problem<'_, S, f64>,
@@ -338,19 +294,11 @@ impl<const N: usize> FixedWork<N> {
         for i in 0..N {
             inverse_scale[i] = 1.0 / (options.atol(i) + options.rtol * x[i].abs());
         }
-        self.jac_fresh = false;
-        if std::mem::take(&mut self.jac_given) {
-            // the Jacobian at `x` the strict branch below would evaluate, bit for bit
-            (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
-            self.lu_hg = f64::NAN;
-        } else if !self.jac_valid || self.jac_stale || self.strict {
+        // a given Jacobian is the one at `x` the evaluation would give, bit for bit
+        if !std::mem::take(&mut self.jac_given) {
             state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
-            (self.jac_valid, self.jac_fresh, self.jac_stale) = (true, true, false);
-            self.lu_hg = f64::NAN;
         }
-        // the exact `!=` on purpose: any change of h needs a new factorisation
-        #[allow(clippy::float_cmp)]
-        if self.lu_hg != hg && !self.factor(hg) {
+        if !self.lu.refactor_identity_minus(hg, &self.jac) {
             return None;
         }
         Some(inverse_scale)
@@ -374,25 +322,11 @@ impl<const N: usize> FixedWork<N> {
                 b += self.k[j][i] * (h * A[s][j]);
             }
             base[i] = b;
-            z[i] = if s > 0 {
-                b + self.k[s - 1][i] * hg
-            } else if let (Some(fx), false) = (&self.fx, self.strict) {
-                b + fx[i] * hg
-            } else {
-                b
-            };
+            z[i] = if s > 0 { b + self.k[s - 1][i] * hg } else { b };
         }
-        let eta = if self.strict {
-            f64::INFINITY
-        } else {
-            // η_old^0.75 (Hairer uses the power 0.8)
-            let e = self.eta.max(f64::EPSILON).sqrt();
-            e * e.sqrt()
-        };
         let newton = Newton {
             iteration: 0,
             previous: f64::INFINITY,
-            eta,
         };
         (base, z, newton)
     }
@@ -424,32 +358,16 @@ impl<const N: usize> FixedWork<N> {
 
     /// Judges an increment of scaled norm `norm` of the Newton iteration `newton`.
     #[inline(always)]
-    pub(super) fn judge(&mut self, newton: &mut Newton, norm: f64) -> Verdict {
+    pub(super) fn judge(&self, newton: &mut Newton, norm: f64) -> Verdict {
         if !norm.is_finite() || norm > 2.0 * newton.previous {
             return Verdict::Failed;
         }
-        if newton.iteration > 0 && !self.strict {
-            let theta = norm / newton.previous;
-            newton.eta = if theta < 0.99 {
-                theta / (1.0 - theta)
-            } else {
-                f64::INFINITY
-            };
-        }
-        if norm < NEWTON_KAPPA || newton.eta * norm < NEWTON_KAPPA {
-            if !self.strict {
-                self.eta = newton.eta;
-            }
-            return Verdict::Converged {
-                slow: newton.iteration >= SLOW_NEWTON,
-            };
+        if norm < NEWTON_KAPPA {
+            return Verdict::Converged;
         }
         newton.previous = norm;
         newton.iteration += 1;
         if newton.iteration == MAX_NEWTON {
-            if !self.strict {
-                self.eta = newton.eta;
-            }
             return Verdict::Failed;
         }
         Verdict::Continue
@@ -465,36 +383,15 @@ impl<const N: usize> FixedWork<N> {
         self.stages[s] = *z;
     }
 
-    /// After a stage failed in a step from `x`: `true` when the step is to be tried again at
-    /// once, with a fresh Jacobian (now evaluated and factorised); `false` when it fails (its
-    /// Jacobian was fresh, so it is marked stale, or the fresh one is singular).
-    pub(super) fn retry<S: OdeSystem + ?Sized>(
-        &mut self,
-        problem: &Problem<'_, S, f64>,
-        x: &[f64; N],
-        hg: f64,
-    ) -> bool {
-        if self.jac_fresh {
-            self.jac_stale = true;
-            return false;
-        }
-        state_jacobian_into(problem, x, &mut self.jac_work, &mut self.jac);
-        (self.jac_fresh, self.jac_stale) = (true, false);
-        self.factor(hg)
-    }
-
-    /// The end of a step of size `h` from `x` whose stages all converged (`slow` when one was
-    /// slow): the new state into `x_new` and the scaled error norm, `None` when either is not
-    /// finite.
+    /// The end of a step of size `h` from `x` whose stages all converged: the new state into
+    /// `x_new` and the scaled error norm, `None` when either is not finite.
     pub(super) fn finish(
         &mut self,
         x: &[f64; N],
         x_new: &mut [f64; N],
         h: f64,
         options: &OdeOptions,
-        slow: bool,
     ) -> Option<f64> {
-        self.jac_stale |= slow;
         *x_new = self.stages[STAGES - 1];
         let mut err = [0.0; N];
         for i in 0..N {
@@ -515,9 +412,8 @@ impl<const N: usize> FixedWork<N> {
         Some(e)
     }
 
-    /// The stages of one step with the current Newton matrix: `Some(slow)` when every stage
-    /// converged (`slow` when one needed more than [`SLOW_NEWTON`] iterations), `None` when one
-    /// did not.
+    /// The stages of one step with the current Newton matrix: `true` when every stage
+    /// converged.
     #[inline(always)]
     fn stages<S: OdeSystem + ?Sized>(
         &mut self,
@@ -526,9 +422,8 @@ impl<const N: usize> FixedWork<N> {
         inverse_scale: &[f64; N],
         h: f64,
         hg: f64,
-    ) -> Option<bool> {
+    ) -> bool {
         let mut f = [0.0; N];
-        let mut slow = false;
         for s in 0..STAGES {
             let (base, mut z, mut newton) = self.stage_start(s, x, h, hg);
             loop {
@@ -536,16 +431,13 @@ impl<const N: usize> FixedWork<N> {
                 let norm = self.increment(&mut z, &base, &f, hg, inverse_scale);
                 match self.judge(&mut newton, norm) {
                     Verdict::Continue => {}
-                    Verdict::Converged { slow: this } => {
-                        slow |= this;
-                        break;
-                    }
-                    Verdict::Failed => return None,
+                    Verdict::Converged => break,
+                    Verdict::Failed => return false,
                 }
             }
             self.stage_end(s, &z, &base, hg);
         }
-        Some(slow)
+        true
     }
 }
 
@@ -565,28 +457,18 @@ impl<const N: usize> Stepper<f64> for FixedWork<N> {
             return None;
         };
         let inverse_scale = self.begin(problem, x, h, options)?;
-        let hg = h * GAMMA;
-        let slow = loop {
-            match self.stages(problem, x, &inverse_scale, h, hg) {
-                Some(slow) => break slow,
-                None if self.retry(problem, x, hg) => {}
-                None => return None,
-            }
-        };
-        self.finish(x, x_new, h, options, slow)
+        if !self.stages(problem, x, &inverse_scale, h, h * GAMMA) {
+            return None;
+        }
+        self.finish(x, x_new, h, options)
     }
 
     fn stage(&self, s: usize) -> &[f64] {
         &self.stages[s]
     }
 
-    fn accept(&mut self) {
-        self.fx = Some(self.k[STAGES - 1]);
-    }
-
     fn take_jacobian(&mut self, jac: &[f64]) {
-        // only the strict iteration evaluates a Jacobian at every step's start
-        if self.strict && jac.len() == self.jac.len() {
+        if jac.len() == self.jac.len() {
             self.jac.copy_from_slice(jac);
             self.jac_given = true;
         }
@@ -601,14 +483,11 @@ mod tests {
 
     /// Two steps of `h` from `x0`, the second after `between` has seen the stepper and the
     /// state; the states and every stage of the second step, as bits.
-    fn two_steps(
-        strict: bool,
-        between: impl Fn(&mut FixedWork<3>, &[f64]),
-    ) -> (Vec<u64>, Vec<Vec<u64>>) {
+    fn two_steps(between: impl Fn(&mut FixedWork<3>, &[f64])) -> (Vec<u64>, Vec<Vec<u64>>) {
         let xi = [0.7, 1.3, 0.9, 0.4, 2.0];
         let problem = Problem::new(&Cascade, &[1.5, 0.5], &xi);
         let options = OdeOptions::new(1e-9, 1e-12);
-        let mut w = FixedWork::<3>::new(strict);
+        let mut w = FixedWork::<3>::new();
         let (x0, mut x1, mut x2) = ([0.2, 0.05, 0.6], [0.0; 3], [0.0; 3]);
         w.step(&problem, &problem, &x0, &mut x1, 0.01, &options)
             .expect("steps");
@@ -625,13 +504,13 @@ mod tests {
     fn a_given_jacobian_is_the_one_a_strict_step_would_evaluate() {
         let xi = [0.7, 1.3, 0.9, 0.4, 2.0];
         let problem = Problem::new(&Cascade, &[1.5, 0.5], &xi);
-        let evaluated = two_steps(true, |_, _| {});
-        let given = two_steps(true, |w, x| {
+        let evaluated = two_steps(|_, _| {});
+        let given = two_steps(|w, x| {
             w.take_jacobian(&state_jacobian(&problem, x));
         });
         assert_eq!(given, evaluated);
         // the given Jacobian is the one used: a wrong one changes the step
-        let wrong = two_steps(true, |w, x| {
+        let wrong = two_steps(|w, x| {
             let jac: Vec<f64> = state_jacobian(&problem, x)
                 .iter()
                 .map(|j| 2.0 * j)
@@ -639,9 +518,5 @@ mod tests {
             w.take_jacobian(&jac);
         });
         assert_ne!(wrong, evaluated);
-        // the values-only iteration keeps its own Jacobian: it ignores what it is given
-        let kept = two_steps(false, |_, _| {});
-        let offered = two_steps(false, |w, _| w.take_jacobian(&[9.0; 9]));
-        assert_eq!(offered, kept);
     }
 }
