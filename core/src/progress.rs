@@ -93,16 +93,34 @@ pub struct Parts<'a> {
     width: f64,
     /// Each part's latest fraction, as the bits of a non-negative `f64` (ordered as the values).
     done: Vec<AtomicU64>,
+    /// Each part's share of the slot (summing to 1).
+    shares: Vec<f64>,
 }
 
 impl<'a> Parts<'a> {
     /// `n` parts covering `[start, start + width]` of `parent`.
     pub fn new(parent: &'a dyn Progress, start: f64, width: f64, n: usize) -> Self {
+        Self::weighted(parent, start, width, &vec![1.0; n])
+    }
+
+    /// Parts covering `[start, start + width]` of `parent` in proportion to `weights` (parts of
+    /// different sizes, such as a set of designs and the trainings that follow each; a
+    /// non-positive or non-finite weight counts as none).
+    pub fn weighted(parent: &'a dyn Progress, start: f64, width: f64, weights: &[f64]) -> Self {
+        let kept: Vec<f64> = weights
+            .iter()
+            .map(|&w| if w.is_finite() && w > 0.0 { w } else { 0.0 })
+            .collect();
+        let total: f64 = kept.iter().sum();
         Self {
             parent,
             start,
             width,
-            done: (0..n).map(|_| AtomicU64::new(0.0f64.to_bits())).collect(),
+            done: kept.iter().map(|_| AtomicU64::new(0.0f64.to_bits())).collect(),
+            shares: kept
+                .iter()
+                .map(|w| if total > 0.0 { w / total } else { 0.0 })
+                .collect(),
         }
     }
 
@@ -129,13 +147,13 @@ impl Progress for Part<'_> {
             return;
         }
         slot.fetch_max(fraction.clamp(0.0, 1.0).to_bits(), Ordering::Relaxed);
-        let sum: f64 = p
+        let mean: f64 = p
             .done
             .iter()
-            .map(|d| f64::from_bits(d.load(Ordering::Relaxed)))
+            .zip(&p.shares)
+            .map(|(d, share)| share * f64::from_bits(d.load(Ordering::Relaxed)))
             .sum();
-        p.parent
-            .report(p.start + p.width * sum / p.done.len().max(1) as f64);
+        p.parent.report(p.start + p.width * mean);
     }
     fn cancelled(&self) -> bool {
         self.parts.parent.cancelled()
@@ -165,5 +183,22 @@ mod tests {
         assert!((parent.fraction() - 1.0).abs() < 1e-15);
         parent.cancel();
         assert!(parts.part(3).cancelled());
+    }
+
+    #[test]
+    fn weighted_parts_report_in_proportion_to_their_weights() {
+        let parent = Tracker::default();
+        // a design stage of weight 1 and two trainings of weight 3 (a zero weight counts none)
+        let parts = Parts::weighted(&parent, 0.0, 1.0, &[1.0, 3.0, 3.0, 0.0, f64::NAN]);
+        parts.part(1).report(1.0);
+        assert!((parent.fraction() - 3.0 / 7.0).abs() < 1e-15);
+        parts.part(0).report(0.5);
+        assert!((parent.fraction() - 3.5 / 7.0).abs() < 1e-15);
+        parts.part(3).report(1.0);
+        parts.part(4).report(1.0);
+        assert!((parent.fraction() - 3.5 / 7.0).abs() < 1e-15);
+        parts.part(0).report(1.0);
+        parts.part(2).report(1.0);
+        assert!((parent.fraction() - 1.0).abs() < 1e-15);
     }
 }

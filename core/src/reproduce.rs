@@ -8,13 +8,12 @@ use serde::{Deserialize, Serialize};
 use crate::design::criteria::Criterion;
 use crate::design::information::PriorMode;
 use crate::design::optimize::{
-    DesignError, DesignOptions, DesignResult, evaluate_design, optimize_all,
+    DesignError, DesignOptions, DesignResult, evaluate_design, optimize_all_then,
 };
 use crate::diagnosis::params::ValidTrainingParams;
 use crate::diagnosis::training::{TrainingError, train};
 use crate::model::three_tank::leak_confounding_ceiling;
 use crate::model::{Plant, TestSpec};
-use rayon::prelude::*;
 
 use crate::progress::{Parts, Progress, Scaled};
 
@@ -148,9 +147,6 @@ pub fn reproduce<P: Plant + ?Sized>(
 ) -> Result<Reproduction, ReproduceError> {
     let spec = plant.spec();
     let n = REPRODUCED.len() as f64;
-    // the optimised designs share their global stage (the same starts, margins and information
-    // whatever the criterion): optimise them together, beside the nominal design's evaluation;
-    // then train at each in turn (each training is parallel inside)
     let fail_design = |name: &str, source| ReproduceError::Design {
         criterion: name.into(),
         source,
@@ -176,53 +172,71 @@ pub fn reproduce<P: Plant + ?Sized>(
             ..design.clone()
         });
     }
+    // the optimised designs share their global stage (the same starts, margins and information
+    // whatever the criterion): optimise them together, beside the nominal design's evaluation;
+    // each design is trained as soon as its search ends (each training is parallel inside too),
+    // so the trainings fill the cores the slower searches leave idle; each training is
+    // deterministic on its own, and the results are collected in order
+    let position: Vec<usize> = optimised
+        .iter()
+        .filter_map(|name| REPRODUCED.iter().position(|r| r == name))
+        .collect();
+    // progress: the designs a quarter, the trainings an equal share each of the rest
+    let mut weights = vec![0.25];
+    weights.extend(REPRODUCED.iter().map(|_| 0.75 / n));
+    let parts = Parts::weighted(progress, 0.0, 1.0, &weights);
+    let design_part = parts.part(0);
     let slot = Scaled {
-        parent: progress,
-        start: 0.25 / n,
-        width: 0.25 * (n - 1.0) / n,
+        parent: &design_part,
+        start: 1.0 / n,
+        width: (n - 1.0) / n,
     };
-    let (nominal, mut optimised_results) = rayon::join(
+    let train_at = |index: usize, details: &DesignResult| {
+        let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
+        train(plant, &u, training, &parts.part(1 + index))
+    };
+    let three_tank = matches!(spec.id.as_str(), "three-tank" | "three-tank-dynamic");
+    let ((nominal, nominal_trained), (optimised_results, accuracy_ceiling)) = rayon::join(
         || {
             let options = DesignOptions {
                 criterion: Criterion::D,
                 ..design.clone()
             };
-            evaluate_design(plant, &spec.nominal_design(), &options)
+            let nominal = evaluate_design(plant, &spec.nominal_design(), &options);
+            let trained = nominal.as_ref().ok().map(|d| train_at(0, d));
+            (nominal, trained)
         },
-        || optimize_all(plant, &parsed, &slot).into_iter(),
-    );
-    let designs: Vec<Result<DesignResult, ReproduceError>> = REPRODUCED
-        .iter()
-        .map(|name| {
-            let r = if *name == "nominal" {
-                nominal.clone()
-            } else {
-                optimised_results
-                    .next()
-                    .unwrap_or(Err(DesignError::Cancelled))
-            };
-            r.map_err(|source| fail_design(name, source))
-        })
-        .collect();
-    let designs: Vec<DesignResult> = designs.into_iter().collect::<Result<_, _>>()?;
-    // the five trainings at once (each is parallel inside too, but has serial stretches: the PCA
-    // fits, the votes, the assessment), beside the three-tank's accuracy ceiling; each training
-    // is deterministic on its own, and the results are collected in order
-    let parts = Parts::new(progress, 0.25, 0.75, designs.len());
-    let three_tank = matches!(spec.id.as_str(), "three-tank" | "three-tank-dynamic");
-    let (trained, accuracy_ceiling) = rayon::join(
         || {
-            designs
-                .par_iter()
-                .enumerate()
-                .map(|(i, details)| {
-                    let u: Vec<f64> = details.design.iter().map(|v| v.value).collect();
-                    train(plant, &u, training, &parts.part(i))
-                })
-                .collect::<Vec<_>>()
+            rayon::join(
+                || {
+                    optimize_all_then(plant, &parsed, &slot, |i, d| {
+                        train_at(position.get(i).map_or(REPRODUCED.len(), |&p| p), d)
+                    })
+                },
+                || three_tank.then(|| leak_confounding_ceiling(spec)),
+            )
         },
-        || three_tank.then(|| leak_confounding_ceiling(spec)),
     );
+    let mut optimised_results = optimised_results.into_iter();
+    let mut designs = Vec::with_capacity(REPRODUCED.len());
+    let mut trained = Vec::with_capacity(REPRODUCED.len());
+    let mut nominal = Some((nominal, nominal_trained));
+    for name in REPRODUCED {
+        let (r, t) = if name == "nominal" {
+            nominal.take().unwrap_or((Err(DesignError::Cancelled), None))
+        } else {
+            optimised_results
+                .next()
+                .unwrap_or((Err(DesignError::Cancelled), None))
+        };
+        designs.push(r.map_err(|source| fail_design(name, source)));
+        trained.push(t);
+    }
+    let designs: Vec<DesignResult> = designs.into_iter().collect::<Result<_, _>>()?;
+    // every design succeeded, so each was trained
+    let trained = trained
+        .into_iter()
+        .map(|t| t.unwrap_or(Err(TrainingError::Cancelled)));
     let mut results = Vec::with_capacity(designs.len());
     for ((name, details), classifier) in REPRODUCED.iter().zip(designs).zip(trained) {
         let classifier = classifier.map_err(|source| ReproduceError::Training {

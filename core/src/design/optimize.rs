@@ -526,6 +526,27 @@ pub fn optimize_all<P: Plant + ?Sized>(
     options: &[DesignOptions],
     progress: &dyn Progress,
 ) -> Vec<Result<DesignResult, DesignError>> {
+    optimize_all_then(plant, options, progress, |_, _| ())
+        .into_iter()
+        .map(|(result, _)| result)
+        .collect()
+}
+
+/// [`optimize_all`], with `then(i, design)` run on each successful set `i`'s design as soon as
+/// its local stage ends, while the other sets' searches go on (a reproduction trains each design
+/// there, so that no core waits for the slowest search); its value is returned beside the
+/// result, `None` for a set that failed.
+pub fn optimize_all_then<P, T, F>(
+    plant: &P,
+    options: &[DesignOptions],
+    progress: &dyn Progress,
+    then: F,
+) -> Vec<(Result<DesignResult, DesignError>, Option<T>)>
+where
+    P: Plant + ?Sized,
+    T: Send,
+    F: Fn(usize, &DesignResult) -> T + Sync,
+{
     // the budgets grow with the design variables, in units of one level's (`Nup`): Σ Nstep
     // levels, plus the free switching times rounded up to whole levels; the random starts and
     // each local search get that many times their budgets (the grid keeps its total, per_axis
@@ -539,18 +560,21 @@ pub fn optimize_all<P: Plant + ?Sized>(
         .iter()
         .map(|o| o.scaled_to_steps(levels))
         .collect::<Vec<_>>();
-    let mut results: Vec<Option<Result<DesignResult, DesignError>>> =
+    let mut results: Vec<Option<(Result<DesignResult, DesignError>, Option<T>)>> =
         (0..options.len()).map(|_| None).collect();
     for (i, o) in options.iter().enumerate() {
         if !o.tests.matches(spec) {
-            results[i] = Some(Err(DesignError::InvalidOption {
+            results[i] = Some((
+                Err(DesignError::InvalidOption {
                 field: "tests",
                 message: format!(
                     "the options ask for {} tests, the plant has {} (apply the plan first)",
-                    o.tests.len(),
-                    spec.n_tests()
-                ),
-            }));
+                        o.tests.len(),
+                        spec.n_tests()
+                    ),
+                }),
+                None,
+            ));
         }
     }
     // groups of valid sets sharing their global stage, in order of first appearance
@@ -560,7 +584,7 @@ pub fn optimize_all<P: Plant + ?Sized>(
             continue;
         }
         if let Err(e) = o.validate() {
-            results[i] = Some(Err(e.into()));
+            results[i] = Some((Err(e.into()), None));
             continue;
         }
         match groups
@@ -580,25 +604,32 @@ pub fn optimize_all<P: Plant + ?Sized>(
         };
         for (i, r) in group
             .iter()
-            .zip(optimize_group(plant, options, group, &slot))
+            .zip(optimize_group(plant, options, group, &slot, &then))
         {
             results[*i] = Some(r);
         }
     }
     results
         .into_iter()
-        .map(|r| r.unwrap_or(Err(DesignError::Cancelled)))
+        .map(|r| r.unwrap_or((Err(DesignError::Cancelled), None)))
         .collect()
 }
 
-/// The sets `group` of `options` (valid, sharing their global stage), in the order of `group`.
-fn optimize_group<P: Plant + ?Sized>(
+/// The sets `group` of `options` (valid, sharing their global stage), in the order of `group`,
+/// each successful one followed by `then` (as [`optimize_all_then`]).
+fn optimize_group<P, T, F>(
     plant: &P,
     options: &[DesignOptions],
     group: &[usize],
     progress: &dyn Progress,
-) -> Vec<Result<DesignResult, DesignError>> {
-    let all = |e: DesignError| group.iter().map(|_| Err(e.clone())).collect();
+    then: &F,
+) -> Vec<(Result<DesignResult, DesignError>, Option<T>)>
+where
+    P: Plant + ?Sized,
+    T: Send,
+    F: Fn(usize, &DesignResult) -> T + Sync,
+{
+    let all = |e: DesignError| group.iter().map(|_| (Err(e.clone()), None)).collect();
     let Some(lead) = group.first().and_then(|&i| options.get(i)) else {
         return Vec::new();
     };
@@ -679,7 +710,9 @@ fn optimize_group<P: Plant + ?Sized>(
                 start: 0.5 + 0.5 * j as f64 / members,
                 width: 0.5 / members,
             };
-            local_stage(&problem, global, per_axis, &measurements, &slot)
+            let result = local_stage(&problem, global, per_axis, &measurements, &slot);
+            let after = result.as_ref().ok().map(|design| then(i, design));
+            (result, after)
         })
         .collect()
 }
