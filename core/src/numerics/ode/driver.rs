@@ -172,6 +172,7 @@ impl Control {
     }
 
     /// The planned step was accepted with scaled error `err`; `x` is the new state.
+    #[inline]
     pub(super) fn accepted(
         &mut self,
         err: f64,
@@ -188,12 +189,20 @@ impl Control {
         if lands {
             self.next += 1;
         }
-        let fac = if err > 0.0 {
+        let fac_max = if self.last_rejected { 1.0 } else { 5.0 };
+        // below these errors `0.9 err^(−1/4)` exceeds `fac_max` by more than the power's
+        // rounding (5.06 > 5 below 1e-3; 1.0024 > 1 below 0.65), so the clamp below gives
+        // `fac_max` whatever the power's last bits: the power (a libm call) is skipped
+        let clamped_below = if self.last_rejected {
+            CLAMPED_AFTER_REJECTION_BELOW
+        } else {
+            CLAMPED_BELOW
+        };
+        let fac = if err > 0.0 && err >= clamped_below {
             0.9 * err.powf(-0.25)
         } else {
             5.0
         };
-        let fac_max = if self.last_rejected { 1.0 } else { 5.0 };
         // a step shortened to land on an output time does not shrink the next one
         self.h = self.h.max(h_step) * fac.clamp(0.2, fac_max);
         self.last_rejected = false;
@@ -213,6 +222,13 @@ impl Control {
         self.last_rejected = true;
     }
 }
+
+/// Accepted errors below which the step-size factor `0.9 err^(−1/4)` is above its upper clamp
+/// of 5 for certain: `0.9 × (1e-3)^(−1/4) = 5.061`.
+const CLAMPED_BELOW: f64 = 1e-3;
+
+/// The same after a rejection, where the upper clamp is 1: `0.9 × 0.65^(−1/4) = 1.0024`.
+const CLAMPED_AFTER_REJECTION_BELOW: f64 = 0.65;
 
 fn initial_step<D: Scalar, S: OdeSystem + ?Sized>(
     problem: &Problem<'_, S, D>,
@@ -292,5 +308,61 @@ mod tests {
             &OdeOptions::new(1e-6, 1e-9),
         );
         assert_eq!(r, Err(SolverError::InvalidTimes));
+    }
+
+    #[test]
+    fn the_skipped_power_would_have_been_clamped() {
+        // at and below each threshold (log-spaced down to the smallest normal error, then some
+        // subnormals), the power's factor clamps to the same value as the constant taken instead
+        for (threshold, fac_max) in [(CLAMPED_BELOW, 5.0), (CLAMPED_AFTER_REJECTION_BELOW, 1.0)] {
+            let mut errors = vec![threshold];
+            while let Some(&last) = errors.last()
+                && last > f64::MIN_POSITIVE
+            {
+                errors.push(last * 0.97);
+            }
+            errors.extend([1e-310, 1e-320, 5e-324]);
+            assert!(errors.len() > 20_000);
+            for err in errors {
+                let with_power = (0.9 * err.powf(-0.25)).clamp(0.2, fac_max);
+                assert_eq!(with_power.to_bits(), 5.0f64.clamp(0.2, fac_max).to_bits());
+                assert!(0.9 * err.powf(-0.25) > fac_max * (1.0 + 1e-3), "{err}");
+            }
+            // just above the threshold the power is taken, and still above the clamp
+            let above = threshold * 1.0001;
+            assert!(0.9 * above.powf(-0.25) > fac_max);
+        }
+    }
+
+    #[test]
+    fn clamped_factors_grow_and_hold_the_step() {
+        let mut control = Control {
+            stats: DriveStats {
+                state_min: vec![0.0],
+                state_max: vec![0.0],
+                steps: 0,
+                rejected: 0,
+            },
+            t: 0.0,
+            h: 1.0,
+            span: 100.0,
+            next: 0,
+            target: 100.0,
+            last_rejected: false,
+        };
+        // a tiny error grows the step by the clamp of 5
+        control.accepted(1e-6, 1.0, false, [0.0].into_iter());
+        assert_eq!(control.h, 5.0);
+        // a rejection shrinks it by 0.9 err^(−1/4); the next accepted step may not grow it,
+        // whatever its error below 0.65 (0.9 × 0.3^(−1/4) = 1.22 clamps to 1)
+        control.rejected(4.0, 5.0);
+        let shrunk = 5.0 * (0.9 * 4.0f64.powf(-0.25));
+        assert_eq!(control.h, shrunk);
+        control.accepted(0.3, shrunk, false, [0.0].into_iter());
+        assert_eq!(control.h, shrunk);
+        // an error above the threshold takes the power: 0.9 × 0.01^(−1/4) = 2.85
+        control.accepted(0.01, shrunk, false, [0.0].into_iter());
+        assert_eq!(control.h, shrunk * (0.9 * 0.01f64.powf(-0.25)));
+        assert_eq!(control.stats.steps, 3);
     }
 }
