@@ -116,7 +116,10 @@ impl<'a> Parts<'a> {
             parent,
             start,
             width,
-            done: kept.iter().map(|_| AtomicU64::new(0.0f64.to_bits())).collect(),
+            done: kept
+                .iter()
+                .map(|_| AtomicU64::new(0.0f64.to_bits()))
+                .collect(),
             shares: kept
                 .iter()
                 .map(|w| if total > 0.0 { w / total } else { 0.0 })

@@ -223,7 +223,9 @@ pub fn reproduce<P: Plant + ?Sized>(
     let mut nominal = Some((nominal, nominal_trained));
     for name in REPRODUCED {
         let (r, t) = if name == "nominal" {
-            nominal.take().unwrap_or((Err(DesignError::Cancelled), None))
+            nominal
+                .take()
+                .unwrap_or((Err(DesignError::Cancelled), None))
         } else {
             optimised_results
                 .next()

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::monotone::{Analysis, Extreme, Monotone, analyse};
-use crate::model::simulate::{Fidelity, run_test};
+use crate::model::simulate::{Fidelity, run_tests_in_lanes};
 use crate::model::{Distribution, ModelError, Plant, PlantSpec};
 
 /// Half-width of the robust parameter box, in standard deviations.
@@ -242,6 +242,10 @@ pub fn robust_points<P: Plant + ?Sized>(plant: &P, mode: ConstraintMode) -> Robu
     }
 }
 
+/// Tasks the robust points' runs are split into (a design evaluation alone keeps two cores
+/// busy; inside a design's parallel stages, they are stolen or run in turn).
+const MARGIN_TASKS: usize = 2;
+
 /// The margins of every state bound at design `u` over the given parameter points.
 ///
 /// # Errors
@@ -255,10 +259,11 @@ pub fn margins<P: Plant + ?Sized>(
     let n = spec.states.len();
     let mut lo = vec![f64::INFINITY; n];
     let mut hi = vec![f64::NEG_INFINITY; n];
-    // Monte Carlo fidelity: state extremes to ~1e-6 relative are ample for a bound
+    // Monte Carlo fidelity: state extremes to ~1e-6 relative are ample for a bound; the points
+    // in a few tasks, each integrating its runs in lockstep lanes
     let runs: Vec<_> = points
-        .par_iter()
-        .map(|xi| run_test(plant, u, xi, Fidelity::MonteCarlo))
+        .par_chunks(points.len().div_ceil(MARGIN_TASKS).max(1))
+        .flat_map_iter(|chunk| run_tests_in_lanes(plant, u, chunk, Fidelity::MonteCarlo))
         .collect();
     for run in runs {
         let run = run?;

@@ -566,9 +566,9 @@ where
         if !o.tests.matches(spec) {
             results[i] = Some((
                 Err(DesignError::InvalidOption {
-                field: "tests",
-                message: format!(
-                    "the options ask for {} tests, the plant has {} (apply the plan first)",
+                    field: "tests",
+                    message: format!(
+                        "the options ask for {} tests, the plant has {} (apply the plan first)",
                         o.tests.len(),
                         spec.n_tests()
                     ),

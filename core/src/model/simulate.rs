@@ -1,12 +1,15 @@
 //! Running a case's test at a design: the noise-free outputs at every sample, and the extremes of
 //! the states over the test (for the state bounds of Eqs. 11-12).
 
+use std::cell::RefCell;
+
 use num_dual::Dual64;
 
 use crate::Scalar;
 use crate::model::{DynamicTest, InitialState, ModelError, Plant, PlantScalar, TestSpec};
 use crate::numerics::Problem;
-use crate::numerics::ode::lanes::{Direct, Integrator, finish};
+use crate::numerics::ode::lanes::{Direct, InLane, Integrator, finish, run_lanes};
+use crate::numerics::ode::lockstep::Lockstep;
 use crate::numerics::ode::{OdeOptions, integrate_with_sensitivities};
 
 /// The noise-free result of one test.
@@ -49,6 +52,73 @@ pub fn run_test<D: PlantScalar, P: Plant + ?Sized>(
         return run_steady(plant, u, xi, *samples);
     }
     finish(run_test_with(plant, u, xi, fidelity, &Direct))
+}
+
+/// Runs integrated together by [`run_tests_in_lanes`].
+const TEST_LANES: usize = 2;
+
+/// [`run_test`] of values at `u` for each of `points`, on this thread: a dynamic test's runs
+/// integrated [`TEST_LANES`] at a time in lockstep (their latency chains interleaved, as the
+/// Monte Carlo runs are), each result [`run_test`]'s bit for bit, in the order of `points`.
+pub fn run_tests_in_lanes<P: Plant + ?Sized>(
+    plant: &P,
+    u: &[f64],
+    points: &[Vec<f64>],
+    fidelity: Fidelity,
+) -> Vec<Result<TestRun<f64>, ModelError>> {
+    let spec = plant.spec();
+    let direct = || {
+        points
+            .iter()
+            .map(|xi| run_test(plant, u, xi, fidelity))
+            .collect()
+    };
+    if points.len() < 2 || !spec.tests().any(|t| matches!(t, TestSpec::Dynamic(_))) {
+        return direct();
+    }
+    macro_rules! by_size {
+        ($($n:literal)*) => {
+            match spec.states.len() {
+                $($n => tests_in_lanes::<P, $n>(plant, u, points, fidelity),)*
+                _ => direct(),
+            }
+        };
+    }
+    by_size!(1 2 3 4 5 6 7 8)
+}
+
+/// [`run_tests_in_lanes`] with an engine for `N` states.
+fn tests_in_lanes<P: Plant + ?Sized, const N: usize>(
+    plant: &P,
+    u: &[f64],
+    points: &[Vec<f64>],
+    fidelity: Fidelity,
+) -> Vec<Result<TestRun<f64>, ModelError>> {
+    let engine = RefCell::new(Lockstep::<P, N, TEST_LANES>::default());
+    let results: RefCell<Vec<Option<Result<TestRun<f64>, ModelError>>>> =
+        RefCell::new(points.iter().map(|_| None).collect());
+    let next = RefCell::new(0..points.len());
+    let lane = |lane: usize| {
+        let (engine, results, next) = (&engine, &results, &next);
+        async move {
+            let integrator = InLane::new(engine, plant, lane);
+            loop {
+                // the queue's borrow ends before the run awaits the engine
+                let Some(i) = next.borrow_mut().next() else {
+                    return;
+                };
+                let run = run_test_with(plant, u, &points[i], fidelity, &integrator).await;
+                results.borrow_mut()[i] = Some(run);
+            }
+        }
+    };
+    run_lanes(&engine, (0..TEST_LANES).map(lane));
+    results
+        .into_inner()
+        .into_iter()
+        .zip(points)
+        .map(|(r, xi)| r.unwrap_or_else(|| run_test(plant, u, xi, fidelity)))
+        .collect()
 }
 
 /// [`run_test`] with its integrations run by `integrator` (as a lane of a thread's lockstep
@@ -454,6 +524,39 @@ mod tests {
 
     fn equal_plan(test: &DynamicTest) -> Vec<Step> {
         step_plan(test, &test.step_times())
+    }
+
+    #[test]
+    fn tests_in_lanes_are_the_direct_runs_bit_for_bit() {
+        use crate::model::three_tank::ThreeTank;
+        let bits = |r: &TestRun<f64>| -> Vec<u64> {
+            let mut b: Vec<u64> = r.samples.iter().map(|v| v.to_bits()).collect();
+            b.extend(r.state_min.iter().chain(&r.state_max).map(|v| v.to_bits()));
+            b
+        };
+        let u = [7.27e-5, 2.0e-5];
+        for (plant, count) in [(ThreeTank::dynamic(), 5), (ThreeTank::steady(), 3)] {
+            let points: Vec<Vec<f64>> = (0..count)
+                .map(|k| vec![1.0 - 0.08 * k as f64, 1e-3 * k as f64, 0.95, 0.8, 0.9])
+                .collect();
+            for fidelity in [Fidelity::MonteCarlo, Fidelity::Design] {
+                let got = run_tests_in_lanes(&plant, &u, &points, fidelity);
+                assert_eq!(got.len(), count);
+                for (r, xi) in got.iter().zip(&points) {
+                    let want = run_test(&plant, &u, xi, fidelity).expect("runs");
+                    assert_eq!(bits(r.as_ref().expect("runs")), bits(&want));
+                }
+            }
+        }
+        // a point of the wrong length fails alone
+        let plant = ThreeTank::dynamic();
+        let points = vec![
+            vec![1.0, 0.0, 0.95, 0.8, 0.95],
+            vec![1.0],
+            vec![0.9, 0.0, 0.95, 0.8, 0.95],
+        ];
+        let got = run_tests_in_lanes(&plant, &u, &points, Fidelity::MonteCarlo);
+        assert!(got[0].is_ok() && got[1].is_err() && got[2].is_ok());
     }
 
     #[test]
