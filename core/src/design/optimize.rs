@@ -532,6 +532,10 @@ pub fn optimize_all<P: Plant + ?Sized>(
         .collect()
 }
 
+/// A set's result from [`optimize_all_then`], with what its continuation returned (`None` when
+/// the set failed).
+pub type ResultThen<T> = (Result<DesignResult, DesignError>, Option<T>);
+
 /// [`optimize_all`], with `then(i, design)` run on each successful set `i`'s design as soon as
 /// its local stage ends, while the other sets' searches go on (a reproduction trains each design
 /// there, so that no core waits for the slowest search); its value is returned beside the
@@ -541,7 +545,7 @@ pub fn optimize_all_then<P, T, F>(
     options: &[DesignOptions],
     progress: &dyn Progress,
     then: F,
-) -> Vec<(Result<DesignResult, DesignError>, Option<T>)>
+) -> Vec<ResultThen<T>>
 where
     P: Plant + ?Sized,
     T: Send,
@@ -560,8 +564,7 @@ where
         .iter()
         .map(|o| o.scaled_to_steps(levels))
         .collect::<Vec<_>>();
-    let mut results: Vec<Option<(Result<DesignResult, DesignError>, Option<T>)>> =
-        (0..options.len()).map(|_| None).collect();
+    let mut results: Vec<Option<ResultThen<T>>> = (0..options.len()).map(|_| None).collect();
     for (i, o) in options.iter().enumerate() {
         if !o.tests.matches(spec) {
             results[i] = Some((
@@ -623,7 +626,7 @@ fn optimize_group<P, T, F>(
     group: &[usize],
     progress: &dyn Progress,
     then: &F,
-) -> Vec<(Result<DesignResult, DesignError>, Option<T>)>
+) -> Vec<ResultThen<T>>
 where
     P: Plant + ?Sized,
     T: Send,

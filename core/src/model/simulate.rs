@@ -95,8 +95,8 @@ fn tests_in_lanes<P: Plant + ?Sized, const N: usize>(
     fidelity: Fidelity,
 ) -> Vec<Result<TestRun<f64>, ModelError>> {
     let engine = RefCell::new(Lockstep::<P, N, TEST_LANES>::default());
-    let results: RefCell<Vec<Option<Result<TestRun<f64>, ModelError>>>> =
-        RefCell::new(points.iter().map(|_| None).collect());
+    type Run = Result<TestRun<f64>, ModelError>;
+    let results: RefCell<Vec<Option<Run>>> = RefCell::new(points.iter().map(|_| None).collect());
     let next = RefCell::new(0..points.len());
     let lane = |lane: usize| {
         let (engine, results, next) = (&engine, &results, &next);
