@@ -1147,6 +1147,21 @@ mod tests {
             together[3],
             Err(DesignError::InvalidOption { .. })
         ));
+        // the continuation runs once on each successful set, on that set's own design
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let then = optimize_all_then(&plant, &sets, &Silent, |i, design| {
+            calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            (i, design.clone())
+        });
+        assert_eq!(calls.into_inner(), sets.len() - 1);
+        for (i, ((result, after), alone)) in then.into_iter().zip(&together).enumerate() {
+            assert_eq!(&result, alone);
+            match (result, after) {
+                (Ok(design), Some((j, seen))) => assert_eq!((j, seen), (i, design)),
+                (Err(_), None) => assert_eq!(i, 3),
+                other => panic!("set {i}: {other:?}"),
+            }
+        }
         let cancelled = Tracker::default();
         cancelled.cancel();
         assert!(
