@@ -57,9 +57,9 @@ pub enum TrainingError {
 }
 
 /// `(Σ_j CCR_j, accuracy)` of the majority vote (Eq. 20) for every `k` in `ks` (ascending), from
-/// the sorted neighbour lists of the validation queries, in one pass over each list: the class
-/// counts grow neighbour by neighbour and the vote is read off at each candidate k, with
-/// [`vote`]'s tie-breaking (the tied class met first in the list).
+/// the sorted neighbour lists of the validation queries, in one pass over each list (see
+/// [`Tally`]).
+#[cfg(test)]
 fn validation_scores<'a>(
     lists: impl Iterator<Item = &'a [Neighbour]>,
     train_labels: &[u16],
@@ -67,43 +67,97 @@ fn validation_scores<'a>(
     n_classes: usize,
     ks: &[usize],
 ) -> Vec<(f64, f64)> {
-    let mut correct = vec![vec![0usize; n_classes]; ks.len()];
-    let mut total = vec![0usize; n_classes];
-    let mut counts = vec![0usize; n_classes];
-    let mut first = vec![usize::MAX; n_classes];
+    let mut tally = Tally::new(n_classes, ks.len());
     for (list, &a) in lists.zip(actual) {
-        let a = usize::from(a);
-        total[a] += 1;
-        counts.fill(0);
-        first.fill(usize::MAX);
+        tally.add(list, a, train_labels, ks);
+    }
+    tally.scores(actual.len())
+}
+
+/// Correct majority votes per candidate `k` and per class, and queries per class, of some
+/// validation queries: counts, so tallies of parts add up to the tally of the whole.
+#[derive(Debug, Clone)]
+struct Tally {
+    /// `correct[c][j]`: queries of class `j` whose vote at the `c`-th candidate k is right.
+    correct: Vec<Vec<usize>>,
+    total: Vec<usize>,
+    counts: Vec<usize>,
+    first: Vec<usize>,
+}
+
+impl Tally {
+    fn new(n_classes: usize, candidates: usize) -> Self {
+        Self {
+            correct: vec![vec![0; n_classes]; candidates],
+            total: vec![0; n_classes],
+            counts: vec![0; n_classes],
+            first: vec![usize::MAX; n_classes],
+        }
+    }
+
+    /// Adds a query of class `actual` with its sorted neighbour list: the class counts grow
+    /// neighbour by neighbour and the vote is read off at each candidate k (ascending `ks`),
+    /// with [`vote`]'s tie-breaking (the tied class met first in the list).
+    fn add(&mut self, list: &[Neighbour], actual: u16, train_labels: &[u16], ks: &[usize]) {
+        let a = usize::from(actual);
+        let n_classes = self.total.len();
+        if a >= n_classes {
+            return;
+        }
+        self.total[a] += 1;
+        self.counts.fill(0);
+        self.first.fill(usize::MAX);
         let mut next = 0;
         for (position, nb) in list.iter().enumerate() {
-            let class = usize::from(train_labels[nb.index as usize]);
-            counts[class] += 1;
-            first[class] = first[class].min(position);
+            let Some(class) = train_labels
+                .get(nb.index as usize)
+                .map(|&l| usize::from(l))
+                .filter(|&l| l < n_classes)
+            else {
+                continue;
+            };
+            self.counts[class] += 1;
+            self.first[class] = self.first[class].min(position);
             while next < ks.len() && ks[next] == position + 1 {
+                let (counts, first) = (&self.counts, &self.first);
                 let majority = (0..n_classes)
                     .max_by(|&x, &y| counts[x].cmp(&counts[y]).then(first[y].cmp(&first[x])))
                     .unwrap_or(0);
                 if majority == a {
-                    correct[next][a] += 1;
+                    self.correct[next][a] += 1;
                 }
                 next += 1;
             }
         }
     }
-    correct
-        .iter()
-        .map(|correct| {
-            let ccr_sum = correct
-                .iter()
-                .zip(&total)
-                .map(|(&c, &t)| if t > 0 { c as f64 / t as f64 } else { 0.0 })
-                .sum();
-            let accuracy = correct.iter().sum::<usize>() as f64 / actual.len().max(1) as f64;
-            (ccr_sum, accuracy)
-        })
-        .collect()
+
+    /// Adds another tally's counts.
+    fn merge(&mut self, other: &Self) {
+        for (mine, theirs) in self.correct.iter_mut().zip(&other.correct) {
+            for (m, t) in mine.iter_mut().zip(theirs) {
+                *m += t;
+            }
+        }
+        for (m, t) in self.total.iter_mut().zip(&other.total) {
+            *m += t;
+        }
+    }
+
+    /// `(Σ_j CCR_j, accuracy)` per candidate k over `queries` queries.
+    fn scores(&self, queries: usize) -> Vec<(f64, f64)> {
+        self.correct
+            .iter()
+            .map(|correct| {
+                let ccr_sum = correct
+                    .iter()
+                    .zip(&self.total)
+                    .map(|(&c, &t)| if t > 0 { c as f64 / t as f64 } else { 0.0 })
+                    .sum();
+                let accuracy = correct.iter().sum::<usize>() as f64 / queries.max(1) as f64;
+                (ccr_sum, accuracy)
+            })
+            .collect()
+    }
 }
 
 fn check_failures(
@@ -220,14 +274,22 @@ fn train_checked<P: Plant + ?Sized>(
         let tp = pca.project_rows(&training.rows);
         let vp = pca.project_rows(&validation.rows);
         let index = Index::new(&tp, n);
-        let lists = index.nearest_all(&vp, k_max);
-        let scores = validation_scores(
-            lists.iter(),
-            &training.labels,
-            &validation.labels,
-            n_classes,
-            &options.k_candidates,
+        let ks = &options.k_candidates;
+        let tallies = index.fold_lists(
+            &vp,
+            k_max,
+            || Tally::new(n_classes, ks.len()),
+            |tally, i, list| {
+                if let Some(&actual) = validation.labels.get(i) {
+                    tally.add(list, actual, &training.labels, ks);
+                }
+            },
         );
+        let mut tally = Tally::new(n_classes, ks.len());
+        for part in &tallies {
+            tally.merge(part);
+        }
+        let scores = tally.scores(validation.labels.len());
         for (&k, &(ccr_sum, accuracy)) in options.k_candidates.iter().zip(&scores) {
             let score = ValidationScore {
                 components: n,
@@ -256,14 +318,18 @@ fn train_checked<P: Plant + ?Sized>(
         }
     };
     let sp = pca.project_rows(&test.rows);
-    let lists = index.nearest_all(&sp, best.k);
-    let mut probabilities = Vec::with_capacity(lists.len() * n_classes);
-    let mut majority = Vec::with_capacity(lists.len());
-    for list in lists.iter() {
-        let v = vote(list, &training.labels, n_classes, best.k);
-        probabilities.extend_from_slice(&v.probabilities);
-        majority.push(v.majority as u16);
-    }
+    let votes = index.fold_lists(
+        &sp,
+        best.k,
+        || (Vec::new(), Vec::new()),
+        |(probabilities, majority): &mut (Vec<f64>, Vec<u16>), _, list| {
+            let v = vote(list, &training.labels, n_classes, best.k);
+            probabilities.extend_from_slice(&v.probabilities);
+            majority.push(v.majority as u16);
+        },
+    );
+    let probabilities: Vec<f64> = votes.iter().flat_map(|(p, _)| p.iter().copied()).collect();
+    let majority: Vec<u16> = votes.iter().flat_map(|(_, m)| m.iter().copied()).collect();
     let mut assessment: Assessment =
         assess(&test.labels, &probabilities, &majority, n_classes, best.k)?;
     // per-class T²/Q limits from each class's own training runs, assessed on the test set
@@ -483,6 +549,37 @@ mod tests {
             assert_eq!(ccr_sum, want, "k = {k}");
             assert_eq!(accuracy, correct.iter().sum::<usize>() as f64 / 300.0);
         }
+    }
+
+    #[test]
+    fn tallies_of_parts_add_up_to_the_tally_of_the_whole() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(5);
+        let labels: Vec<u16> = (0..100).map(|_| rng.random_range(0..3u16)).collect();
+        let lists: Vec<Vec<Neighbour>> = (0..250)
+            .map(|_| {
+                (0..21)
+                    .map(|i| Neighbour {
+                        distance_sq: i as f64,
+                        index: rng.random_range(0..100u32),
+                    })
+                    .collect()
+            })
+            .collect();
+        let actual: Vec<u16> = (0..250).map(|_| rng.random_range(0..3u16)).collect();
+        let ks = default_k_candidates();
+        let whole = validation_scores(lists.iter().map(Vec::as_slice), &labels, &actual, 3, &ks);
+        let mut sum = Tally::new(3, ks.len());
+        for (part_lists, part_actual) in lists.chunks(64).zip(actual.chunks(64)) {
+            let mut part = Tally::new(3, ks.len());
+            for (list, &a) in part_lists.iter().zip(part_actual) {
+                part.add(list, a, &labels, &ks);
+            }
+            sum.merge(&part);
+        }
+        assert_eq!(sum.scores(actual.len()), whole);
+        // some candidate scores a class neither perfectly nor not at all
+        assert!(whole.iter().any(|&(ccr, _)| ccr > 0.0 && ccr < 3.0));
     }
 
     #[test]

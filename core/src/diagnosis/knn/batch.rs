@@ -1,5 +1,6 @@
 //! Many queries against one index at once (a training's validation and test sets, tens of
-//! thousands of queries): searched in parallel, the lists kept in one flat allocation.
+//! thousands of queries), searched in parallel: the lists kept in one flat allocation
+//! ([`Index::nearest_all`]), or folded chunk by chunk and never kept ([`Index::fold_lists`]).
 
 use rayon::prelude::*;
 
@@ -47,42 +48,52 @@ impl Index {
     /// coordinates each; a trailing partial row is ignored): for each, exactly what
     /// [`Index::nearest`] returns (`min(k, n)` neighbours), computed in parallel.
     pub fn nearest_all(&self, queries: &[f64], k: usize) -> NeighbourLists {
-        let (dim, per_query) = (self.dim(), k.min(self.len()));
+        let per_query = k.min(self.len());
+        let chunks = self.fold_lists(queries, k, Vec::new, |lists, _, list| {
+            lists.extend_from_slice(list);
+        });
+        NeighbourLists {
+            queries: if self.dim() == 0 {
+                0
+            } else {
+                queries.len() / self.dim()
+            },
+            per_query,
+            neighbours: chunks.concat(),
+        }
+    }
+
+    /// Folds every query's `k` nearest (exactly what [`Index::nearest`] returns) into an
+    /// accumulator without keeping the lists: the queries are searched in parallel in fixed
+    /// chunks, each folded in query order into its own `init()` as `fold(acc, query index,
+    /// list)`; the chunks' accumulators are returned in query order. Nothing depends on the
+    /// thread count. (A training's validation and test sets are scored this way: their lists,
+    /// megabytes each, were written once and read once.)
+    pub fn fold_lists<A: Send>(
+        &self,
+        queries: &[f64],
+        k: usize,
+        init: impl Fn() -> A + Sync,
+        fold: impl Fn(&mut A, usize, &[Neighbour]) + Sync,
+    ) -> Vec<A> {
+        let dim = self.dim();
         if dim == 0 {
-            return NeighbourLists::default();
+            return Vec::new();
         }
         let queries = &queries[..queries.len() / dim * dim];
-        let mut neighbours = vec![
-            Neighbour {
-                distance_sq: 0.0,
-                index: 0,
-            };
-            queries.len() / dim * per_query
-        ];
-        if per_query > 0 {
-            neighbours
-                .par_chunks_mut(CHUNK * per_query)
-                .zip(queries.par_chunks(CHUNK * dim))
-                .for_each(|(lists, block)| {
-                    let (mut scratch, mut out) =
-                        (Scratch::default(), Vec::with_capacity(per_query));
-                    for (list, q) in lists
-                        .chunks_exact_mut(per_query)
-                        .zip(block.chunks_exact(dim))
-                    {
-                        self.nearest(q, k, &mut scratch, &mut out);
-                        debug_assert_eq!(out.len(), per_query);
-                        for (slot, nb) in list.iter_mut().zip(&out) {
-                            *slot = *nb;
-                        }
-                    }
-                });
-        }
-        NeighbourLists {
-            queries: queries.len() / dim,
-            per_query,
-            neighbours,
-        }
+        queries
+            .par_chunks(CHUNK * dim)
+            .enumerate()
+            .map(|(c, block)| {
+                let mut acc = init();
+                let (mut scratch, mut out) = (Scratch::default(), Vec::with_capacity(k));
+                for (i, q) in block.chunks_exact(dim).enumerate() {
+                    self.nearest(q, k, &mut scratch, &mut out);
+                    fold(&mut acc, c * CHUNK + i, &out);
+                }
+                acc
+            })
+            .collect()
     }
 }
 
@@ -122,6 +133,28 @@ mod tests {
             for (list, q) in lists.iter().zip(queries.chunks_exact(dim)) {
                 let naive = nearest_naive(&points, dim, q, k);
                 prop_assert_eq!(differs_from_naive(list, &naive), None);
+            }
+        }
+    }
+
+    #[test]
+    fn folds_see_every_list_once_in_query_order() {
+        // more queries than one chunk, so several accumulators come back
+        let points: Vec<f64> = (0..900).map(|i| ((i * 37) % 101) as f64).collect();
+        let queries: Vec<f64> = (0..1400).map(|i| ((i * 53) % 97) as f64 + 0.5).collect();
+        for dim in [1, 3, 9] {
+            let index = Index::new(&points, dim);
+            let parts = index.fold_lists(&queries, 5, Vec::new, |seen, i, list| {
+                seen.push((i, list.to_vec()));
+            });
+            assert_eq!(parts.len(), (queries.len() / dim).div_ceil(CHUNK));
+            let seen: Vec<(usize, Vec<Neighbour>)> = parts.concat();
+            assert_eq!(seen.len(), queries.len() / dim);
+            let (mut scratch, mut out) = (Scratch::default(), Vec::new());
+            for (at, ((i, list), q)) in seen.iter().zip(queries.chunks_exact(dim)).enumerate() {
+                assert_eq!(*i, at);
+                index.nearest(q, 5, &mut scratch, &mut out);
+                assert_eq!(list, &out);
             }
         }
     }
