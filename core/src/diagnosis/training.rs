@@ -508,24 +508,40 @@ mod tests {
         );
     }
 
-    #[test]
-    fn one_pass_validation_scores_equal_separate_votes() {
-        use crate::diagnosis::knn::vote;
+    /// Seeded training labels (`n_train` of `n_classes`), `queries` 21-neighbour lists into them
+    /// and the queries' classes.
+    fn random_votes(
+        seed: u64,
+        n_classes: u16,
+        n_train: u32,
+        queries: usize,
+    ) -> (Vec<u16>, Vec<Vec<Neighbour>>, Vec<u16>) {
         use rand::{RngExt, SeedableRng};
-        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(3);
-        let n_classes = 4;
-        let labels: Vec<u16> = (0..200).map(|_| rng.random_range(0..4u16)).collect();
-        let lists: Vec<Vec<Neighbour>> = (0..300)
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+        let labels: Vec<u16> = (0..n_train)
+            .map(|_| rng.random_range(0..n_classes))
+            .collect();
+        let lists: Vec<Vec<Neighbour>> = (0..queries)
             .map(|_| {
                 (0..21)
                     .map(|i| Neighbour {
                         distance_sq: i as f64,
-                        index: rng.random_range(0..200u32),
+                        index: rng.random_range(0..n_train),
                     })
                     .collect()
             })
             .collect();
-        let actual: Vec<u16> = (0..300).map(|_| rng.random_range(0..4u16)).collect();
+        let actual: Vec<u16> = (0..queries)
+            .map(|_| rng.random_range(0..n_classes))
+            .collect();
+        (labels, lists, actual)
+    }
+
+    #[test]
+    fn one_pass_validation_scores_equal_separate_votes() {
+        use crate::diagnosis::knn::vote;
+        let n_classes = 4;
+        let (labels, lists, actual) = random_votes(3, 4, 200, 300);
         let ks = default_k_candidates();
         let fast = validation_scores(
             lists.iter().map(Vec::as_slice),
@@ -553,20 +569,7 @@ mod tests {
 
     #[test]
     fn tallies_of_parts_add_up_to_the_tally_of_the_whole() {
-        use rand::{RngExt, SeedableRng};
-        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(5);
-        let labels: Vec<u16> = (0..100).map(|_| rng.random_range(0..3u16)).collect();
-        let lists: Vec<Vec<Neighbour>> = (0..250)
-            .map(|_| {
-                (0..21)
-                    .map(|i| Neighbour {
-                        distance_sq: i as f64,
-                        index: rng.random_range(0..100u32),
-                    })
-                    .collect()
-            })
-            .collect();
-        let actual: Vec<u16> = (0..250).map(|_| rng.random_range(0..3u16)).collect();
+        let (labels, lists, actual) = random_votes(5, 3, 100, 250);
         let ks = default_k_candidates();
         let whole = validation_scores(lists.iter().map(Vec::as_slice), &labels, &actual, 3, &ks);
         let mut sum = Tally::new(3, ks.len());
