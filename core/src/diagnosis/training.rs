@@ -56,24 +56,6 @@ pub enum TrainingError {
     Cancelled,
 }
 
-/// `(Σ_j CCR_j, accuracy)` of the majority vote (Eq. 20) for every `k` in `ks` (ascending), from
-/// the sorted neighbour lists of the validation queries, in one pass over each list (see
-/// [`Tally`]).
-#[cfg(test)]
-fn validation_scores<'a>(
-    lists: impl Iterator<Item = &'a [Neighbour]>,
-    train_labels: &[u16],
-    actual: &[u16],
-    n_classes: usize,
-    ks: &[usize],
-) -> Vec<(f64, f64)> {
-    let mut tally = Tally::new(n_classes, ks.len());
-    for (list, &a) in lists.zip(actual) {
-        tally.add(list, a, train_labels, ks);
-    }
-    tally.scores(actual.len())
-}
-
 /// Correct majority votes per candidate `k` and per class, and queries per class, of some
 /// validation queries: counts, so tallies of parts add up to the tally of the whole.
 #[derive(Debug, Clone)]
@@ -506,6 +488,22 @@ mod tests {
                 .iter()
                 .any(|v| v.components == c.pca.n_components && v.k == c.k && v.ccr_sum == best)
         );
+    }
+
+    /// `(Σ_j CCR_j, accuracy)` of the majority vote (Eq. 20) for every `k` in `ks` (ascending),
+    /// from the sorted neighbour lists of all validation queries in one [`Tally`].
+    fn validation_scores<'a>(
+        lists: impl Iterator<Item = &'a [Neighbour]>,
+        train_labels: &[u16],
+        actual: &[u16],
+        n_classes: usize,
+        ks: &[usize],
+    ) -> Vec<(f64, f64)> {
+        let mut tally = Tally::new(n_classes, ks.len());
+        for (list, &a) in lists.zip(actual) {
+            tally.add(list, a, train_labels, ks);
+        }
+        tally.scores(actual.len())
     }
 
     /// Seeded training labels (`n_train` of `n_classes`), `queries` 21-neighbour lists into them
