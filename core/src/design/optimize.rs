@@ -1139,23 +1139,17 @@ mod tests {
         assert_eq!(run(1), run(3));
     }
 
-    /// The steady three-tank's design problem under `options`, as `optimize_group` sets it up
-    /// (no PAC threshold).
-    fn problem_for<'a>(plant: &'a ThreeTank, options: &'a DesignOptions) -> Problem<'a, ThreeTank> {
-        Problem::new(
-            plant,
-            options,
-            resolve_prior(plant, options.prior, options.sensitivity).expect("prior"),
-            0.0,
-            robust_points(plant, options.constraint),
-        )
-    }
-
     #[test]
     fn a_search_from_a_kept_measurement_finds_what_measuring_again_finds() {
         let plant = ThreeTank::steady();
         let options = DesignOptions::new(Criterion::Ds);
-        let problem = problem_for(&plant, &options);
+        let problem = Problem::new(
+            &plant,
+            &options,
+            resolve_prior(&plant, options.prior, options.sensitivity).expect("prior"),
+            0.0,
+            robust_points(&plant, options.constraint),
+        );
         let (z0, spacing) = ([0.5, 0.25], 1.0 / 15.0);
         let search = |kept: &Measurements| {
             let (best, count, _) = local_search(&problem, &z0, spacing, &[], kept, &Silent);
@@ -1180,7 +1174,13 @@ mod tests {
     fn a_later_search_stops_where_an_earlier_one_ended() {
         let plant = ThreeTank::steady();
         let options = DesignOptions::new(Criterion::D);
-        let problem = problem_for(&plant, &options);
+        let problem = Problem::new(
+            &plant,
+            &options,
+            resolve_prior(&plant, options.prior, options.sensitivity).expect("prior"),
+            0.0,
+            robust_points(&plant, options.constraint),
+        );
         let spacing = 1.0 / 15.0;
         let kept = Measurements::default();
         let search = |z0: &[f64], ends: &[Vec<f64>]| {
@@ -1200,7 +1200,7 @@ mod tests {
                 .all(|(a, e)| (a - e).abs() < radius)
         );
         // knowing the first's end, it stops on reaching its neighbourhood: fewer evaluations,
-        // and a best point no better than its own search alone finds
+        // a best point no better than the end's (up to COBYLA's last digits)
         let (stopped, stopped_count, _) =
             search(&[10.0 / 15.0, 4.0 / 15.0], std::slice::from_ref(&end));
         let stopped = stopped.expect("feasible before it stopped");
@@ -1213,7 +1213,13 @@ mod tests {
         let (prefix, _, _) = {
             let mut capped = options.clone();
             capped.max_local_evaluations = stopped_count;
-            let capped_problem = problem_for(&plant, &capped);
+            let capped_problem = Problem::new(
+                &plant,
+                &capped,
+                resolve_prior(&plant, capped.prior, capped.sensitivity).expect("prior"),
+                0.0,
+                robust_points(&plant, capped.constraint),
+            );
             local_search(
                 &capped_problem,
                 &[10.0 / 15.0, 4.0 / 15.0],
