@@ -4,9 +4,9 @@
 //! The problems are low-dimensional (2 inputs for the three-tank, 4 for the diesel), so the search
 //! is global by enumeration, then local: a coarse grid over the normalised input box plus seeded
 //! uniform random starts, evaluated in parallel; then COBYLA (derivative-free, bounds and
-//! inequality constraints) from the best few feasible points: first from the best, then from the
-//! others side by side, each of those stopping where it reaches the first one's optimum
-//! ([`SAME_OPTIMUM_FRACTION`]). The best feasible point seen anywhere is returned. Everything is deterministic for a given seed, whatever the number of threads
+//! inequality constraints) from the best few feasible points, one search after another, each
+//! stopping where it reaches an optimum an earlier one ended at ([`SAME_OPTIMUM_FRACTION`]). The
+//! best feasible point seen anywhere is returned. Everything is deterministic for a given seed, whatever the number of threads
 //! (parallel evaluations are collected in order; ties go to the lower index).
 
 use std::cell::{Cell, RefCell};
@@ -160,12 +160,11 @@ impl DesignResult {
     }
 }
 
-/// A later local search stops on reaching a point within this fraction of the global grid's
-/// spacing, in every normalised coordinate, of the optimum the first search of the same set (from
-/// its best start) ended at. The three-tank's searches of one criterion mostly end at the same
-/// optimum (within 2e-5 in the unit box); stopping the later ones there saves about a third of
-/// the local evaluations. A hundredth of the spacing is about a fortieth of COBYLA's initial step
-/// (`0.25 × spacing`).
+/// A local search stops on reaching a point within this fraction of the global grid's spacing,
+/// in every normalised coordinate, of an optimum an earlier search of the same set ended at. The
+/// three-tank's searches of one criterion mostly end at the same optimum (within 2e-5 in the unit
+/// box); stopping the later ones there saves about a third of the local evaluations. A hundredth
+/// of the spacing is about a fortieth of COBYLA's initial step (`0.25 × spacing`).
 pub const SAME_OPTIMUM_FRACTION: f64 = 0.01;
 
 /// One evaluated design point.
@@ -790,27 +789,21 @@ fn local_stage<P: Plant + ?Sized>(
             chosen.push(i);
         }
     }
-    // the search from the best start first; then the others side by side, each stopping where
-    // it reaches the first one's optimum (results collected in order)
-    let search = |n: usize, i: usize, ends: &[Vec<f64>]| {
+    // the local searches in order, each knowing where the earlier ones ended (their parallelism
+    // is the global stage's, and the other option sets' and trainings' beside them)
+    let mut ends: Vec<Vec<f64>> = Vec::new();
+    let mut locals: Vec<(Option<Point>, usize, usize)> = Vec::with_capacity(chosen.len());
+    for (n, &i) in chosen.iter().enumerate() {
         let sub = Scaled {
             parent: progress,
             start: n as f64 / chosen.len() as f64,
             width: 1.0 / chosen.len() as f64,
         };
-        local_search(problem, &global[i].z, spacing, ends, measurements, &sub)
-    };
-    let mut locals: Vec<(Option<Point>, usize, usize)> = Vec::with_capacity(chosen.len());
-    if let Some((&first, others)) = chosen.split_first() {
-        let searched = search(0, first, &[]);
-        let ends: Vec<Vec<f64>> = searched.0.iter().map(|end| end.z.clone()).collect();
+        let searched = local_search(problem, &global[i].z, spacing, &ends, measurements, &sub);
+        if let Some(end) = &searched.0 {
+            ends.push(end.z.clone());
+        }
         locals.push(searched);
-        locals.par_extend(
-            others
-                .par_iter()
-                .enumerate()
-                .map(|(n, &i)| search(n + 1, i, &ends)),
-        );
     }
     if progress.cancelled() {
         return Err(DesignError::Cancelled);
