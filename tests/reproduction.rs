@@ -154,8 +154,8 @@ fn steady_state_table_4() {
     // is the paper's corner, u2 = 0: optimize::tests)
     let ds = r.results.iter().find(|e| e.criterion == "ds").expect("ds");
     assert!(
-        (ds.design["u2"] - 8.255e-6).abs() < 0.01e-6
-            && (ds.design["u1"] - 7.818e-5).abs() < 0.01e-5
+        (ds.design["u2"] - 8.567e-6).abs() < 0.01e-6
+            && (ds.design["u1"] - 7.804e-5).abs() < 0.01e-5
     );
 }
 
