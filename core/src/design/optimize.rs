@@ -4,9 +4,8 @@
 //! The problems are low-dimensional (2 inputs for the three-tank, 4 for the diesel), so the search
 //! is global by enumeration, then local: a coarse grid over the normalised input box plus seeded
 //! uniform random starts, evaluated in parallel; then COBYLA (derivative-free, bounds and
-//! inequality constraints) from the best few feasible points, one search after another, each
-//! stopping where it reaches an optimum an earlier one ended at ([`SAME_OPTIMUM_FRACTION`]). The
-//! best feasible point seen anywhere is returned. Everything is deterministic for a given seed, whatever the number of threads
+//! inequality constraints) from the best few feasible points. The best feasible point seen anywhere
+//! is returned. Everything is deterministic for a given seed, whatever the number of threads
 //! (parallel evaluations are collected in order; ties go to the lower index).
 
 use std::cell::{Cell, RefCell};
@@ -159,13 +158,6 @@ impl DesignResult {
         })
     }
 }
-
-/// A local search stops on reaching a point within this fraction of the global grid's spacing,
-/// in every normalised coordinate, of an optimum an earlier search of the same set ended at. The
-/// three-tank's searches of one criterion mostly end at the same optimum (within 2e-5 in the unit
-/// box); stopping the later ones there saves about a third of the local evaluations. A hundredth
-/// of the spacing is about a fortieth of COBYLA's initial step (`0.25 × spacing`).
-pub const SAME_OPTIMUM_FRACTION: f64 = 0.01;
 
 /// One evaluated design point.
 #[derive(Debug, Clone)]
@@ -789,22 +781,19 @@ fn local_stage<P: Plant + ?Sized>(
             chosen.push(i);
         }
     }
-    // the local searches in order, each knowing where the earlier ones ended (their parallelism
-    // is the global stage's, and the other option sets' and trainings' beside them)
-    let mut ends: Vec<Vec<f64>> = Vec::new();
-    let mut locals: Vec<(Option<Point>, usize, usize)> = Vec::with_capacity(chosen.len());
-    for (n, &i) in chosen.iter().enumerate() {
-        let sub = Scaled {
-            parent: progress,
-            start: n as f64 / chosen.len() as f64,
-            width: 1.0 / chosen.len() as f64,
-        };
-        let searched = local_search(problem, &global[i].z, spacing, &ends, measurements, &sub);
-        if let Some(end) = &searched.0 {
-            ends.push(end.z.clone());
-        }
-        locals.push(searched);
-    }
+    // the local searches are independent: run them in parallel, reduce in order
+    let locals: Vec<(Option<Point>, usize, usize)> = chosen
+        .par_iter()
+        .enumerate()
+        .map(|(n, &i)| {
+            let sub = Scaled {
+                parent: progress,
+                start: n as f64 / chosen.len() as f64,
+                width: 1.0 / chosen.len() as f64,
+            };
+            local_search(problem, &global[i].z, spacing, measurements, &sub)
+        })
+        .collect();
     if progress.cancelled() {
         return Err(DesignError::Cancelled);
     }
@@ -858,44 +847,19 @@ fn local_stage<P: Plant + ?Sized>(
 
 /// COBYLA in normalised coordinates from `z0`; returns the best feasible point it evaluated,
 /// the number of evaluations and how many of them were rejected as uninformative.
-///
-/// `ends` are the optima earlier searches ended at: the search stops, unevaluated, at a point
-/// within [`SAME_OPTIMUM_FRACTION`] of the grid `spacing` of one of them in every coordinate (from
-/// there it would converge to that optimum again), and does not start when `z0` is.
 fn local_search<P: Plant + ?Sized>(
     problem: &Problem<'_, P>,
     z0: &[f64],
     spacing: f64,
-    ends: &[Vec<f64>],
     measurements: &Measurements,
     progress: &dyn Progress,
 ) -> (Option<Point>, usize, usize) {
     let d = z0.len();
-    let radius = SAME_OPTIMUM_FRACTION * spacing;
-    let near_an_end = |z: &[f64]| {
-        ends.iter()
-            .any(|end| end.iter().zip(z).all(|(e, v)| (e - v).abs() < radius))
-    };
-    if near_an_end(z0) {
-        return (None, 0, 0);
-    }
     let last: RefCell<Option<Point>> = RefCell::new(None);
     let best: RefCell<Option<Point>> = RefCell::new(None);
     let count = Cell::new(0usize);
     let rejected = Cell::new(0usize);
-    let stopped = Cell::new(false);
     let budget = problem.options.max_local_evaluations;
-    let n_constraints = problem.scales.len();
-    // what a stopped search shows COBYLA from then on: the same values everywhere, so that it
-    // winds down without another evaluation
-    let flat = |z: &[f64]| Point {
-        z: z.to_vec(),
-        feasible: false,
-        score: f64::NEG_INFINITY,
-        scaled_margins: vec![0.0; n_constraints],
-        singular: None,
-        rejected: false,
-    };
     let eval = |z: &[f64]| -> Point {
         if let Some(p) = last.borrow().as_ref()
             && p.z == z
@@ -903,10 +867,6 @@ fn local_search<P: Plant + ?Sized>(
             return p.clone();
         }
         let clamped: Vec<f64> = z.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        if stopped.get() || near_an_end(&clamped) {
-            stopped.set(true);
-            return flat(z);
-        }
         let p = problem.score(&measurements.measure(problem, &clamped));
         count.set(count.get() + 1);
         rejected.set(rejected.get() + usize::from(p.rejected));
@@ -929,6 +889,7 @@ fn local_search<P: Plant + ?Sized>(
         let p = eval(z);
         if p.score.is_finite() { -p.score } else { 1e10 }
     };
+    let n_constraints = problem.scales.len();
     let constraint_fns: Vec<Box<dyn cobyla::Func<()> + '_>> = (0..n_constraints)
         .map(|i| {
             let eval = &eval;
@@ -1145,7 +1106,7 @@ mod tests {
         );
         let (z0, spacing) = ([0.5, 0.25], 1.0 / 15.0);
         let search = |kept: &Measurements| {
-            let (best, count, _) = local_search(&problem, &z0, spacing, &[], kept, &Silent);
+            let (best, count, _) = local_search(&problem, &z0, spacing, kept, &Silent);
             let best = best.expect("feasible");
             (best.z, best.score.to_bits(), best.scaled_margins, count)
         };
@@ -1161,72 +1122,6 @@ mod tests {
             outcome: Err("not measured".into()),
         }));
         assert_ne!(search(&false_start), fresh);
-    }
-
-    #[test]
-    fn a_later_search_stops_where_an_earlier_one_ended() {
-        let plant = ThreeTank::steady();
-        let options = DesignOptions::new(Criterion::D);
-        let problem = Problem::new(
-            &plant,
-            &options,
-            resolve_prior(&plant, options.prior, options.sensitivity).expect("prior"),
-            0.0,
-            robust_points(&plant, options.constraint),
-        );
-        let spacing = 1.0 / 15.0;
-        let kept = Measurements::default();
-        let search = |z0: &[f64], ends: &[Vec<f64>]| {
-            local_search(&problem, z0, spacing, ends, &kept, &Silent)
-        };
-        let (first, first_count, _) = search(&[11.0 / 15.0, 2.0 / 15.0], &[]);
-        let end = first.expect("feasible").z;
-        let (alone, alone_count, _) = search(&[10.0 / 15.0, 4.0 / 15.0], &[]);
-        let alone = alone.expect("feasible");
-        // alone, the second search ends where the first did (the same optimum)
-        let radius = SAME_OPTIMUM_FRACTION * spacing;
-        assert!(
-            alone
-                .z
-                .iter()
-                .zip(&end)
-                .all(|(a, e)| (a - e).abs() < radius)
-        );
-        // knowing the first's end, it stops on reaching its neighbourhood: fewer evaluations,
-        // a best point no better than the end's (up to COBYLA's last digits)
-        let (stopped, stopped_count, _) =
-            search(&[10.0 / 15.0, 4.0 / 15.0], std::slice::from_ref(&end));
-        let stopped = stopped.expect("feasible before it stopped");
-        assert!(
-            stopped_count > 0 && stopped_count < alone_count,
-            "{stopped_count} of {alone_count} (the first took {first_count})"
-        );
-        assert!(stopped.score <= alone.score);
-        // its evaluations are the alone search's first ones, so its best is among them
-        let (prefix, _, _) = {
-            let mut capped = options.clone();
-            capped.max_local_evaluations = stopped_count;
-            let capped_problem = Problem::new(
-                &plant,
-                &capped,
-                resolve_prior(&plant, capped.prior, capped.sensitivity).expect("prior"),
-                0.0,
-                robust_points(&plant, capped.constraint),
-            );
-            local_search(
-                &capped_problem,
-                &[10.0 / 15.0, 4.0 / 15.0],
-                spacing,
-                &[],
-                &kept,
-                &Silent,
-            )
-        };
-        assert_eq!(prefix.expect("feasible").z, stopped.z);
-        // a start inside an end's neighbourhood is not searched at all
-        let inside: Vec<f64> = end.iter().map(|e| e + 0.5 * radius).collect();
-        let (none, zero, _) = search(&inside, std::slice::from_ref(&end));
-        assert!(none.is_none() && zero == 0);
     }
 
     #[test]
