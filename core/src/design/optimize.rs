@@ -260,14 +260,11 @@ impl<'a, P: Plant + ?Sized> Problem<'a, P> {
                 )),
             };
         }
-        // the two halves at once: a search's evaluations follow one another, so this is where
-        // a lone search finds a second core (the information is dropped when the margins fail)
-        let (margins, information) = rayon::join(
-            || margins(self.plant, &u, &self.robust.points),
-            || self.information(&u),
-        );
-        let outcome = margins
-            .map(|m| (m, information.map_err(|e| e.to_string())))
+        let outcome = margins(self.plant, &u, &self.robust.points)
+            .map(|m| {
+                let information = self.information(&u).map_err(|e| e.to_string());
+                (m, information)
+            })
             .map_err(|e| e.to_string());
         Measured {
             z: z.to_vec(),
